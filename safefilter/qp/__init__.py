@@ -1,0 +1,27 @@
+"""Convex QPs for the safety filter: data types, backends and their registry.
+
+See :mod:`safefilter.qp.problem` for the sign convention (rows are ``A x ≥ b``).
+"""
+
+from safefilter.qp.problem import QP, QPSolution, QPStatus
+from safefilter.qp.registry import (
+    SOLVERS,
+    QPBackend,
+    available_solvers,
+    make_solver,
+    register_solver,
+    solve_qp,
+)
+from safefilter.qp import backends as _backends  # noqa: F401  (registers the built-ins)
+
+__all__ = [
+    "QP",
+    "QPSolution",
+    "QPStatus",
+    "QPBackend",
+    "SOLVERS",
+    "available_solvers",
+    "make_solver",
+    "register_solver",
+    "solve_qp",
+]
