@@ -14,6 +14,8 @@ from safefilter.errors import (
     SolverNotFoundError,
     TerrainError,
 )
+from safefilter.barriers import Barrier, FunctionBarrier, Linearization, UnicycleCircleBarrier, check_barrier
+from safefilter.filter import BatchFilterResult, FilterResult, FilterStatus, SafetyFilter
 
 __version__ = "0.1.0"
 
@@ -29,4 +31,13 @@ __all__ = [
     "FileFormatError",
     "TerrainError",
     "SimulationError",
+    "SafetyFilter",
+    "FilterResult",
+    "BatchFilterResult",
+    "FilterStatus",
+    "Barrier",
+    "FunctionBarrier",
+    "Linearization",
+    "UnicycleCircleBarrier",
+    "check_barrier",
 ]

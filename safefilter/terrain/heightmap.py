@@ -10,11 +10,16 @@ so the **first array axis is x** and the second is y (world frame, z up).
 The map covers ``x ∈ [x_min, x_max]``, ``y ∈ [y_min, y_max]`` between the
 first and last cell centres. ``NaN`` marks an unknown cell; lookups that touch
 an unknown cell, or fall outside the map, return ``NaN``.
+
+A ``HeightMap`` never changes after it is built (its array is read-only);
+derived arrays (gradient, known-cell mask, filled copies) are computed once on
+first use and cached on the instance.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -107,6 +112,10 @@ class HeightMap:
 
         NaN where a neighbouring cell is unknown or the point is off the map.
         """
+        return self._bilinear(self.heights, x, y)
+
+    def _bilinear(self, grid: np.ndarray, x, y) -> np.ndarray:
+        """Bilinear interpolation of a per-cell array on this map's grid (NaN off the map)."""
         i, j = self.world_to_index(x, y)
         i, j = np.broadcast_arrays(i, j)
         nx, ny = self.shape
@@ -117,7 +126,7 @@ class HeightMap:
         j0 = np.minimum(np.floor(jc).astype(np.intp), ny - 2)
         fi = ic - i0
         fj = jc - j0
-        H = self.heights
+        H = grid
         z = (
             H[i0, j0] * (1 - fi) * (1 - fj)
             + H[i0 + 1, j0] * fi * (1 - fj)
@@ -126,20 +135,109 @@ class HeightMap:
         )
         return np.where(inside, z, np.nan)
 
+    # ------------------------------------------------------------------ derived
+    @cached_property
+    def known(self) -> np.ndarray:
+        """Read-only bool array (nx, ny): True where the height is known (not NaN)."""
+        k = ~np.isnan(self.heights)
+        k.flags.writeable = False
+        return k
+
+    @cached_property
+    def _gradient(self) -> tuple[np.ndarray, np.ndarray]:
+        gx, gy = np.gradient(self.heights, self.resolution)
+        gx.flags.writeable = False
+        gy.flags.writeable = False
+        return gx, gy
+
+    def gradient(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-cell height gradient (∂h/∂x, ∂h/∂y) [m/m], each (nx, ny), from central differences.
+
+        One-sided differences on the map's edge; NaN next to unknown cells.
+        The arrays are read-only and cached.
+        """
+        return self._gradient
+
     def slope(self) -> np.ndarray:
         """Per-cell slope angle [rad], shape (nx, ny), from central differences (NaN near unknown cells)."""
-        gx, gy = np.gradient(self.heights, self.resolution)
+        gx, gy = self._gradient
         return np.arctan(np.hypot(gx, gy))
 
-    def filled(self, value: float | None = None) -> np.ndarray:
-        """A copy of the heights with unknown cells replaced (by ``value``, default the known minimum)."""
+    def slope_at(self, x, y) -> np.ndarray:
+        """Slope angle [rad] at world points (any broadcastable shapes).
+
+        The per-cell gradient of :meth:`gradient` is interpolated bilinearly and
+        turned into an angle, ``arctan(|∇h|)``; NaN off the map and next to
+        unknown cells.
+        """
+        gx, gy = self._gradient
+        return np.arctan(np.hypot(self._bilinear(gx, x, y), self._bilinear(gy, x, y)))
+
+    def filled(self, value: float | str | None = None) -> np.ndarray:
+        """A copy of the heights with unknown cells replaced.
+
+        Parameters
+        ----------
+        value : float or {"min", "nearest"}, optional
+            A height [m]; ``"min"`` (the default, also for ``None``) the lowest
+            known height; ``"nearest"`` the height of the nearest known cell.
+            A map without any known cell is filled with 0.0 (or ``value``).
+        """
         h = np.array(self.heights)
-        if np.isnan(h).any():
-            if value is None:
-                known = h[~np.isnan(h)]
-                value = float(known.min()) if known.size else 0.0
-            h[np.isnan(h)] = value
+        unknown = np.isnan(h)
+        if not unknown.any():
+            return h
+        if not (~unknown).any():
+            h[:] = value if isinstance(value, (int, float)) else 0.0
+            return h
+        if value is None or (isinstance(value, str) and value == "min"):
+            h[unknown] = float(h[~unknown].min())
+        elif isinstance(value, str) and value == "nearest":
+            from scipy.ndimage import distance_transform_edt
+
+            idx = distance_transform_edt(unknown, return_distances=False, return_indices=True)
+            h = h[idx[0], idx[1]]
+        elif isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value):
+            h[unknown] = float(value)
+        else:
+            raise TerrainError(f"fill value must be a finite height [m], 'min' or 'nearest', got {value!r}")
         return h
+
+    @cached_property
+    def _filled_cache(self) -> dict:
+        return {}
+
+    def filled_view(self, value: float | str | None = None) -> np.ndarray:
+        """Like :meth:`filled`, but read-only and cached per ``value`` (no copy on repeated calls)."""
+        key = value if value is None or isinstance(value, str) else float(value)
+        cache = self._filled_cache
+        if key not in cache:
+            h = self.filled(value)
+            h.flags.writeable = False
+            cache[key] = h
+        return cache[key]
+
+    def resampled(self, resolution: float) -> "HeightMap":
+        """This terrain on a grid of another cell size [m], by bilinear interpolation.
+
+        The new grid starts at the same origin and covers as much of the old
+        extent as whole cells allow. Cells whose interpolation touches an unknown
+        cell are unknown. Coarsening does not low-pass filter first (heights are
+        sampled, not averaged).
+        """
+        res = float(resolution)
+        if not np.isfinite(res) or res <= 0:
+            raise TerrainError(f"resolution must be a positive number of metres, got {resolution!r}")
+        sx, sy = self.size
+        eps = 1e-9
+        nx = int(np.floor(sx / res + eps)) + 1
+        ny = int(np.floor(sy / res + eps)) + 1
+        if nx < 2 or ny < 2:
+            raise TerrainError(f"resolution {res:g} m is too coarse for a map of {sx:g} × {sy:g} m")
+        xs = self.origin[0] + np.minimum(np.arange(nx) * res, sx)
+        ys = self.origin[1] + np.minimum(np.arange(ny) * res, sy)
+        h = self.height_at(xs[:, None], ys[None, :])
+        return HeightMap(h, res, self.origin)
 
     def with_heights(self, heights: np.ndarray) -> "HeightMap":
         """A new map of the same grid with other heights."""

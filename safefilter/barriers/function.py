@@ -1,0 +1,85 @@
+"""A barrier from two plain callables, so a user plugs one in with a few lines."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from safefilter.barriers.base import Barrier, Linearization
+from safefilter.errors import BarrierError, ConfigError
+
+__all__ = ["FunctionBarrier"]
+
+
+class FunctionBarrier(Barrier):
+    """A barrier given by ``h_now(obs)`` and ``h_next(obs, u)`` callables.
+
+    Parameters
+    ----------
+    h_now : callable ``(obs) -> float | Tensor``
+        Barrier value at the current state (a float, a 0-d tensor, or a (B,)
+        tensor for an observation of B robots).
+    h_next : callable ``(obs, u: Tensor (..., n)) -> Tensor (...)``
+        Barrier value after applying ``u``; differentiable in ``u`` by torch
+        autograd unless ``grad`` is given.
+    gamma : float
+        γ ∈ (0, 1] of the condition ``h_next ≥ (1 − γ) h_now``.
+    name : str
+        Unique name inside one filter.
+    grad : callable ``(obs, u0: ndarray (n,)) -> ndarray (n,)``, optional
+        The gradient ``∂h_next/∂u`` at ``u0``. When given, :meth:`linearize`
+        calls it instead of autograd (the value still comes from ``h_next``
+        under ``torch.no_grad``); batches call it row by row.
+    dtype : torch.dtype
+        Dtype of the command tensor passed to ``h_next`` (float64 default).
+
+    Examples
+    --------
+    >>> wall = FunctionBarrier(
+    ...     h_now=lambda x: 1.0 - x[0],                      # stay left of x = 1 [m]
+    ...     h_next=lambda x, u: 1.0 - (x[0] + 0.1 * u[..., 0]),  # x' = x + dt·v
+    ...     gamma=0.5, name="wall")
+    """
+
+    def __init__(
+        self,
+        h_now: Callable[[Any], float | torch.Tensor],
+        h_next: Callable[[Any, torch.Tensor], torch.Tensor],
+        *,
+        gamma: float,
+        name: str,
+        grad: Callable[[Any, np.ndarray], np.ndarray] | None = None,
+        dtype: torch.dtype = torch.float64,
+    ) -> None:
+        super().__init__(name=name, gamma=gamma, dtype=dtype)
+        for label, fn in (("h_now", h_now), ("h_next", h_next)):
+            if not callable(fn):
+                raise ConfigError(f"barrier {name!r}: {label} must be callable, got {type(fn).__name__}")
+        if grad is not None and not callable(grad):
+            raise ConfigError(f"barrier {name!r}: grad must be callable or None, got {type(grad).__name__}")
+        self._h_now = h_now
+        self._h_next = h_next
+        self._grad = grad
+
+    def h_now(self, obs: Any) -> float | torch.Tensor:
+        return self._h_now(obs)
+
+    def h_next(self, obs: Any, u: torch.Tensor) -> torch.Tensor:
+        return self._h_next(obs, u)
+
+    def linearize(self, obs: Any, u0: np.ndarray) -> Linearization:
+        if self._grad is None:
+            return super().linearize(obs, u0)
+        value = self.evaluate_next(obs, u0)
+        if value.shape != ():
+            raise BarrierError(f"barrier {self.name!r}: h_next returned shape {value.shape}, expected ()")
+        return Linearization(float(value), np.asarray(self._grad(obs, np.array(u0, dtype=np.float64)), dtype=np.float64))
+
+    def linearize_batch(self, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._grad is None:
+            return super().linearize_batch(obs, U0)
+        values = self.evaluate_next(obs, U0)
+        grads = np.stack([np.asarray(self._grad(obs, row), dtype=np.float64) for row in np.array(U0, dtype=np.float64)])
+        return values, grads

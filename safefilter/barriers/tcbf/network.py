@@ -1,0 +1,345 @@
+"""The T-CBF network: ``h = TCBF(patch, u)``, a learned traversability barrier.
+
+Input
+-----
+``patch`` (B, rows, cols) — terrain heights [m] relative to the robot
+(``h − z_robot``) on the yaw-aligned patch (default 100 × 40 cells of 0.008 m:
+0.8 m along the heading × 0.32 m across); NaN marks an unknown cell.
+``u`` (B, 2) — the command (v [m/s], ω [rad/s]).
+
+What the model does with them
+-----------------------------
+1. **Validity mask and normalization** (inside the model, so every caller gets
+   the same treatment). ``mask = ~isnan(patch)``; known cells become
+   ``clip(patch, ±height_clip) / height_clip`` (RobotiXX's public code: ±0.5 m,
+   divided by 0.5), unknown cells become ``unknown_fill``. The mask is a second
+   input channel, so the network can learn to treat unknown terrain
+   conservatively instead of mistaking it for flat ground. NaN never enters an
+   arithmetic op (``nan_to_num`` first), so NaN cells give finite ``h`` and
+   finite gradients (zero gradient w.r.t. an unknown cell's value).
+2. **CNN** over the 2-channel image: strided 2-D convolutions, then a linear
+   layer to a feature vector φ(o).
+3. **Control encoder** ψ(u): a small MLP over ``(v / v_scale, ω / ω_scale)``.
+4. **Head** to the scalar ``h`` (h ≥ 0 safe), chosen by name from
+   :data:`HEADS`:
+
+   * ``"film"`` (default): ψ(u) produces a per-feature scale and shift,
+     ``z = act(φ(o) ⊙ (1 + a(u)) + b(u))``, then an MLP to ``h``.
+   * ``"concat"``: an MLP over ``concat(φ(o), ψ(u))``.
+
+Why the command must enter the head
+-----------------------------------
+The paper's loss writes ``h(o_{t+1})·u_e``: a patch score multiplied by the
+encoded command. A product of a scalar with a fixed encoding can only rescale
+h — it cannot say "this ledge is fine at 0.2 m/s but not at 1.5 m/s", and a
+command that merely scales h flips the sign of the barrier for reversing
+commands. In the filter, ∇_u h_next has two paths: (i) through the patch at
+the pose the kinodynamic model predicts for u (geometry: *where* the robot
+goes) and (ii) through the command input itself (dynamics: speed into a
+slope, too little throttle on a ledge). Path (ii) exists only if u interacts
+with the terrain features before the output, so both heads here mix ψ(u) with
+φ(o) nonlinearly: FiLM multiplicatively per feature (speed can amplify the
+weight of a hazard feature), concat through a hidden layer. Smooth
+activations (SiLU by default) keep ∇_u h continuous, which the filter's
+re-linearization relies on.
+
+Size
+----
+The default configuration has ≈ 67k parameters; see the report in the tests'
+module / the project's benchmarks for forward and forward + backward timings at
+batch 1.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Callable
+
+import torch
+from torch import nn
+
+from safefilter.errors import ConfigError, InputError
+
+__all__ = ["TCBFConfig", "TCBF", "HEADS", "ACTIVATIONS"]
+
+
+ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
+    "silu": nn.SiLU,
+    "relu": nn.ReLU,
+    "elu": nn.ELU,
+    "tanh": nn.Tanh,
+    "softplus": nn.Softplus,
+}
+"""Activation functions by name (the ``activation`` field of :class:`TCBFConfig`)."""
+
+
+def _tuple_of_ints(value: Any, name: str) -> tuple[int, ...]:
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise ConfigError(f"TCBFConfig.{name} must be a sequence of integers, got {value!r}")
+    items = list(value)
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in items):
+        raise ConfigError(f"TCBFConfig.{name} must contain integers, got {value!r}")
+    return tuple(int(v) for v in items)
+
+
+@dataclass(frozen=True)
+class TCBFConfig:
+    """Every architecture hyper-parameter of :class:`TCBF`.
+
+    Attributes
+    ----------
+    rows, cols : int
+        Patch size [cells]: ``rows`` along the heading, ``cols`` across.
+    height_clip : float
+        Relative heights are clipped to ``±height_clip`` [m] and divided by it.
+    unknown_fill : float
+        Normalized value in [-1, 1] given to unknown (NaN) cells (−1 = a drop
+        of ``height_clip``); the mask channel marks them as well.
+    v_scale, omega_scale : float
+        Command scales [m/s], [rad/s]: the encoder sees ``(v / v_scale, ω / omega_scale)``.
+    conv_channels, conv_kernels, conv_strides : tuple of int
+        One entry per convolution layer (padding ``(kernel − 1) // 2``).
+    feature_dim : int
+        Size of the patch feature vector φ(o).
+    encoder_hidden : tuple of int
+        Hidden widths of the control encoder MLP.
+    encoder_dim : int
+        Size of ψ(u).
+    head : str
+        A key of :data:`HEADS` (``"film"`` or ``"concat"``).
+    head_hidden : tuple of int
+        Hidden widths of the MLP from the mixed features to ``h``.
+    activation : str
+        A key of :data:`ACTIVATIONS`.
+    """
+
+    rows: int = 100
+    cols: int = 40
+    height_clip: float = 0.5
+    unknown_fill: float = 0.0
+    v_scale: float = 1.0
+    omega_scale: float = 2.0
+    conv_channels: tuple[int, ...] = (8, 16, 32, 32)
+    conv_kernels: tuple[int, ...] = (2, 3, 3, 3)
+    conv_strides: tuple[int, ...] = (2, 2, 2, 2)
+    feature_dim: int = 64
+    encoder_hidden: tuple[int, ...] = ()
+    encoder_dim: int = 32
+    head: str = "film"
+    head_hidden: tuple[int, ...] = (64,)
+    activation: str = "silu"
+
+    def __post_init__(self) -> None:
+        for name in ("conv_channels", "conv_kernels", "conv_strides", "encoder_hidden", "head_hidden"):
+            object.__setattr__(self, name, _tuple_of_ints(getattr(self, name), name))
+        for name in ("rows", "cols", "feature_dim", "encoder_dim"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value or value < 1:
+                raise ConfigError(f"TCBFConfig.{name} must be a positive integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        for name in ("height_clip", "v_scale", "omega_scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"TCBFConfig.{name} must be a positive finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        fill = self.unknown_fill
+        if isinstance(fill, bool) or not isinstance(fill, (int, float)) or not -1.0 <= fill <= 1.0:
+            raise ConfigError(f"TCBFConfig.unknown_fill must be a number in [-1, 1], got {fill!r}")
+        object.__setattr__(self, "unknown_fill", float(fill))
+        n = len(self.conv_channels)
+        if n == 0 or len(self.conv_kernels) != n or len(self.conv_strides) != n:
+            raise ConfigError(
+                "TCBFConfig.conv_channels, conv_kernels and conv_strides must be non-empty and of equal length, "
+                f"got {self.conv_channels}, {self.conv_kernels}, {self.conv_strides}"
+            )
+        if min(self.conv_channels) < 1 or min(self.conv_kernels) < 1 or min(self.conv_strides) < 1:
+            raise ConfigError("TCBFConfig convolution channels, kernels and strides must be ≥ 1")
+        if any(w < 1 for w in self.encoder_hidden + self.head_hidden):
+            raise ConfigError("TCBFConfig hidden widths must be ≥ 1")
+        if self.head not in HEADS:
+            raise ConfigError(f"TCBFConfig.head must be one of {sorted(HEADS)}, got {self.head!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(f"TCBFConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        h, w = self.conv_output_size()
+        if h < 1 or w < 1:
+            raise ConfigError(f"TCBFConfig: the convolutions shrink a {self.rows} × {self.cols} patch to nothing")
+
+    def conv_output_size(self) -> tuple[int, int]:
+        """Spatial size (rows, cols) after the convolution stack."""
+        h, w = self.rows, self.cols
+        for k, s in zip(self.conv_kernels, self.conv_strides):
+            p = (k - 1) // 2
+            h = (h + 2 * p - k) // s + 1
+            w = (w + 2 * p - k) // s + 1
+        return h, w
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> "TCBFConfig":
+        """Build from :meth:`to_dict` output; unknown keys are a :class:`ConfigError`."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"a TCBFConfig must be a JSON object, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        extra = sorted(set(data) - known)
+        if extra:
+            raise ConfigError(f"unknown TCBFConfig fields: {extra}")
+        return cls(**data)
+
+    def to_json(self) -> str:
+        """Serialize to a JSON string."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "TCBFConfig":
+        """Parse :meth:`to_json` output."""
+        try:
+            data = json.loads(text)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"TCBFConfig JSON does not parse: {exc}") from exc
+        return cls.from_dict(data)
+
+
+def _mlp(sizes: list[int], activation: str, *, last_activation: bool) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2 or last_activation:
+            layers.append(ACTIVATIONS[activation]())
+    return nn.Sequential(*layers)
+
+
+class FiLMHead(nn.Module):
+    """``h = MLP(act(φ ⊙ a(ψ) + b(ψ)))``: the command scales and shifts each patch feature.
+
+    ``a`` starts near 1 (its bias is initialized to one), so at initialization
+    the head sees roughly the unmodulated features.
+    """
+
+    def __init__(self, config: TCBFConfig) -> None:
+        super().__init__()
+        self.film = nn.Linear(config.encoder_dim, 2 * config.feature_dim)
+        with torch.no_grad():
+            self.film.bias[: config.feature_dim] += 1.0
+        self.act = ACTIVATIONS[config.activation]()
+        self.mlp = _mlp([config.feature_dim, *config.head_hidden, 1], config.activation, last_activation=False)
+
+    def forward(self, features: torch.Tensor, u_enc: torch.Tensor) -> torch.Tensor:
+        scale, shift = self.film(u_enc).chunk(2, dim=-1)
+        return self.mlp(self.act(torch.addcmul(shift, features, scale))).squeeze(-1)
+
+
+class ConcatHead(nn.Module):
+    """``h = MLP(concat(φ, ψ))``."""
+
+    def __init__(self, config: TCBFConfig) -> None:
+        super().__init__()
+        self.act = ACTIVATIONS[config.activation]()
+        self.mlp = _mlp(
+            [config.feature_dim + config.encoder_dim, *config.head_hidden, 1], config.activation, last_activation=False
+        )
+
+    def forward(self, features: torch.Tensor, u_enc: torch.Tensor) -> torch.Tensor:
+        return self.mlp(torch.cat([self.act(features), u_enc], dim=-1)).squeeze(-1)
+
+
+HEADS: dict[str, type[nn.Module]] = {"film": FiLMHead, "concat": ConcatHead}
+"""Heads by name (the ``head`` field of :class:`TCBFConfig`)."""
+
+
+class TCBF(nn.Module):
+    """Learned traversability barrier ``h(patch, u)`` (h ≥ 0 safe).
+
+    Parameters
+    ----------
+    config : TCBFConfig, optional
+        Architecture; the defaults take a 100 × 40 patch.
+
+    Notes
+    -----
+    Parameters are float32 after construction; ``model.double()`` gives a
+    float64 model (inputs are cast to the parameters' dtype).
+    """
+
+    def __init__(self, config: TCBFConfig | None = None) -> None:
+        super().__init__()
+        config = TCBFConfig() if config is None else config
+        if not isinstance(config, TCBFConfig):
+            raise ConfigError(f"config must be a TCBFConfig, got {type(config).__name__}")
+        self.config = config
+        convs: list[nn.Module] = []
+        c_in = 2
+        for c_out, k, s in zip(config.conv_channels, config.conv_kernels, config.conv_strides):
+            convs += [nn.Conv2d(c_in, c_out, k, stride=s, padding=(k - 1) // 2), ACTIVATIONS[config.activation]()]
+            c_in = c_out
+        self.cnn = nn.Sequential(*convs)
+        oh, ow = config.conv_output_size()
+        self.features = nn.Linear(c_in * oh * ow, config.feature_dim)
+        self.encoder = _mlp(
+            [2, *config.encoder_hidden, config.encoder_dim], config.activation, last_activation=True
+        )
+        self.head = HEADS[config.head](config)
+        self.register_buffer(
+            "command_scale", torch.tensor([config.v_scale, config.omega_scale], dtype=torch.float32), persistent=False
+        )
+
+    @property
+    def num_parameters(self) -> int:
+        """Number of trainable parameters."""
+        return sum(p.numel() for p in self.parameters())
+
+    def normalize(self, patch: torch.Tensor) -> torch.Tensor:
+        """The 2-channel network input (B, 2, rows, cols): normalized heights and validity mask.
+
+        Parameters
+        ----------
+        patch : Tensor, shape (B, rows, cols)
+            Relative heights [m]; NaN = unknown (±inf is clipped like any
+            out-of-range height).
+        """
+        cfg = self.config
+        mask = patch == patch  # False exactly at NaN cells
+        # nan_to_num before anything else: NaN never reaches clamp or the
+        # convolutions, and the gradient w.r.t. a NaN cell is exactly zero.
+        # Filling with unknown_fill · height_clip makes unknown cells come out
+        # of the clip-and-scale as unknown_fill.
+        known = torch.nan_to_num(patch, nan=cfg.unknown_fill * cfg.height_clip)
+        heights = known.clamp(-cfg.height_clip, cfg.height_clip) * (1.0 / cfg.height_clip)
+        return torch.stack([heights, mask.to(patch.dtype)], dim=1)
+
+    def encode_command(self, u: torch.Tensor) -> torch.Tensor:
+        """ψ(u), shape (B, encoder_dim)."""
+        return self.encoder(u / self.command_scale.to(u.dtype))
+
+    def forward(self, patch: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Barrier value.
+
+        Parameters
+        ----------
+        patch : Tensor, shape (B, rows, cols)
+            Terrain heights relative to the robot [m]; NaN = unknown.
+        u : Tensor, shape (B, 2)
+            Commands (v [m/s], ω [rad/s]); must be finite.
+
+        Returns
+        -------
+        Tensor, shape (B,)
+            h (≥ 0 safe), in the parameters' dtype.
+        """
+        cfg = self.config
+        if not isinstance(patch, torch.Tensor) or not isinstance(u, torch.Tensor):
+            raise InputError("TCBF.forward expects torch tensors for patch and u")
+        if patch.ndim != 3 or patch.shape[1:] != (cfg.rows, cfg.cols):
+            raise InputError(f"patch must have shape (B, {cfg.rows}, {cfg.cols}), got {tuple(patch.shape)}")
+        if u.ndim != 2 or u.shape[1] != 2 or u.shape[0] != patch.shape[0]:
+            raise InputError(f"u must have shape ({patch.shape[0]}, 2) to match the patch batch, got {tuple(u.shape)}")
+        dtype = self.features.weight.dtype
+        patch = patch.to(dtype)
+        u = u.to(dtype)
+        x = self.cnn(self.normalize(patch))
+        features = self.features(x.flatten(1))
+        return self.head(features, self.encode_command(u))

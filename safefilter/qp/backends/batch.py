@@ -1,0 +1,327 @@
+"""Vectorized exact solver for a batch of small QPs (n ≤ 3 variables, same shape).
+
+Every problem ``b`` of the batch is::
+
+    minimize ½ xᵀ P_b x + q_bᵀ x   subject to   A_b x ≥ b_b,   lb_b ≤ x ≤ ub_b
+
+It is the method of :mod:`safefilter.qp.backends.closed_form` (active-set
+enumeration with the same exactness argument and the same tolerances), but all
+candidate active sets of all problems are evaluated at once in numpy instead of one
+after the other with early exit. The box is always part of the candidate
+constraints (``K = m + 2n`` of them); infinite bounds are masked out.
+
+Sign convention of the duals: ``P x + q = Aᵀλ − μ`` with ``λ ≥ 0`` (rows) and
+``μ = μ_upper − μ_lower`` (box), as for the scalar backends.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from itertools import combinations
+
+import numpy as np
+
+from safefilter.errors import InputError, SolverError
+from safefilter.qp.problem import QPStatus
+
+__all__ = ["BatchQPSolution", "solve_batch", "STATUS_CODES", "status_code"]
+
+#: ``STATUS_CODES[c]`` is the :class:`QPStatus` of the integer code ``c`` in
+#: :attr:`BatchQPSolution.status`.
+STATUS_CODES: tuple[QPStatus, ...] = tuple(QPStatus)
+_CODE = {s: i for i, s in enumerate(STATUS_CODES)}
+_OPT = _CODE[QPStatus.OPTIMAL]
+_INFEAS = _CODE[QPStatus.INFEASIBLE]
+_ERR = _CODE[QPStatus.SOLVER_ERROR]
+
+
+def status_code(status: QPStatus) -> int:
+    """The integer code of ``status`` used in :attr:`BatchQPSolution.status`."""
+    return _CODE[status]
+
+
+@dataclass
+class BatchQPSolution:
+    """Solutions of a batch of B QPs with n variables and m rows.
+
+    Attributes
+    ----------
+    x : ndarray, shape (B, n)
+        Minimizers; ``nan`` rows where the status is not OPTIMAL.
+    status : ndarray of int8, shape (B,)
+        Status codes; ``STATUS_CODES[code]`` is the :class:`QPStatus` (see
+        :meth:`statuses`). OPTIMAL, INFEASIBLE, or SOLVER_ERROR (``P`` not positive
+        definite) are the only ones this solver produces.
+    active_rows : ndarray of bool, shape (B, m)
+        Rows in the active set that defines the solution (``Aᵢ x = bᵢ`` there).
+    objective : ndarray, shape (B,)
+        ``½xᵀPx + qᵀx`` (``nan`` where not OPTIMAL).
+    duals_rows : ndarray, shape (B, m)
+        Row multipliers ``λ ≥ 0`` (``nan`` where not OPTIMAL).
+    duals_box : ndarray, shape (B, n)
+        Box multipliers ``μ`` (> 0 at an active upper bound, < 0 at an active lower
+        bound; ``nan`` where not OPTIMAL).
+    """
+
+    x: np.ndarray
+    status: np.ndarray
+    active_rows: np.ndarray
+    objective: np.ndarray
+    duals_rows: np.ndarray
+    duals_box: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Bool array (B,): True where the status is OPTIMAL."""
+        return self.status == _OPT
+
+    def statuses(self) -> list[QPStatus]:
+        """The statuses as :class:`QPStatus` values."""
+        return [STATUS_CODES[c] for c in self.status.tolist()]
+
+
+@lru_cache(maxsize=64)
+def _subsets(K: int, s: int) -> np.ndarray:
+    """All ``s``-subsets of ``range(K)`` as an int array (C, s)."""
+    if s > K:
+        return np.zeros((0, s), dtype=np.intp)
+    return np.array(list(combinations(range(K), s)), dtype=np.intp).reshape(-1, s)
+
+
+def _as_batch(name: str, arr, shape_one: tuple, shape_b: tuple) -> np.ndarray:
+    a = np.asarray(arr, dtype=np.float64)
+    if a.shape == shape_one:
+        return np.broadcast_to(a, shape_b)
+    if a.shape != shape_b:
+        raise InputError(f"{name} must have shape {shape_one} or {shape_b}, got {a.shape}")
+    return a
+
+
+def _pd_inverse(P: np.ndarray, gt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses of symmetric matrices stored batch-last, (n, n, B), and a mask (B,) of
+    the positive definite ones (Sylvester's test with relative thresholds); the
+    non-PD ones get the identity so the rest of the computation stays finite."""
+    n = P.shape[0]
+    p00 = P[0, 0]
+    if n == 1:
+        pd = p00 > 0.0
+        return (1.0 / np.where(pd, p00, 1.0))[None, None], pd
+    p01, p11 = P[0, 1], P[1, 1]
+    m2 = p00 * p11 - p01 * p01
+    pd = (p00 > 0.0) & (p11 > 0.0) & (m2 > gt * p00 * p11)
+    if n == 2:
+        d = np.where(pd, m2, 1.0)
+        inv = np.empty_like(P)
+        inv[0, 0] = np.where(pd, p11, 1.0) / d
+        inv[1, 1] = np.where(pd, p00, 1.0) / d
+        inv[0, 1] = inv[1, 0] = -np.where(pd, p01, 0.0) / d
+        return inv, pd
+    (a, b_, c), (_, d, e), (_, _, f) = P
+    cof = [[d * f - e * e, c * e - b_ * f, b_ * e - c * d], [None, a * f - c * c, b_ * c - a * e], [None, None, m2]]
+    det = a * cof[0][0] + b_ * cof[0][1] + c * cof[0][2]
+    pd &= (f > 0.0) & (det > gt * a * d * f)
+    det = np.where(pd, det, 1.0)
+    inv = np.empty_like(P)
+    eye = np.eye(3)
+    for i in range(3):
+        for j in range(i, 3):
+            inv[i, j] = inv[j, i] = np.where(pd, cof[i][j] / det, eye[i, j])
+    return inv, pd
+
+
+def _solve_sets(Gs: list, r: list, gt: float):
+    """Cramer's rule for batched small SPD systems ``G λ = r`` of size s ∈ {1,2,3}.
+
+    ``Gs[i][j]`` and ``r[i]`` are arrays (C, B). Returns (list of λ arrays, ok mask)."""
+    s = len(r)
+    if s == 1:
+        g = Gs[0][0]
+        ok = g > 0.0
+        return [r[0] / np.where(ok, g, 1.0)], ok
+    if s == 2:
+        a, b_, c = Gs[0][0], Gs[0][1], Gs[1][1]
+        d = a * c - b_ * b_
+        ok = d > gt * a * c
+        d = np.where(ok, d, 1.0)
+        return [(c * r[0] - b_ * r[1]) / d, (a * r[1] - b_ * r[0]) / d], ok
+    a, b_, c = Gs[0][0], Gs[0][1], Gs[0][2]
+    d, e, f = Gs[1][1], Gs[1][2], Gs[2][2]
+    c00 = d * f - e * e
+    c01 = c * e - b_ * f
+    c02 = b_ * e - c * d
+    det = a * c00 + b_ * c01 + c * c02
+    ok = det > gt * a * d * f
+    det = np.where(ok, det, 1.0)
+    c11 = a * f - c * c
+    c12 = b_ * c - a * e
+    c22 = a * d - b_ * b_
+    r0, r1, r2 = r
+    return [
+        (c00 * r0 + c01 * r1 + c02 * r2) / det,
+        (c01 * r0 + c11 * r1 + c12 * r2) / det,
+        (c02 * r0 + c12 * r1 + c22 * r2) / det,
+    ], ok
+
+
+def solve_batch(
+    P,
+    q,
+    A,
+    b,
+    lb=None,
+    ub=None,
+    *,
+    feas_tol: float = 1e-9,
+    dual_tol: float = 1e-9,
+    degen_tol: float = 1e-14,
+) -> BatchQPSolution:
+    """Solve B QPs of the same shape (n ≤ 3 variables, m rows) exactly, vectorized.
+
+    Parameters
+    ----------
+    P : array, shape (n, n) or (B, n, n)
+        Symmetric positive definite cost matrices (one shared, or one per problem).
+    q : array, shape (B, n)
+        Linear costs.
+    A : array, shape (B, m, n)
+        Rows ``A x ≥ b``; ``m`` may be 0.
+    b : array, shape (B, m)
+        Row lower bounds.
+    lb, ub : array, shape (n,) or (B, n), optional
+        Box bounds (``±inf`` allowed); None means unbounded.
+    feas_tol, dual_tol, degen_tol : float
+        Tolerances, as in :class:`~safefilter.qp.backends.closed_form.ClosedFormSolver`.
+
+    Returns
+    -------
+    BatchQPSolution
+
+    Raises
+    ------
+    SolverError
+        If n > 3.
+    InputError
+        On wrong shapes, non-finite data, NaN or empty box, or non-symmetric P.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim != 2:
+        raise InputError(f"q must have shape (B, n), got {q.shape}")
+    B, n = q.shape
+    if not 1 <= n <= 3:
+        raise SolverError(f"solve_batch handles 1..3 variables, got n={n}; use 'osqp' or 'clarabel'")
+    A = np.asarray(A, dtype=np.float64)
+    if A.ndim != 3 or A.shape[0] != B or A.shape[2] != n:
+        raise InputError(f"A must have shape (B={B}, m, n={n}), got {A.shape}")
+    m = A.shape[1]
+    b = np.asarray(b, dtype=np.float64)
+    if b.shape != (B, m):
+        raise InputError(f"b must have shape ({B}, {m}), got {b.shape}")
+    P = _as_batch("P", P, (n, n), (B, n, n))
+    lb = _as_batch("lb", np.full(n, -np.inf) if lb is None else lb, (n,), (B, n))
+    ub = _as_batch("ub", np.full(n, np.inf) if ub is None else ub, (n,), (B, n))
+    for name, arr in (("P", P), ("q", q), ("A", A), ("b", b)):
+        if not np.isfinite(arr).all():
+            raise InputError(f"solve_batch: {name} has non-finite entries")
+    if np.isnan(lb).any() or np.isnan(ub).any():
+        raise InputError("solve_batch: box bounds contain NaN")
+    if (lb > ub).any():
+        raise InputError("solve_batch: empty box (lb > ub)")
+    if not np.allclose(P, np.swapaxes(P, 1, 2), rtol=1e-10, atol=1e-12):
+        raise InputError("solve_batch: P must be symmetric")
+
+    gt = degen_tol
+    # Internally every array is batch-last, (..., B): reductions over the short
+    # constraint axis are then fast slab operations.
+    PT = np.moveaxis(P, 0, -1)  # (n, n, B)
+    Pinv, pd = _pd_inverse(PT, gt)
+    qT = q.T  # (n, B)
+    x0 = -sum(Pinv[:, j] * qT[j] for j in range(n))  # (n, B)
+
+    # all K = m + 2n constraints aₖᵀx ≥ dₖ: rows, then x ≥ lb, then −x ≥ −ub
+    K = m + 2 * n
+    AT = np.moveaxis(A, 0, -1)  # (m, n, B)
+    CT = np.zeros((K, n, B))
+    CT[:m] = AT
+    for j in range(n):
+        CT[m + j, j] = 1.0
+        CT[m + n + j, j] = -1.0
+    lbT = np.ascontiguousarray(lb.T)  # (n, B)
+    ubT = np.ascontiguousarray(ub.T)
+    bT = np.ascontiguousarray(b.T)  # (m, B)
+    d = np.concatenate([bT, lbT, -ubT], axis=0)  # (K, B)
+    fin = np.isfinite(d)
+    d0 = np.where(fin, d, 0.0)
+    W = sum(CT[:, j, None, :] * Pinv[None, j] for j in range(n))  # (K, n, B): P⁻¹aₖ
+    r = np.where(fin, d0 - sum(CT[:, i] * x0[i] for i in range(n)), 0.0)  # (K, B)
+    thr = np.where(fin, feas_tol * (1.0 + np.abs(d0)), np.inf)  # (K, B)
+    lo = lbT - thr[m : m + n]  # box with its tolerance, (n, B)
+    hi = ubT + thr[m + n :]
+    row_thr = -thr[:m]
+
+    xT = x0.copy()
+    lam_full = np.zeros((K, B))
+    act_full = np.zeros((K, B), dtype=bool)
+    done = ~pd | (r <= thr).all(axis=0)  # size 0: x0 is feasible (or P is bad)
+    for s in range(1, n + 1):
+        todo = np.flatnonzero(~done)
+        if todo.size == 0:
+            break
+        idx = _subsets(K, s)  # (C, s)
+        if idx.shape[0] == 0:
+            break
+        # the problems still open (np.take keeps the batch axis contiguous), and
+        # their candidate active sets of size s
+        W_t, C_t, r_t, fin_t, x0_t, lo_t, hi_t = (
+            np.take(arr, todo, axis=-1) for arr in (W, CT, r, fin, x0, lo, hi)
+        )
+        cols = [idx[:, i] for i in range(s)]
+        Gs = [[sum(C_t[cols[i], c] * W_t[cols[j], c] for c in range(n)) for j in range(s)] for i in range(s)]
+        lams, ok = _solve_sets(Gs, [r_t[c] for c in cols], gt)  # (C, B_t)
+        tol = -dual_tol * (1.0 + sum(np.abs(l) for l in lams))
+        x = x0_t[None]
+        for i in range(s):
+            ok &= lams[i] >= tol
+            ok &= fin_t[cols[i]]
+            x = x + lams[i][:, None, :] * W_t[cols[i]]  # (C, n, B_t)
+        for c in range(n):
+            ok &= x[:, c] >= lo_t[c]
+            ok &= x[:, c] <= hi_t[c]
+        if m:
+            A_t, b_t, thr_t = (np.take(arr, todo, axis=-1) for arr in (AT, bT, row_thr))
+            slack = sum(A_t[None, :, c] * x[:, None, c] for c in range(n)) - b_t[None]  # (C, m, B_t)
+            ok &= (slack >= thr_t[None]).all(axis=1)
+        hit = ok.any(axis=0)
+        if hit.any():
+            hb = np.flatnonzero(hit)
+            sel = ok[:, hb].argmax(axis=0)
+            bs = todo[hb]
+            xT[:, bs] = x[sel, :, hb].T
+            for i in range(s):
+                k = cols[i][sel]
+                lam_full[k, bs] = np.maximum(lams[i][sel, hb], 0.0)
+                act_full[k, bs] = True
+            done[bs] = True
+
+    status = np.full(B, _INFEAS, dtype=np.int8)
+    status[done] = _OPT
+    status[~pd] = _ERR
+    good = status == _OPT
+    x = np.minimum(np.maximum(xT.T, lb), ub)
+    obj = 0.5 * np.einsum("bi,bij,bj->b", x, P, x) + np.einsum("bi,bi->b", q, x)
+    duals_rows = lam_full[:m].T.copy()
+    duals_box = (lam_full[m + n :] - lam_full[m : m + n]).T.copy()
+    bad = ~good
+    x[bad] = np.nan
+    obj[bad] = np.nan
+    duals_rows[bad] = np.nan
+    duals_box[bad] = np.nan
+    active = act_full[:m].T & good[:, None]
+    return BatchQPSolution(
+        x=x,
+        status=status,
+        active_rows=active,
+        objective=obj,
+        duals_rows=duals_rows,
+        duals_box=duals_box,
+    )

@@ -1,0 +1,415 @@
+"""Exact active-set enumeration for QPs with at most 3 variables, in plain Python.
+
+Problem (see :mod:`safefilter.qp.problem`)::
+
+    minimize ½ xᵀ P x + qᵀ x   subject to   A x ≥ b,   lb ≤ x ≤ ub
+
+with ``P`` symmetric positive definite. The box bounds that are finite are treated
+as extra rows (``xⱼ ≥ lbⱼ`` and ``−xⱼ ≥ −ubⱼ``); call all ``K`` of them "constraints"
+with normals ``aₖ`` and right-hand sides ``bₖ``.
+
+Method
+------
+Let ``x₀ = −P⁻¹q`` (the unconstrained minimizer), ``wₖ = P⁻¹aₖ``,
+``Gᵢⱼ = aᵢᵀP⁻¹aⱼ`` (the Gram matrix of the normals in the metric of ``P⁻¹``) and
+``rₖ = bₖ − aₖᵀx₀`` (how much ``x₀`` violates constraint ``k``). For an active set
+``S`` the equality-constrained minimizer is ``x_S = x₀ + Σ_{k∈S} λₖ wₖ`` with
+``G_SS λ = r_S``. A candidate ``S`` is accepted when ``λ ≥ 0`` and ``x_S``
+satisfies every constraint: then ``x_S`` satisfies the KKT conditions of the full
+problem, which are sufficient for a convex QP, so it is *the* (unique) minimizer.
+
+Why the enumeration is exact (and why "no candidate" means INFEASIBLE): if the
+feasible set is nonempty, the strictly convex QP has a unique minimizer ``x*``, and
+since the constraints are linear the KKT conditions hold there:
+``P x* + q = Σ λₖ aₖ`` over active ``k`` with ``λ ≥ 0``. By Carathéodory's theorem
+for cones, ``P x* + q`` is a nonnegative combination of a *linearly independent*
+subset ``S`` of the active normals, so ``|S| ≤ n`` and ``G_SS`` is nonsingular.
+That ``S`` is one of the enumerated candidates and yields ``x*``. Moreover, unless
+``x* = x₀``, ``S`` contains a constraint with ``rₖ > 0`` (from ``λᵀG_SSλ = λᵀr_S > 0``),
+so only sets containing a constraint violated at ``x₀`` are enumerated. Sets whose
+normals are (numerically) linearly dependent -- parallel or duplicate rows,
+``lbⱼ``/``ubⱼ`` of the same variable -- are skipped; by the argument above that
+loses nothing. Hence: feasible ⇔ some candidate is accepted, and the search
+reports ``INFEASIBLE`` exactly when none is.
+
+Tolerances
+----------
+``feas_tol`` (default 1e-9): a constraint counts as satisfied when
+``aₖᵀx − bₖ ≥ −feas_tol·(1 + |bₖ|)``. ``dual_tol`` (default 1e-9): a multiplier is
+accepted when ``λₖ ≥ −dual_tol·(1 + Σ|λ|)``; accepted multipliers are clipped at 0.
+``degen_tol`` (default 1e-14): an active set is skipped as linearly dependent when
+``det G_SS ≤ degen_tol · Π (G_SS)ᵢᵢ`` (for two normals: sin² of their angle in the
+``P⁻¹`` metric); ``P`` is rejected as not positive definite by the same relative
+test on its leading minors. The returned ``x`` is clipped into the box (it moves
+by at most ``feas_tol``-sized amounts).
+
+Sign convention of the duals: ``P x + q = Aᵀλ − μ`` (see
+:mod:`safefilter.qp.backends._common`).
+
+Cost: sets of size 0, 1, 2, ... are tried in this order with early exit; the
+common filter cases (nominal command feasible, one barrier active) cost one or
+two candidate checks. The worst case (INFEASIBLE) tries every set:
+``O(K^n · K)`` float operations.
+"""
+
+from __future__ import annotations
+
+import math
+from itertools import combinations
+
+import numpy as np
+
+from safefilter.errors import SolverError
+from safefilter.qp.backends._common import Backend
+from safefilter.qp.backends.batch import BatchQPSolution, solve_batch
+from safefilter.qp.problem import QP, QPSolution, QPStatus
+
+__all__ = ["ClosedFormSolver", "MAX_VARIABLES", "solve_batch", "BatchQPSolution"]
+
+MAX_VARIABLES = 3
+_INF = math.inf
+_NOT_PD = "not_pd"
+
+
+class ClosedFormSolver(Backend):
+    """Exact QP solver for ``n ≤ 3`` variables by active-set enumeration.
+
+    Stateless apart from its tolerances; plain-Python floats (no numpy inside the
+    search). See the module docstring for the method, the exactness argument and
+    the tolerances.
+
+    Parameters
+    ----------
+    feas_tol : float
+        Relative primal feasibility tolerance (default 1e-9).
+    dual_tol : float
+        Relative tolerance on the sign of the multipliers (default 1e-9).
+    degen_tol : float
+        Relative determinant threshold for linearly dependent active normals and for
+        the positive definiteness of ``P`` (default 1e-14).
+
+    Raises
+    ------
+    SolverError
+        From :meth:`solve` when the QP has more than 3 variables (or none).
+    """
+
+    name = "closed_form"
+
+    def __init__(self, *, feas_tol: float = 1e-9, dual_tol: float = 1e-9, degen_tol: float = 1e-14):
+        self.feas_tol = float(feas_tol)
+        self.dual_tol = float(dual_tol)
+        self.degen_tol = float(degen_tol)
+
+    def __repr__(self) -> str:
+        return (
+            f"ClosedFormSolver(feas_tol={self.feas_tol}, dual_tol={self.dual_tol}, "
+            f"degen_tol={self.degen_tol})"
+        )
+
+    def _check(self, qp: QP) -> None:
+        n = qp.q.shape[0]
+        if not 1 <= n <= MAX_VARIABLES:
+            raise SolverError(
+                f"closed_form solves QPs with 1..{MAX_VARIABLES} variables, got n={n}; "
+                "use 'osqp' or 'clarabel' for larger problems"
+            )
+
+    def _solve(self, qp: QP) -> QPSolution:
+        P = qp.P.tolist()
+        q = qp.q.tolist()
+        A = qp.A.tolist()
+        b = qp.b.tolist()
+        lb = qp.lb.tolist()
+        ub = qp.ub.tolist()
+        n = len(q)
+        m = len(b)
+        total = sum(q) + sum(b) + sum(map(sum, P)) + sum(map(sum, A))
+        if total - total != 0.0:  # nan or inf somewhere
+            return _error("non-finite QP data (P, q, A or b)")
+        for v in lb + ub:
+            if v != v:
+                return _error("QP box bounds contain NaN")
+        if n == 2:
+            res = _enumerate_2(P, q, A, b, lb, ub, self.feas_tol, self.dual_tol, self.degen_tol)
+        else:
+            res = _enumerate(P, q, A, b, lb, ub, n, self.feas_tol, self.dual_tol, self.degen_tol)
+        if res is _NOT_PD:
+            return _error("P is not positive definite (closed_form needs a strictly convex QP)")
+        y, active, box_map, tried = res
+        if y is None:
+            return QPSolution(x=None, status=QPStatus.INFEASIBLE, iterations=tried)
+        return _assemble(y, active, box_map, P, q, lb, ub, n, m, tried)
+
+
+def _error(message: str) -> QPSolution:
+    return QPSolution(x=None, status=QPStatus.SOLVER_ERROR, info={"message": message})
+
+
+def _assemble(y, active, box_map, P, q, lb, ub, n, m, tried) -> QPSolution:
+    """Clip into the box, scatter the multipliers, build the solution."""
+    if n == 2:
+        y0, y1 = y
+        l0, l1 = lb
+        u0, u1 = ub
+        x0 = u0 if y0 > u0 else (l0 if y0 < l0 else y0)
+        x1 = u1 if y1 > u1 else (l1 if y1 < l1 else y1)
+        x = [x0, x1]
+        (p00, p01), (_, p11) = P
+        obj = 0.5 * (p00 * x0 * x0 + 2.0 * p01 * x0 * x1 + p11 * x1 * x1) + q[0] * x0 + q[1] * x1
+    else:
+        x = [min(max(y[j], lb[j]), ub[j]) for j in range(n)]
+        obj = 0.0
+        for i in range(n):
+            row = P[i]
+            obj += x[i] * (0.5 * sum(row[j] * x[j] for j in range(n)) + q[i])
+    lam = [0.0] * m
+    mu = [0.0] * n
+    for k, l in active:
+        if l < 0.0:
+            l = 0.0
+        if k < m:
+            lam[k] = l
+        else:
+            j, sign = box_map[k - m]
+            mu[j] += sign * l
+    return QPSolution(
+        x=np.array(x),
+        status=QPStatus.OPTIMAL,
+        objective=obj,
+        duals_rows=np.array(lam),
+        duals_box=np.array(mu),
+        iterations=tried,
+    )
+
+
+def _box_constraints(lb, ub, n):
+    """Finite box bounds as ``(normal, rhs)`` rows plus ``(variable, sign of μ)``."""
+    rows, box_map = [], []
+    for j in range(n):
+        if lb[j] > -_INF:
+            e = [0.0] * n
+            e[j] = 1.0
+            rows.append((e, lb[j]))
+            box_map.append((j, -1.0))
+        if ub[j] < _INF:
+            e = [0.0] * n
+            e[j] = -1.0
+            rows.append((e, -ub[j]))
+            box_map.append((j, 1.0))
+    return rows, box_map
+
+
+# ----------------------------------------------------------------------------- n = 2
+
+
+def _enumerate_2(P, q, A, b, lb, ub, ft, dt, gt):
+    """Fast path for two variables; returns ``(x, active, box_map, tried)``, ``x`` None
+    when infeasible, or ``_NOT_PD``."""
+    (p00, p01), (_, p11) = P
+    det = p00 * p11 - p01 * p01
+    if not (p00 > 0.0 and p11 > 0.0 and det > gt * p00 * p11):
+        return _NOT_PD
+    i00 = p11 / det
+    i01 = -p01 / det
+    i11 = p00 / det
+    q0, q1 = q
+    x0 = -(i00 * q0 + i01 * q1)
+    x1 = -(i01 * q0 + i11 * q1)
+
+    # constraints (a0, a1, b, negative tolerance)
+    cons = [(a0, a1, bk, -ft * (1.0 + abs(bk))) for (a0, a1), bk in zip(A, b)]
+    box_map = []
+    l0, l1 = lb
+    u0, u1 = ub
+    if l0 > -_INF:
+        cons.append((1.0, 0.0, l0, -ft * (1.0 + abs(l0))))
+        box_map.append((0, -1.0))
+    if u0 < _INF:
+        cons.append((-1.0, 0.0, -u0, -ft * (1.0 + abs(u0))))
+        box_map.append((0, 1.0))
+    if l1 > -_INF:
+        cons.append((0.0, 1.0, l1, -ft * (1.0 + abs(l1))))
+        box_map.append((1, -1.0))
+    if u1 < _INF:
+        cons.append((0.0, -1.0, -u1, -ft * (1.0 + abs(u1))))
+        box_map.append((1, 1.0))
+
+    # size 0: the unconstrained minimizer
+    R = [bk - a0 * x0 - a1 * x1 for a0, a1, bk, _ in cons]
+    feasible0 = True
+    viol = []
+    for k, rk in enumerate(R):
+        if rk > 0.0:
+            viol.append(k)
+            if rk > -cons[k][3]:
+                feasible0 = False
+    if feasible0:
+        return (x0, x1), (), box_map, 1
+
+    K = len(cons)
+    W0 = [i00 * c[0] + i01 * c[1] for c in cons]
+    W1 = [i01 * c[0] + i11 * c[1] for c in cons]
+    G = [c[0] * w0 + c[1] * w1 for c, w0, w1 in zip(cons, W0, W1)]
+    viol = [k for k in viol if G[k] > 0.0]  # a zero row can never be active
+    if len(viol) > 1:
+        viol.sort(key=lambda k: -R[k] * R[k] / G[k])
+    tried = 1
+
+    # size 1: projection onto one violated constraint
+    for k in viol:
+        tried += 1
+        lam = R[k] / G[k]
+        y0 = x0 + lam * W0[k]
+        y1 = x1 + lam * W1[k]
+        for a0, a1, bk, t in cons:
+            if a0 * y0 + a1 * y1 - bk < t:
+                break
+        else:
+            return (y0, y1), ((k, lam),), box_map, tried
+
+    # size 2: vertices; each pair contains at least one violated constraint
+    done = set()
+    for i in viol:
+        ai0, ai1, _, _ = cons[i]
+        gi = G[i]
+        ri = R[i]
+        wi0 = W0[i]
+        wi1 = W1[i]
+        for j in range(K):
+            if j == i or j in done:
+                continue
+            tried += 1
+            gj = G[j]
+            gij = ai0 * W0[j] + ai1 * W1[j]
+            d = gi * gj - gij * gij
+            if d <= gt * gi * gj:
+                continue  # parallel normals
+            rj = R[j]
+            li = (gj * ri - gij * rj) / d
+            lj = (gi * rj - gij * ri) / d
+            tol = -dt * (1.0 + abs(li) + abs(lj))
+            if li < tol or lj < tol:
+                continue
+            y0 = x0 + li * wi0 + lj * W0[j]
+            y1 = x1 + li * wi1 + lj * W1[j]
+            for a0, a1, bk, t in cons:
+                if a0 * y0 + a1 * y1 - bk < t:
+                    break
+            else:
+                return (y0, y1), ((i, li), (j, lj)), box_map, tried
+        done.add(i)
+    return None, (), box_map, tried
+
+
+# ----------------------------------------------------------------------------- n ≤ 3
+
+
+def _inv_pd(P, n, gt):
+    """Inverse of a small symmetric matrix, or None unless positive definite
+    (Sylvester's criterion with relative thresholds)."""
+    if n == 1:
+        p = P[0][0]
+        return [[1.0 / p]] if p > 0.0 else None
+    if n == 2:
+        (a, b_), (_, c) = P
+        d = a * c - b_ * b_
+        if not (a > 0.0 and c > 0.0 and d > gt * a * c):
+            return None
+        return [[c / d, -b_ / d], [-b_ / d, a / d]]
+    (a, b_, c), (_, d, e), (_, _, f) = P
+    m2 = a * d - b_ * b_
+    # cofactors
+    c00 = d * f - e * e
+    c01 = c * e - b_ * f
+    c02 = b_ * e - c * d
+    c11 = a * f - c * c
+    c12 = b_ * c - a * e
+    c22 = m2
+    det = a * c00 + b_ * c01 + c * c02
+    if not (a > 0.0 and d > 0.0 and f > 0.0 and m2 > gt * a * d and det > gt * a * d * f):
+        return None
+    return [
+        [c00 / det, c01 / det, c02 / det],
+        [c01 / det, c11 / det, c12 / det],
+        [c02 / det, c12 / det, c22 / det],
+    ]
+
+
+def _solve_gram(G, r, gt):
+    """Solve the small SPD system ``G λ = r`` (size 1..3) by Cramer's rule; None when
+    ``det G ≤ gt · Π Gᵢᵢ`` (linearly dependent normals)."""
+    s = len(r)
+    if s == 1:
+        g = G[0][0]
+        return [r[0] / g] if g > 0.0 else None
+    if s == 2:
+        (a, b_), (_, c) = G
+        d = a * c - b_ * b_
+        if d <= gt * a * c:
+            return None
+        return [(c * r[0] - b_ * r[1]) / d, (a * r[1] - b_ * r[0]) / d]
+    (a, b_, c), (_, d, e), (_, _, f) = G
+    c00 = d * f - e * e
+    c01 = c * e - b_ * f
+    c02 = b_ * e - c * d
+    det = a * c00 + b_ * c01 + c * c02
+    if det <= gt * a * d * f:
+        return None
+    c11 = a * f - c * c
+    c12 = b_ * c - a * e
+    c22 = a * d - b_ * b_
+    r0, r1, r2 = r
+    return [
+        (c00 * r0 + c01 * r1 + c02 * r2) / det,
+        (c01 * r0 + c11 * r1 + c12 * r2) / det,
+        (c02 * r0 + c12 * r1 + c22 * r2) / det,
+    ]
+
+
+def _enumerate(P, q, A, b, lb, ub, n, ft, dt, gt):
+    """General path for ``n ∈ {1, 2, 3}``; same contract as :func:`_enumerate_2`."""
+    Pinv = _inv_pd(P, n, gt)
+    if Pinv is None:
+        return _NOT_PD
+    rng = range(n)
+    x0 = [-sum(Pinv[i][j] * q[j] for j in rng) for i in rng]
+    box_rows, box_map = _box_constraints(lb, ub, n)
+    normals = [list(a) for a in A] + [e for e, _ in box_rows]
+    rhs = list(b) + [bk for _, bk in box_rows]
+    tols = [-ft * (1.0 + abs(bk)) for bk in rhs]
+    K = len(rhs)
+
+    def feasible(y):
+        for a, bk, t in zip(normals, rhs, tols):
+            if sum(a[c] * y[c] for c in rng) - bk < t:
+                return False
+        return True
+
+    R = [bk - sum(a[c] * x0[c] for c in rng) for a, bk in zip(normals, rhs)]
+    if all(rk <= -t for rk, t in zip(R, tols)):
+        return x0, (), box_map, 1
+    W = [[sum(Pinv[i][c] * a[c] for c in rng) for i in rng] for a in normals]
+    Gd = [sum(a[c] * w[c] for c in rng) for a, w in zip(normals, W)]
+    viol = [k for k in range(K) if R[k] > 0.0 and Gd[k] > 0.0]  # a zero row can never be active
+    viol.sort(key=lambda k: -R[k] * R[k] / Gd[k])
+    vset = set(viol)
+    tried = 1
+    for s in range(1, min(n, K) + 1):
+        if s == 1:
+            sets = ((k,) for k in viol)
+        else:
+            sets = (S for S in combinations(range(K), s) if not vset.isdisjoint(S))
+        for S in sets:
+            tried += 1
+            Gs = [[sum(normals[i][c] * W[j][c] for c in rng) for j in S] for i in S]
+            lam = _solve_gram(Gs, [R[i] for i in S], gt)
+            if lam is None:
+                continue
+            tol = -dt * (1.0 + sum(abs(v) for v in lam))
+            if any(v < tol for v in lam):
+                continue
+            y = [x0[c] + sum(lam[t] * W[S[t]][c] for t in range(s)) for c in rng]
+            if feasible(y):
+                return y, tuple(zip(S, lam)), box_map, tried
+    return None, (), box_map, tried
