@@ -10,16 +10,29 @@ that satisfies, for every barrier, the discrete-time condition (see
 and the actuator box ``u_min ≤ u ≤ u_max``. Steps of :meth:`SafetyFilter.filter`:
 
 1. ``u_nom`` is checked (finite, numeric, shape (n,)) and clipped into the box,
-   giving ``ū`` (an actuator saturates anyway; ``FilterResult.clipped`` says
-   whether clipping changed it). Everything below treats ``ū`` as the nominal.
+   giving ``ū`` (``FilterResult.clipped`` says whether clipping changed it).
+   Barriers are only ever evaluated at commands inside the box.
 2. ``h_now`` of every barrier; linearize every barrier at ``u0 = ū`` (or, with
    ``linearize_at="last"``, at the previously returned command).
-3. If ``ū`` satisfies every true (nonlinear) condition within ``tol``, return it
-   unchanged: status ``PASSED``, no QP solved.
-4. Otherwise solve ``min ½‖u − ū‖²_W  s.t.  ∇h(u0)·u ≥ (1−γ)h_now − h(u0) + ∇h(u0)·u0,
-   u_min ≤ u ≤ u_max`` and check the true condition at the solution. If it holds
+3. If ``ū`` satisfies every true (nonlinear) condition within ``tol``, return it:
+   status ``PASSED``, no QP solved (``ū = u_nom`` unless clipped). With a
+   diagonal metric the clip is the exact projection of ``u_nom`` onto the box,
+   so this is the QP's answer; with a full weight matrix it is not, and a
+   clipped ``u_nom`` always goes to the QP.
+4. Otherwise solve ``min ½‖u − u_nom‖²_W  s.t.  ∇h(u0)·u ≥ (1−γ)h_now − h(u0) + ∇h(u0)·u0,
+   u_min ≤ u ≤ u_max`` (the distance is to the *unclipped* ``u_nom``: closest to
+   what the controller asked for; it also keeps a saturated nominal from sitting
+   exactly on the box boundary with a zero multiplier, a degenerate point where
+   interior-point solvers lose accuracy) and check the true condition at the
+   solution. If it holds
    within ``tol``: status ``PROJECTED``. If not, re-linearize there and solve again,
-   at most ``max_relinearizations`` times.
+   at most ``max_relinearizations`` times. The rows of earlier linearizations of
+   the same call are kept (cutting planes): where ``h_next`` is concave in ``u``
+   (a convex set of safe commands) every linearization over-approximates that
+   set, so the cuts close in on the true projection, whereas replacing the rows
+   can oscillate and diverge (seen for a disk constraint linearized at the last
+   command). Where ``h_next`` is convex in ``u`` the first linearization
+   under-approximates the safe set and its solution verifies at once.
 5. A solver status other than OPTIMAL, an unusable solution (NaN, wrong shape,
    outside the box), a loop that did not converge, or an exhausted
    ``time_budget`` hands over to the infeasibility policy
@@ -88,7 +101,7 @@ class FilterStatus(enum.Enum):
     """What the filter did with a command."""
 
     PASSED = "passed"
-    """``ū`` (``u_nom`` clipped into the box) already satisfied every condition; returned as is."""
+    """``ū`` (``u_nom`` clipped into the box) already satisfied every condition; returned as is (no QP)."""
     PROJECTED = "projected"
     """A QP solution whose true (nonlinear) conditions were verified within ``tol``."""
     RELAXED = "relaxed"
@@ -206,8 +219,8 @@ class InfeasibleContext:
 
     Attributes
     ----------
-    u_bar : ndarray, shape (k, n)
-        The clipped nominal commands.
+    u_nom : ndarray, shape (k, n)
+        The nominal commands (finite; possibly outside the box).
     A, b : ndarray, shapes (k, m, n) and (k, m)
         The last linearized rows ``A u ≥ b`` of each command.
     rows : ndarray of int, shape (k,)
@@ -218,7 +231,7 @@ class InfeasibleContext:
         Why each command needs the policy.
     """
 
-    u_bar: np.ndarray
+    u_nom: np.ndarray
     A: np.ndarray
     b: np.ndarray
     rows: np.ndarray
@@ -293,11 +306,11 @@ def _policy_raise(flt: "SafetyFilter", ctx: InfeasibleContext) -> PolicyOutcome:
 
 def _policy_slack(flt: "SafetyFilter", ctx: InfeasibleContext) -> PolicyOutcome:
     """One shared slack ``s ≥ 0`` on every barrier row: ``A u + s ≥ b``, cost
-    ``½‖u − ū‖²_W + ½·slack_weight·s²`` (always feasible, since the box is not empty)."""
+    ``½‖u − u_nom‖²_W + ½·slack_weight·s²`` (always feasible, since the box is not empty)."""
     k, m, n = ctx.A.shape
     t = perf_counter()
     Aslack = np.concatenate([ctx.A, np.ones((k, m, 1))], axis=2)
-    q = np.concatenate([-ctx.u_bar @ flt._W, np.zeros((k, 1))], axis=1)
+    q = np.concatenate([-ctx.u_nom @ flt._W, np.zeros((k, 1))], axis=1)
     X, statuses = flt._solve_rows(
         flt._slack_solver, flt._P_slack, q, Aslack, ctx.b, flt._lb_slack, flt._ub_slack,
         batch=ctx.batch_size is not None,
@@ -336,6 +349,11 @@ def register_policy(name: str, policy: Policy) -> None:
 
 
 _LINEARIZE_AT = ("nominal", "last")
+
+
+def _dot(a: list, b: list) -> float:
+    """Dot product of two short lists of floats (faster than numpy for n ≤ ~8)."""
+    return sum([x * y for x, y in zip(a, b)])
 
 
 # ----------------------------------------------------------------------------------
@@ -446,9 +464,16 @@ class SafetyFilter:
         self._P_slack[n, n] = self.slack_weight
         self._lb_slack = np.append(self._lb, 0.0)
         self._ub_slack = np.append(self._ub, np.inf)
-        self._lb_tol = self._lb - 1e-6 * (1.0 + np.abs(self._lb))
-        self._ub_tol = self._ub + 1e-6 * (1.0 + np.abs(self._ub))
+        self._shape = (n,)
+        self._lb_list, self._ub_list = self._lb.tolist(), self._ub.tolist()
+        self._box_tol = (
+            (self._lb - 1e-6 * (1.0 + np.abs(self._lb))).tolist(),
+            (self._ub + 1e-6 * (1.0 + np.abs(self._ub))).tolist(),
+        )
+        self._neg_wdiag = -np.diag(self._W).copy()
+        self._at_nominal = linearize_at == "nominal"
         self._thr_factor = np.array([1.0 - g for g in self._gammas])
+        self._thr_list = self._thr_factor.tolist()
         self._no_active = dict.fromkeys(self._names, False)
         self._last_u: np.ndarray | None = None
         self._last_batch_u: np.ndarray | None = None
@@ -563,8 +588,11 @@ class SafetyFilter:
         self._last_batch_u = None
 
     # -- input checks -------------------------------------------------------------------
-    def _prepare(self, u_nom: Any) -> tuple[np.ndarray, bool]:
-        """Check ``u_nom`` and clip it into the box: (ū, clipped)."""
+    def _prepare(self, u_nom: Any) -> tuple[np.ndarray, list, np.ndarray, bool]:
+        """Check ``u_nom`` and clip it into the box.
+
+        Returns (u_nom as float64 array, ū as a list of floats, ū as a new array, clipped).
+        """
         if type(u_nom) is np.ndarray and u_nom.dtype == np.float64:
             a = u_nom
         else:
@@ -572,17 +600,15 @@ class SafetyFilter:
             if a.dtype.kind not in "iuf":
                 raise InputError(f"u_nom must be real numbers, got dtype {a.dtype}")
             a = a.astype(np.float64)
-        if a.shape != (self.n,):
+        if a.shape != self._shape:
             raise InputError(f"u_nom must have shape ({self.n},), got {a.shape}")
         vals = a.tolist()
-        lb, ub = self._lb, self._ub
         if not all(map(math.isfinite, vals)):
             raise InputError(f"u_nom must be finite, got {vals}")
-        ubar = np.minimum(np.maximum(a, lb), ub)
-        clipped = ubar.tolist() != vals
-        return ubar, clipped
+        ubar = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(vals, self._lb_list, self._ub_list)]
+        return a, ubar, np.array(ubar), ubar != vals
 
-    def _prepare_batch(self, u_nom: Any) -> tuple[np.ndarray, np.ndarray]:
+    def _prepare_batch(self, u_nom: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         a = np.asarray(u_nom)
         if a.dtype.kind not in "iuf":
             raise InputError(f"u_nom must be real numbers, got dtype {a.dtype}")
@@ -593,20 +619,25 @@ class SafetyFilter:
             rows = np.flatnonzero(~np.isfinite(a).all(axis=1))
             raise InputError(f"u_nom must be finite; rows {rows[:10].tolist()} are not")
         ubar = np.minimum(np.maximum(a, self._lb), self._ub)
-        return ubar, (ubar != a).any(axis=1)
+        return a, ubar, (ubar != a).any(axis=1)
 
     # -- QP helpers -------------------------------------------------------------------------
-    def _valid_x(self, x: Any, nv: int, lb_tol: np.ndarray, ub_tol: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray | None:
-        """The solution clipped into the box, or None if it is unusable."""
+    def _valid_x(self, x: Any) -> list | None:
+        """The QP solution (n,) as a list clipped into the box, or None if it is unusable
+        (not n finite floats, or outside the box by more than 1e-6·(1 + |bound|))."""
         if type(x) is not np.ndarray:
             if x is None:
                 return None
-            x = np.asarray(x, dtype=np.float64)
-        if x.shape != (nv,) or x.dtype.kind != "f":
+            x = np.asarray(x)
+        if x.shape != self._shape or x.dtype.kind != "f":
             return None
-        if not (np.isfinite(x).all() and (x >= lb_tol).all() and (x <= ub_tol).all()):
-            return None
-        return np.minimum(np.maximum(x, lb), ub)
+        out = []
+        lo_tol, hi_tol = self._box_tol
+        for v, lo, hi, lo_t, hi_t in zip(x.tolist(), self._lb_list, self._ub_list, lo_tol, hi_tol):
+            if not (lo_t <= v <= hi_t):  # also False for NaN
+                return None
+            out.append(lo if v < lo else hi if v > hi else v)
+        return out
 
     def _solve_rows(
         self,
@@ -667,14 +698,14 @@ class SafetyFilter:
             With ``on_infeasible="raise"`` when no verified command was found.
         """
         t_start = perf_counter()
-        ubar, clipped = self._prepare(u_nom)
+        unom, ubar_l, ubar, clipped = self._prepare(u_nom)
         barriers = self._barriers
-        tol = self.tol
+        tol = -self.tol  # margins must be ≥ −tol
 
         t = perf_counter()
         h_now = [checked_h_now(b, obs) for b in barriers]
-        thr = [f * h for f, h in zip(self._thr_factor.tolist(), h_now)]
-        at_nominal = self.linearize_at == "nominal" or self._last_u is None
+        thr = [f * h for f, h in zip(self._thr_list, h_now)]
+        at_nominal = self._at_nominal or self._last_u is None
         if at_nominal:
             lins = [checked_linearize(b, obs, ubar) for b in barriers]
             h_bar = [v for v, _ in lins]
@@ -685,7 +716,7 @@ class SafetyFilter:
             n_lin = 0
         barrier_s = perf_counter() - t
 
-        if all(h - r >= -tol for h, r in zip(h_bar, thr)):
+        if all(h - r >= tol for h, r in zip(h_bar, thr)) and not (clipped and self._weights_kind == "matrix"):
             return self._finish(
                 ubar, FilterStatus.PASSED, h_now, h_bar, thr, self._no_active, 0.0, n_lin, None,
                 barrier_s, 0.0, t_start, "clipped into the box" if clipped else "", clipped,
@@ -697,39 +728,45 @@ class SafetyFilter:
             lins = [checked_linearize(b, obs, u0) for b in barriers]
             n_lin = 1
             barrier_s += perf_counter() - t
+            u0_l = u0.tolist()
         else:
-            u0 = ubar
+            u0_l = ubar_l
 
-        W = self._W
-        q = -ubar if self._weights_kind == "identity" else -(W @ ubar)
+        kind = self._weights_kind
+        q = -unom if kind == "identity" else unom * self._neg_wdiag if kind == "diagonal" else -(self._W @ unom)
         solver = self._solver
         P, lb, ub = self._P, self._lb, self._ub
-        n = self.n
+        m = len(barriers)
         qp_s = 0.0
+        # every linearization of this call stays in the QP as a cut (see the module notes)
+        grads = [g for _, g in lins]
+        rhs = [r - v + _dot(g.tolist(), u0_l) for (v, g), r in zip(lins, thr)]
         while True:
-            A = np.array([g for _, g in lins])
-            b = np.array([r - v + float(g @ u0) for (v, g), r in zip(lins, thr)])
+            A = grads[0].reshape(1, -1) if len(grads) == 1 else np.array(grads)
             t = perf_counter()
-            sol = solver.solve(QP(P, q, A, b, lb, ub))
+            sol = solver.solve(QP(P, q, A, np.array(rhs), lb, ub))
             qp_s += perf_counter() - t
             status = sol.status
-            x = self._valid_x(sol.x, n, self._lb_tol, self._ub_tol, lb, ub) if status is _OPTIMAL else None
-            if x is None:
+            x_l = self._valid_x(sol.x) if status is _OPTIMAL else None
+            if x_l is None:
                 detail = sol.info.get("message", "") if isinstance(sol.info, dict) else ""
                 reason = f"QP solver {self.solver_name!r} returned {status.value}" + (
                     " with an unusable solution" if status is _OPTIMAL else ""
                 ) + (f" ({detail})" if detail else "")
                 break
+            x = np.array(x_l)
             t = perf_counter()
             h_x = [checked_next(bar, obs, x) for bar in barriers]
             barrier_s += perf_counter() - t
-            if all(h - r >= -tol for h, r in zip(h_x, thr)):
-                res = A @ x - b
-                act = dict(zip(self._names, (res <= tol * (1.0 + np.abs(b))).tolist()))
-                msg = "clipped into the box; projected" if clipped else ""
+            if all(h - r >= tol for h, r in zip(h_x, thr)):
+                tight = [
+                    _dot(g.tolist(), x_l) - bi <= self.tol * (1.0 + abs(bi)) for g, bi in zip(grads, rhs)
+                ]
+                if n_lin > 1:  # a barrier is active if any of its cuts is
+                    tight = [any(tight[i::m]) for i in range(m)]
                 return self._finish(
-                    x, FilterStatus.PROJECTED, h_now, h_x, thr, act, 0.0, n_lin, status,
-                    barrier_s, qp_s, t_start, msg, clipped,
+                    x, FilterStatus.PROJECTED, h_now, h_x, thr, dict(zip(self._names, tight)), 0.0, n_lin,
+                    status, barrier_s, qp_s, t_start, "clipped into the box; projected" if clipped else "", clipped,
                 )
             worst = min(h - r for h, r in zip(h_x, thr))
             if n_lin > self.max_relinearizations:
@@ -742,14 +779,17 @@ class SafetyFilter:
                 reason = f"time budget of {self.time_budget:g} s exhausted after {n_lin} linearization(s)"
                 break
             t = perf_counter()
-            u0 = x
-            lins = [checked_linearize(bar, obs, u0) for bar in barriers]
+            lins = [checked_linearize(bar, obs, x) for bar in barriers]
             n_lin += 1
             barrier_s += perf_counter() - t
+            grads += [g for _, g in lins]
+            rhs += [r - v + _dot(g.tolist(), x_l) for (v, g), r in zip(lins, thr)]
 
-        # -- infeasibility policy
+        # -- infeasibility policy; it sees the latest linearization (m rows)
+        A = np.array(grads[-m:])
+        b = np.array(rhs[-m:])
         ctx = InfeasibleContext(
-            u_bar=ubar[None, :], A=A[None], b=b[None], rows=np.zeros(1, dtype=int),
+            u_nom=unom[None, :], A=A[None], b=b[None], rows=np.zeros(1, dtype=int),
             batch_size=None, reasons=[reason],
         )
         out = self._policy(self, ctx)
@@ -812,7 +852,7 @@ class SafetyFilter:
         BatchFilterResult
         """
         t_start = perf_counter()
-        Ubar, clipped = self._prepare_batch(u_nom)
+        Unom, Ubar, clipped = self._prepare_batch(u_nom)
         B, n = Ubar.shape
         barriers = self._barriers
         m = len(barriers)
@@ -838,15 +878,18 @@ class SafetyFilter:
         policy_rows: list[np.ndarray] = []
         policy_reasons: list[str] = []
 
-        pending = np.flatnonzero(~(V - Thr >= -tol).all(axis=0))
-        U0 = Ubar.copy()
-        Q = -(Ubar @ self._W)
+        passed = (V - Thr >= -tol).all(axis=0)
+        if self._weights_kind == "matrix":
+            passed &= ~clipped
+        pending = np.flatnonzero(~passed)
+        Q = -(Unom @ self._W)
+        # cuts of the pending rows, (k, m·iteration, n) and (k, m·iteration), as in filter()
+        Ap = np.ascontiguousarray(G[:, pending, :].transpose(1, 0, 2))
+        bp = (Thr[:, pending] - V[:, pending]).T + np.einsum("kmn,kn->km", Ap, Ubar[pending])
+        A_last[pending] = Ap
+        b_last[pending] = bp
         iteration = 1
         while pending.size:
-            Ap = np.ascontiguousarray(G[:, pending, :].transpose(1, 0, 2))  # (k, m, n)
-            bp = (Thr[:, pending] - V[:, pending]).T + np.einsum("kmn,kn->km", Ap, U0[pending])
-            A_last[pending] = Ap
-            b_last[pending] = bp
             t = perf_counter()
             X, st = self._solve_rows(self._solver, self._P, Q[pending], Ap, bp, self._lb, self._ub, batch=True)
             qp_s += perf_counter() - t
@@ -856,10 +899,11 @@ class SafetyFilter:
                 bad = pending[~good]
                 policy_rows.append(bad)
                 policy_reasons += [f"QP returned {solver_status[r].value}" for r in bad.tolist()]
+                Ap, bp, X = Ap[good], bp[good], X[good]
             rows = pending[good]
             if rows.size == 0:
                 break
-            U[rows] = X[good]
+            U[rows] = X
             t = perf_counter()
             Hx = np.array([checked_next_batch(bar, obs, U) for bar in barriers]).reshape(m, B)
             barrier_s += perf_counter() - t
@@ -867,8 +911,9 @@ class SafetyFilter:
             verified = (Hx[:, rows] - Thr[:, rows] >= -tol).all(axis=0)
             done = rows[verified]
             status[done] = FilterStatus.PROJECTED
-            res = np.einsum("kmn,kn->km", A_last[done], U[done]) - b_last[done]
-            active[:, done] = (res <= tol * (1.0 + np.abs(b_last[done]))).T
+            Ad, bd = Ap[verified], bp[verified]
+            tight = np.einsum("kmn,kn->km", Ad, X[verified]) - bd <= tol * (1.0 + np.abs(bd))
+            active[:, done] = tight.reshape(done.size, iteration, m).any(axis=1).T
             still = rows[~verified]
             if still.size == 0:
                 break
@@ -885,9 +930,12 @@ class SafetyFilter:
             t = perf_counter()
             Vn, Gn = self._lin_batch(obs, U, m, B, n)
             barrier_s += perf_counter() - t
-            V[:, still] = Vn[:, still]
-            G[:, still] = Gn[:, still]
-            U0[still] = U[still]
+            An = np.ascontiguousarray(Gn[:, still, :].transpose(1, 0, 2))
+            bn = (Thr[:, still] - Vn[:, still]).T + np.einsum("kmn,kn->km", An, U[still])
+            Ap = np.concatenate([Ap[~verified], An], axis=1)
+            bp = np.concatenate([bp[~verified], bn], axis=1)
+            A_last[still] = An
+            b_last[still] = bn
             n_lin[still] += 1
             pending = still
             iteration += 1
@@ -896,7 +944,7 @@ class SafetyFilter:
         if policy_rows:
             prow = np.concatenate(policy_rows)
             ctx = InfeasibleContext(
-                u_bar=Ubar[prow], A=A_last[prow], b=b_last[prow], rows=prow, batch_size=B,
+                u_nom=Unom[prow], A=A_last[prow], b=b_last[prow], rows=prow, batch_size=B,
                 reasons=policy_reasons,
             )
             out = self._policy(self, ctx)

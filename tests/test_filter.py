@@ -9,7 +9,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy.optimize import nnls
+from scipy.optimize import linprog, nnls
 
 from safefilter import (
     BarrierError,
@@ -29,12 +29,15 @@ from safefilter.qp.registry import SOLVERS, register_solver
 
 SOLVER_NAMES = available_solvers()
 GENERAL_SOLVERS = [s for s in SOLVER_NAMES if s != "closed_form"]
-# exact backends agree to rounding; iterative ones to their (tight) tolerances
-ATOL = {"closed_form": 1e-9}
+# Exact backends agree to rounding, OSQP (polished) to its tolerances. The interior-point
+# backends (Clarabel, and cvxpy through Clarabel) lose accuracy on degenerate QPs — a
+# constraint active with a zero multiplier, e.g. u_nom exactly on a row's boundary — where
+# hypothesis found errors of 5e-5 at their default tolerances; hence the looser bound.
+ATOL = {"closed_form": 1e-9, "osqp": 2e-6}
 
 
 def atol(solver: str) -> float:
-    return ATOL.get(solver, 2e-6)
+    return ATOL.get(solver, 1e-4)
 
 
 # ---------------------------------------------------------------------------- barriers
@@ -175,21 +178,27 @@ def test_result_satisfies_rows_and_box_and_is_optimal(solver, rows, u, box):
     lb, ub = np.array([-box, -1.0]), np.array([box, 1.5])
     flt = SafetyFilter(bars, lb, ub, solver=solver, on_infeasible="brake")
     u = np.array(u) * 2
+    A = np.array([b.a for b in bars])
+    bvec = np.array([b.bound for b in bars])
     res = flt.filter(u, None)
     assert np.isfinite(res.u).all()
     assert (res.u >= lb).all() and (res.u <= ub).all()
     if res.status is FilterStatus.FALLBACK_BRAKE:
-        # then the rows and the box must really be contradictory: check with the exact solver
-        assert res.solver_status is QPStatus.INFEASIBLE
+        # then the rows and the box must really be contradictory (checked by an LP); an
+        # iterative backend may call a nearly-contradictory problem inaccurate instead
+        assert res.solver_status is not QPStatus.OPTIMAL
+        if solver == "closed_form":
+            assert res.solver_status is QPStatus.INFEASIBLE
         assert res.u.tolist() == flt.backup.tolist()
+        lp = linprog(np.zeros(2), A_ub=-A, b_ub=-bvec, bounds=list(zip(lb, ub)), method="highs")
+        assert lp.status == 2
         return
-    A = np.array([b.a for b in bars])
-    bvec = np.array([b.bound for b in bars])
     assert (A @ res.u - bvec >= -1e-6).all()
     for b in bars:
         assert res.margin[b.name] >= -flt.tol
-    ubar = np.clip(u, lb, ub)
-    assert kkt_residual(res.u, ubar, np.eye(2), A, bvec, lb, ub, act_tol=1e-6) <= 1e-6
+    # optimal for the distance to the (unclipped) nominal
+    tol = max(atol(solver), 1e-6)
+    assert kkt_residual(res.u, u, np.eye(2), A, bvec, lb, ub, act_tol=tol) <= tol
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -215,6 +224,30 @@ def test_box_clipping_of_the_nominal():
     assert res.status is FilterStatus.PROJECTED and res.clipped
     np.testing.assert_allclose(res.u, [0.0, 0.5], atol=1e-12)
     assert not flt.filter(np.array([0.5, 0.5]), None).clipped
+
+
+def test_distance_is_to_the_unclipped_nominal(solver):
+    """u_nom = (3, 0), box |u0| ≤ 1, row u1 ≥ u0 − 0.5: the closest point to u_nom is (1, 0.5)
+    (the closest point to the clipped (1, 0) would be (0.75, 0.25))."""
+    bar = Affine([-1.0, 1.0], 0.0, -1.0, gamma=0.5)  # −u0 + u1 ≥ −0.5
+    flt = SafetyFilter([bar], [-1, -2], [1, 2], solver=solver)
+    res = flt.filter(np.array([3.0, 0.0]), None)
+    assert res.status is FilterStatus.PROJECTED and res.clipped
+    np.testing.assert_allclose(res.u, [1.0, 0.5], atol=atol(solver))
+
+
+def test_full_weight_matrix_with_a_clipped_nominal_is_solved():
+    """With a non-diagonal metric the clip is not the projection onto the box, so a safe
+    clipped command still goes to the QP."""
+    W = np.array([[2.0, 0.3], [0.3, 1.0]])
+    bar = Affine([1.0, 0.0], 10.0, 0.0)  # always satisfied in the box
+    flt = SafetyFilter([bar], [-1, -1], [1, 1], weights=W)
+    u = np.array([3.0, 0.0])
+    res = flt.filter(u, None)
+    assert res.status is FilterStatus.PROJECTED
+    # the bound u0 ≤ 1 is active; u1 minimizes the W-distance: W10·(u0 − 3) + W11·u1 = 0
+    np.testing.assert_allclose(res.u, [1.0, 0.6], atol=1e-12)
+    assert kkt_residual(res.u, u, W, np.zeros((0, 2)), np.zeros(0), [-1, -1], [1, 1]) <= 1e-9
 
 
 # ---------------------------------------------------------------------------- nonlinear loop
@@ -260,21 +293,25 @@ def test_linearize_at_last_command():
     first = flt.filter(np.array([4.0, 4.0]), p)
     second = flt.filter(np.array([4.1, 4.0]), p)  # linearized near the last answer
     assert first.status is second.status is FilterStatus.PROJECTED
-    assert second.n_linearizations <= first.n_linearizations
     assert second.margin["geofence"] >= -1e-9
+    # the answer does not depend on where the cuts started: the disk projection
+    h0 = 1.0 - np.sum(p**2)
+    z, rho = -p / 0.5, math.sqrt(1.0 - 0.5 * h0) / 0.5
+    u = np.array([4.1, 4.0])
+    np.testing.assert_allclose(second.u, z + rho * (u - z) / np.linalg.norm(u - z), atol=1e-4)
     assert flt.filter(np.zeros(2), p).status is FilterStatus.PASSED
 
 
 # ---------------------------------------------------------------------------- policies
 def contradiction(flag):
-    """u0 ≥ 1 and u0 ≤ −1 when obs["conflict"], else only u0 ≥ 1 ... written as barriers."""
-    up = Affine([1.0, 0.0], 0.0, -2.0, gamma=0.5, name="up")  # u0 ≥ 1
+    """Barriers "up": u0 ≥ 1 and "down": u0 ≤ −1 if obs["conflict"], else u0 ≤ 5."""
+    up = Affine([1.0, 0.0], -1.0, 0.0, gamma=0.5, name="up")  # h_next = u0 − 1 ≥ 0
     down = FunctionBarrier(
-        h_now=lambda o: -2.0 if o["conflict"] else 10.0,
-        h_next=lambda o, u: -u[..., 0] + 0.0 * u[..., 1],
+        h_now=lambda o: 0.0 if o["conflict"] else -8.0,
+        h_next=lambda o, u: -u[..., 0] - 1.0 + 0.0 * u[..., 1],
         gamma=0.5,
         name="down",
-    )  # conflict: −u0 ≥ 1 ; else −u0 ≥ −5
+    )  # −u0 − 1 ≥ 0.5·h_now
     return [up, down]
 
 
@@ -320,8 +357,8 @@ def test_policy_slack_minimizes_violation(solver, u0):
 
 
 def test_policy_slack_closed_form_1d():
-    up = Affine([1.0], 0.0, -2.0, name="up")  # u ≥ 1
-    down = Affine([-1.0], 0.0, -2.0, name="down")  # u ≤ −1
+    up = Affine([1.0], -1.0, 0.0, name="up")  # u ≥ 1
+    down = Affine([-1.0], -1.0, 0.0, name="down")  # u ≤ −1
     flt = SafetyFilter([up, down], [-3], [3], on_infeasible="slack")
     res = flt.filter(np.array([0.4]), None)
     assert res.status is FilterStatus.RELAXED
@@ -350,25 +387,37 @@ class _Garbage:
         return QPSolution(x=np.full(qp.n, self.value), status=QPStatus.OPTIMAL)
 
 
+@pytest.fixture
+def temp_solver():
+    """Register a test backend in the global registry for one test."""
+    added = []
+
+    def add(name, factory):
+        register_solver(name, factory)
+        added.append(name)
+
+    yield add
+    for name in added:
+        SOLVERS.pop(name, None)
+
+
 @pytest.mark.parametrize("value", [float("nan"), 50.0])
-def test_unusable_solution_goes_to_the_policy(monkeypatch, value):
-    monkeypatch.setitem(SOLVERS, "garbage_test", SOLVERS["closed_form"].__class__(
-        factory=lambda: _Garbage(value), requires=None, pip_name=None))
+def test_unusable_solution_goes_to_the_policy(temp_solver, value):
+    temp_solver("garbage_test", lambda: _Garbage(value))
     flt = SafetyFilter([Affine([1.0, 0.0], 0.0, 0.0)], [-1, -1], [1, 1], solver="garbage_test")
     res = flt.filter(np.array([-0.5, 0.0]), None)
     assert res.status is FilterStatus.FALLBACK_BRAKE and "unusable" in res.message
     assert res.u.tolist() == [0.0, 0.0]
 
 
-def test_solver_error_status_goes_to_the_policy(monkeypatch):
+def test_solver_error_status_goes_to_the_policy(temp_solver):
     class Failing:
         name = "failing"
 
         def solve(self, qp):
             return QPSolution(x=None, status=QPStatus.SOLVER_ERROR, info={"message": "boom"})
 
-    monkeypatch.setitem(SOLVERS, "failing_test", SOLVERS["closed_form"].__class__(
-        factory=Failing, requires=None, pip_name=None))
+    temp_solver("failing_test", Failing)
     flt = SafetyFilter([Affine([1.0, 0.0], 0.0, 0.0)], [-1, -1], [1, 1], solver="failing_test", on_infeasible="hold")
     res = flt.filter(np.array([-0.5, 0.0]), None)
     assert res.status is FilterStatus.FALLBACK_HOLD and res.solver_status is QPStatus.SOLVER_ERROR
@@ -395,8 +444,8 @@ def test_any_command_dimension(solver, n):
 
 @pytest.mark.parametrize("solver_name", GENERAL_SOLVERS)
 def test_slack_with_three_commands(solver_name):
-    up = Affine([1.0, 0.0, 0.0], 0.0, -2.0, name="up")
-    down = Affine([-1.0, 0.0, 0.0], 0.0, -2.0, name="down")
+    up = Affine([1.0, 0.0, 0.0], -1.0, 0.0, name="up")
+    down = Affine([-1.0, 0.0, 0.0], -1.0, 0.0, name="down")
     flt = SafetyFilter([up, down], -3 * np.ones(3), 3 * np.ones(3), solver=solver_name, on_infeasible="slack")
     res = flt.filter(np.array([0.3, 0.5, -0.5]), None)
     assert res.status is FilterStatus.RELAXED
@@ -429,7 +478,6 @@ def _compare_batch_with_loop(flt_batch, flt_loop, U, obs):
 @pytest.mark.parametrize("policy", ["brake", "slack"])
 def test_filter_batch_equals_looping_filter(policy):
     rng = np.random.default_rng(5)
-    obs = {"conflict": False}
     bars = [Affine([1.0, 0.3], 0.1, 0.5, name="a"), Affine([-0.2, 1.0], 0.0, 0.3, name="b")]
     bars.append(stay_in_disk([0.0, 0.0], 1.0, dt=0.5))
     kw = dict(on_infeasible=policy, max_relinearizations=4, tol=1e-9)
@@ -440,17 +488,14 @@ def test_filter_batch_equals_looping_filter(policy):
     )
     counts = {s: int((res.status == s).sum()) for s in FilterStatus}
     assert counts[FilterStatus.PASSED] > 0 and counts[FilterStatus.PROJECTED] > 0
-    del obs
+    assert res.n_linearizations.max() > 1  # the disk needed re-linearizations somewhere
 
 
 @pytest.mark.parametrize("policy", ["brake", "slack"])
 def test_filter_batch_policies_equal_loop(policy):
     bars = contradiction(True)
     U = np.array([[0.2, 0.7], [-1.0, 0.0], [2.5, 2.9]])
-    kw = dict(on_infeasible=policy)
-    if policy == "slack":
-        # 2 commands + slack: the batch path uses the vectorized closed form
-        pass
+    kw = dict(on_infeasible=policy)  # with "slack", 2 commands + 1 slack: the vectorized closed form
     res = _compare_batch_with_loop(
         SafetyFilter(bars, [-3, -3], [3, 3], **kw), SafetyFilter(bars, [-3, -3], [3, 3], **kw), U, {"conflict": True}
     )

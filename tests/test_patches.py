@@ -217,6 +217,21 @@ def test_unknown_and_off_map_cells_masked_without_nan_gradients():
     assert np.isnan(extract_patches(hm, pose_np, nan_unknown=True).heights[~ref.valid]).all()
 
 
+def test_validity_on_grid_aligned_samples():
+    """Samples exactly on cell centres next to unknown cells: numpy, torch and height_at agree."""
+    h = np.zeros((40, 40))
+    h[20, 10:30] = np.nan
+    hm = HeightMap(h, RES)
+    spec = PatchSpec(rows=9, cols=7, resolution=RES, forward_offset=0.0)
+    pose = [20 * RES, 20 * RES, 0.0]  # samples on cell centres 16..24 × 17..23
+    ref = extract_patches(hm, pose, spec)
+    X, Y = patch_points(pose, spec)
+    np.testing.assert_array_equal(ref.valid, ~np.isnan(hm.height_at(X, Y)))
+    assert (~ref.valid).sum() == 7  # only the unknown row itself
+    t = extract_patches_torch(MapTensor(hm, dtype=torch.float64), torch.tensor(pose, dtype=torch.float64), spec)
+    np.testing.assert_array_equal(t.valid.numpy(), ref.valid)
+
+
 def test_nearest_fill_option():
     h = np.zeros((60, 60))
     h[:, 30:] = np.nan  # unknown for y ≥ 0.6 m

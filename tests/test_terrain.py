@@ -48,6 +48,16 @@ def test_unknown_cells_give_nan_lookups():
     assert not hm.known[1, 1] and hm.known.sum() == 15
 
 
+def test_unknown_neighbour_matters_only_with_nonzero_weight():
+    h = np.zeros((4, 4))
+    h[2, 1] = np.nan
+    hm = HeightMap(h, 1.0)
+    assert hm.height_at(1.0, 1.0) == 0.0  # exactly on a known cell centre next to the unknown one
+    assert np.isnan(hm.height_at(1.0 + 1e-9, 1.0))  # any weight on the unknown cell
+    assert hm.height_at(1.0, 1.5) == 0.0  # between two known cells along y, on the x grid line
+    assert np.isnan(hm.height_at(2.0, 1.0))
+
+
 def test_immutable():
     src = np.zeros((3, 3))
     hm = HeightMap(src, 0.1)

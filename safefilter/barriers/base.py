@@ -302,10 +302,9 @@ def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float
     except Exception as exc:
         raise _wrap(barrier, "linearize", exc) from exc
     value = _scalar(barrier, "linearize (value)", value)
-    n = u0.shape[0]
-    if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != (n,):
-        grad = _vector(barrier, "linearize (gradient)", grad, (n,))
-    elif not (math.isfinite(grad[0]) if n == 1 else np.isfinite(grad).all()):
+    if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != u0.shape:
+        grad = _vector(barrier, "linearize (gradient)", grad, u0.shape)
+    elif not all(map(math.isfinite, grad.tolist())):
         raise BarrierError(f"barrier {barrier.name!r}: linearize (gradient) returned non-finite values")
     return value, grad
 

@@ -28,9 +28,9 @@ _EVENT_MARKERS = {
 }
 
 
-def _as_points(a, name: str, min_cols: int = 2) -> np.ndarray:
+def _as_points(a, name: str, min_cols: int = 2, allow_single: bool = False) -> np.ndarray:
     p = np.asarray(a, dtype=np.float64)
-    if p.ndim == 1:
+    if p.ndim == 1 and allow_single:
         p = p[None, :]
     if p.ndim != 2 or p.shape[1] < min_cols:
         raise InputError(f"{name} must have shape (N, ≥{min_cols}) as (x [m], y [m], ...), got {np.shape(a)}")
@@ -138,7 +138,7 @@ def plot_top_view(
             (line,) = ax.plot(t[:, 0], t[:, 1], lw=1.8, color=f"C{k % 10}", label=str(name))
             handles.append(line)
     if interventions is not None:
-        iv = _as_points(interventions, "interventions")
+        iv = _as_points(interventions, "interventions", allow_single=True)
         if len(iv):
             handles.append(ax.scatter(iv[:, 0], iv[:, 1], s=10, c="orangered", zorder=4, label="filter intervened"))
     if start is not None:

@@ -131,9 +131,9 @@ class CrawlerParams:
     roll_stiffness: float = 10.0
     roll_damping: float = 0.3
     roll_range: float = 0.25
-    spin_armature: float = 0.005
+    spin_armature: float = 0.002
     spin_damping: float = 0.001
-    drive_kv: float = 1.0
+    drive_kv: float = 0.5
     drive_torque: float = 1.0
     steer_kp: float = 5.0
     steer_damping: float = 0.2

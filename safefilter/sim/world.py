@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from safefilter.dynamics.frames import rotation_matrix_from_rpy, rpy_from_quaternion
@@ -26,7 +25,10 @@ from safefilter.sim.model import (
     hfield_data_from_heights,
     hfield_layout_for,
 )
+from safefilter.sim._deps import require
 from safefilter.terrain.heightmap import HeightMap
+
+mujoco = require("mujoco")
 
 __all__ = ["RobotState", "World", "STATE_FIELDS"]
 
@@ -109,7 +111,7 @@ class World:
             raise InputError(f"border must be at least 0.3 m (the robot must not fall off the world), got {border!r}")
         self.params = params
         self.border = float(border)
-        self._model: mujoco.MjModel | None = None
+        self._model = None
         self._layout: HFieldLayout | None = None
         self.set_terrain(heightmap)
 
@@ -170,13 +172,13 @@ class World:
 
     # ------------------------------------------------------------------ accessors
     @property
-    def model(self) -> mujoco.MjModel:
+    def model(self) -> "mujoco.MjModel":
         """The compiled MuJoCo model."""
         assert self._model is not None
         return self._model
 
     @property
-    def data(self) -> mujoco.MjData:
+    def data(self) -> "mujoco.MjData":
         """The MuJoCo data."""
         return self._data
 
@@ -320,9 +322,9 @@ class World:
             ang_vel=np.array(d.qvel[3:6]),
         )
 
-    def body_z_axis(self) -> np.ndarray:
-        """The chassis z axis in the world frame (unit vector)."""
-        return np.array(self._data.xmat[self._chassis]).reshape(3, 3)[:, 2]
+    def rotation(self) -> np.ndarray:
+        """The chassis orientation: body axes (columns) in the world frame, shape (3, 3)."""
+        return np.array(self._data.xmat[self._chassis]).reshape(3, 3)
 
     def robot_terrain_contacts(self) -> set[str]:
         """Names of the robot geoms touching the terrain now (e.g. ``{"fl_wheel", "front_diff"}``)."""

@@ -1,6 +1,34 @@
-"""Terrain: height maps, robot-centred patches, testbed generation, DEM import."""
+"""Terrain: height maps, robot-centred patches, testbed generation, DEM import.
 
-from safefilter.terrain.heightmap import HeightMap
+* :class:`HeightMap` — immutable elevation grid (first array axis is x; NaN = unknown).
+* :mod:`~safefilter.terrain.patches` — robot-centred, yaw-aligned patches in numpy
+  and (differentiable) torch; :class:`PatchSpec` fixes the index convention.
+* :mod:`~safefilter.terrain.generate` — seeded rock testbeds (low / medium / high).
+* :mod:`~safefilter.terrain.analysis` — geometric traversability screen (slope, steps, free cells).
+* :mod:`~safefilter.terrain.dem` — real DEMs from arrays, ``.npz`` and GeoTIFF, rescaled.
+"""
+
+from safefilter.terrain.analysis import (
+    LineProfile,
+    TerrainAnalysis,
+    TraversabilityLimits,
+    analyze,
+    line_profile,
+)
+from safefilter.terrain.dem import LAYOUTS, from_array, load_dem, resample, save_dem
+from safefilter.terrain.generate import (
+    DIFFICULTIES,
+    EVAL_SEEDS,
+    TRAIN_SEEDS,
+    DifficultyParams,
+    Hazard,
+    Testbed,
+    TestbedLayout,
+    generate,
+    seed_split,
+    testbed_seeds,
+)
+from safefilter.terrain.heightmap import HeightMap, bilinear
 from safefilter.terrain.patches import (
     NORMALIZE_CLIP,
     MapTensor,
@@ -14,6 +42,7 @@ from safefilter.terrain.patches import (
 
 __all__ = [
     "HeightMap",
+    "bilinear",
     "PatchSpec",
     "Patches",
     "MapTensor",
@@ -22,4 +51,24 @@ __all__ = [
     "extract_patches_torch",
     "normalize_heights",
     "NORMALIZE_CLIP",
+    "TraversabilityLimits",
+    "TerrainAnalysis",
+    "LineProfile",
+    "analyze",
+    "line_profile",
+    "DifficultyParams",
+    "TestbedLayout",
+    "Hazard",
+    "Testbed",
+    "DIFFICULTIES",
+    "generate",
+    "testbed_seeds",
+    "seed_split",
+    "TRAIN_SEEDS",
+    "EVAL_SEEDS",
+    "from_array",
+    "load_dem",
+    "save_dem",
+    "resample",
+    "LAYOUTS",
 ]

@@ -5,9 +5,10 @@ physics model, and not the learned T-CBF):
 
 * **footprint slope** [rad]: the slope of the terrain smoothed with a Gaussian
   of ``slope_sigma`` (the robot's footprint averages out pebbles);
-* **step** [m]: the height range (max − min) within a disc of diameter
-  ``step_window`` around each cell — a ledge shows up as its full height, a
-  smooth slope θ as ``step_window · tan θ``;
+* **step** [m]: the height range (max − min) over the cells whose centres lie
+  within ``step_radius`` of a cell (at least its four neighbours) — a ledge
+  shows up as its full height, a smooth slope θ along a grid axis as
+  ``2 · step_radius · tan θ``;
 * **safe** cells: footprint slope ≤ ``safe_slope`` and step ≤ ``safe_step``;
   **hazard** cells: slope ≥ ``hazard_slope`` or step ≥ ``hazard_step``;
 * **free** cells: where the robot's centre may be — every cell within
@@ -59,8 +60,9 @@ class TraversabilityLimits:
         Clearance of the robot's centre from unsafe cells and the map edge [m] (≈ half the wheelbase).
     slope_sigma : float
         Gaussian smoothing before the slope [m].
-    step_window : float
-        Diameter of the disc over which the height range counts as a step [m].
+    step_radius : float
+        Radius of the disc over which the height range counts as a step [m]
+        (rounded up to one cell at least).
     """
 
     safe_slope: float = math.radians(25.0)
@@ -69,10 +71,10 @@ class TraversabilityLimits:
     hazard_step: float = 0.09
     footprint_radius: float = 0.15
     slope_sigma: float = 0.06
-    step_window: float = 0.06
+    step_radius: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("safe_slope", "safe_step", "hazard_slope", "hazard_step", "step_window"):
+        for name in ("safe_slope", "safe_step", "hazard_slope", "hazard_step", "step_radius"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(f"TraversabilityLimits.{name} must be positive, got {v!r}")
@@ -95,7 +97,7 @@ class TerrainAnalysis:
     slope : ndarray
         Footprint slope [rad].
     step : ndarray
-        Height range within the step window [m].
+        Height range within ``step_radius`` [m].
     safe, hazard, free : ndarray of bool
         See the module docstring. Unknown cells are neither safe nor free.
     """
@@ -183,7 +185,7 @@ def analyze(heightmap: HeightMap, limits: TraversabilityLimits | None = None) ->
     smooth = ndimage.gaussian_filter(h, lim.slope_sigma / res, mode="nearest") if lim.slope_sigma > 0 else h
     gx, gy = np.gradient(smooth, res)
     slope = np.arctan(np.hypot(gx, gy))
-    window = _disc(max(lim.step_window / (2 * res), 0.5))
+    window = _disc(max(lim.step_radius / res, 1.0))
     step = ndimage.maximum_filter(h, footprint=window, mode="nearest") - ndimage.minimum_filter(
         h, footprint=window, mode="nearest"
     )

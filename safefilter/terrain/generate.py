@@ -228,7 +228,7 @@ class TestbedLayout:
     pad_blend: float = 0.25
     lane_half_width: float = 0.36
     lane_blend: float = 0.2
-    lane_offset: Range = (0.85, 1.1)
+    lane_offset: Range = (0.75, 1.05)
 
 
 @dataclass(frozen=True)
@@ -329,6 +329,9 @@ def testbed_seeds(difficulty: str, n: int, *, split: str = "eval", offset: int =
     return list(seeds[offset : offset + n])
 
 
+testbed_seeds.__test__ = False  # type: ignore[attr-defined]  # a "test*" name pytest must not collect
+
+
 def seed_split(seed: int) -> str | None:
     """"train", "eval", or None for a seed outside both ranges."""
     for name, r in _SPLITS.items():
@@ -368,6 +371,12 @@ class _Canvas:
         self.ny = int(round(layout.width / res)) + 1
         self.x = np.arange(self.nx) * res
         self.y = np.arange(self.ny) * res
+
+    def index(self, x: float, y: float) -> tuple[int, int]:
+        return (
+            int(np.clip(round(x / self.res), 0, self.nx - 1)),
+            int(np.clip(round(y / self.res), 0, self.ny - 1)),
+        )
 
     def window(self, cx: float, cy: float, r: float):
         i0 = max(int(math.floor((cx - r) / self.res)), 0)
@@ -496,19 +505,18 @@ def _distance_to_polyline(X, Y, pts: np.ndarray) -> np.ndarray:
 
 
 def _lane(rng, layout: TestbedLayout, start, goal) -> np.ndarray:
-    """Waypoints start → two side points ≥ lane_offset off the straight line → goal."""
-    lo = layout.border + layout.edge_blend + layout.lane_half_width + 0.1
+    """Waypoints start → two points on one side, ≥ lane_offset[0] off the straight line → goal."""
+    lo = layout.border + layout.edge_blend + layout.lane_half_width
     hi = layout.width - lo
     xs = (0.28 * layout.length, 0.72 * layout.length)
-    side = rng.choice([-1.0, 1.0])
+    yl = [start[1] + (xw - start[0]) / (goal[0] - start[0]) * (goal[1] - start[1]) for xw in xs]
+    room = {1.0: min(hi - y for y in yl), -1.0: min(y - lo for y in yl)}
+    sides = [sd for sd, r in room.items() if r >= layout.lane_offset[0]] or [max(room, key=room.get)]
+    side = float(rng.choice(sides))
     pts = [start[:2]]
-    for xw in xs:
-        t = (xw - start[0]) / (goal[0] - start[0])
-        yl = start[1] + t * (goal[1] - start[1])
-        off = _u(rng, layout.lane_offset)
-        if not lo <= yl + side * off <= hi:
-            side = -side
-        pts.append((xw + rng.uniform(-0.15, 0.15), float(np.clip(yl + side * off, lo, hi))))
+    for xw, y in zip(xs, yl):
+        off = min(_u(rng, layout.lane_offset), room[side])
+        pts.append((xw + rng.uniform(-0.15, 0.15), y + side * off))
     pts.append(goal)
     return np.array(pts, dtype=np.float64)
 
@@ -581,9 +589,16 @@ def _draw(rng: np.random.Generator, p: DifficultyParams, layout: TestbedLayout):
         relief = w * relief + (1.0 - w) * gentle
     else:
         relief = np.minimum(rough, gaps)
+    keep = np.ones((canvas.nx, canvas.ny))
+    if p.safe_lane:
+        keep = w
     for px, py in (start_xy, goal_xy):
         d = np.hypot(X - px, Y - py)
-        relief = relief * _smoothstep((d - layout.pad_radius) / layout.pad_blend)
+        w_pad = _smoothstep((d - layout.pad_radius) / layout.pad_blend)
+        relief = relief * w_pad
+        keep = keep * w_pad
+    # forget placed features that the lane or the pads flattened
+    hazards = [hz for hz in hazards if keep[canvas.index(hz.x, hz.y)] >= 0.5]
     edge = np.minimum(np.minimum(X, L - X), np.minimum(Y, W - Y))
     w_edge = _smoothstep((edge - layout.border) / layout.edge_blend)
     if p.texture > 0:
@@ -594,7 +609,9 @@ def _draw(rng: np.random.Generator, p: DifficultyParams, layout: TestbedLayout):
     return hm, (start_xy[0], start_xy[1], heading), goal_xy, hazards, lane
 
 
-def _check(hm: HeightMap, start, goal, p: DifficultyParams, limits: TraversabilityLimits) -> bool:
+def _check(hm: HeightMap, start, goal, hazards, p: DifficultyParams, limits: TraversabilityLimits) -> bool:
+    if sum(hz.on_line for hz in hazards) < p.line_hazards:  # the lane flattened one
+        return False
     an = analyze(hm, limits)
     if not an.connected(start[:2], goal):
         return False
@@ -643,7 +660,7 @@ def generate(
     rng = np.random.default_rng([int(seed), p.code])
     for attempt in range(1, max_attempts + 1):
         hm, start, goal, hazards, lane = _draw(rng, p, layout)
-        if _check(hm, start, goal, p, limits or TraversabilityLimits()):
+        if _check(hm, start, goal, hazards, p, limits or TraversabilityLimits()):
             return Testbed(hm, start, goal, difficulty, int(seed), hazards, lane, attempt)
     raise TerrainError(
         f"no {difficulty!r} testbed with seed {seed} passed the traversability checks in {max_attempts} draws"

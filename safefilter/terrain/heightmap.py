@@ -8,8 +8,10 @@ Axis convention
 
 so the **first array axis is x** and the second is y (world frame, z up).
 The map covers ``x ∈ [x_min, x_max]``, ``y ∈ [y_min, y_max]`` between the
-first and last cell centres. ``NaN`` marks an unknown cell; lookups that touch
-an unknown cell, or fall outside the map, return ``NaN``.
+first and last cell centres. ``NaN`` marks an unknown cell; lookups that give
+an unknown cell a nonzero bilinear weight, or fall outside the map, return
+``NaN`` (a point exactly on a known cell centre is known even when a
+neighbour is not).
 
 A ``HeightMap`` never changes after it is built (its array is read-only);
 derived arrays (gradient, known-cell mask, filled copies) are computed once on
@@ -25,7 +27,31 @@ import numpy as np
 
 from safefilter.errors import TerrainError
 
-__all__ = ["HeightMap"]
+__all__ = ["HeightMap", "bilinear"]
+
+
+def bilinear(grid: np.ndarray, i, j) -> np.ndarray:
+    """Bilinear interpolation of ``grid`` (nx, ny) at fractional indices i, j (broadcastable, within range).
+
+    A cell contributes only where its weight is nonzero, so an unknown (NaN)
+    neighbour spoils a sample only when the sample actually depends on it.
+    """
+    nx, ny = grid.shape
+    i = np.asarray(i, dtype=np.float64)
+    j = np.asarray(j, dtype=np.float64)
+    i0 = np.minimum(np.floor(i).astype(np.intp), nx - 2)
+    j0 = np.minimum(np.floor(j).astype(np.intp), ny - 2)
+    fi = i - i0
+    fj = j - j0
+    out = np.zeros(np.broadcast(i, j).shape)
+    for di, dj, w in (
+        (0, 0, (1 - fi) * (1 - fj)),
+        (1, 0, fi * (1 - fj)),
+        (0, 1, (1 - fi) * fj),
+        (1, 1, fi * fj),
+    ):
+        out = out + np.where(w != 0, grid[i0 + di, j0 + dj] * w, 0.0)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,19 +146,7 @@ class HeightMap:
         i, j = np.broadcast_arrays(i, j)
         nx, ny = self.shape
         inside = (i >= 0) & (i <= nx - 1) & (j >= 0) & (j <= ny - 1)
-        ic = np.clip(i, 0, nx - 1)
-        jc = np.clip(j, 0, ny - 1)
-        i0 = np.minimum(np.floor(ic).astype(np.intp), nx - 2)
-        j0 = np.minimum(np.floor(jc).astype(np.intp), ny - 2)
-        fi = ic - i0
-        fj = jc - j0
-        H = grid
-        z = (
-            H[i0, j0] * (1 - fi) * (1 - fj)
-            + H[i0 + 1, j0] * fi * (1 - fj)
-            + H[i0, j0 + 1] * (1 - fi) * fj
-            + H[i0 + 1, j0 + 1] * fi * fj
-        )
+        z = bilinear(grid, np.clip(i, 0, nx - 1), np.clip(j, 0, ny - 1))
         return np.where(inside, z, np.nan)
 
     # ------------------------------------------------------------------ derived

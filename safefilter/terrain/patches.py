@@ -42,8 +42,8 @@ public code's normalized form, ``clip(h − z_robot, ±0.5 m) / 0.5``.
 
 Unknown cells
 -------------
-A sample is *valid* when it lies on the map and the four cells around it are
-all known (the rule of :meth:`HeightMap.height_at`). Values are computed on a
+A sample is *valid* when it lies on the map and every cell with a nonzero
+bilinear weight in it is known (the rule of :meth:`HeightMap.height_at`). Values are computed on a
 filled copy of the map (see :meth:`HeightMap.filled`; default: the lowest
 known height), so they are always finite and the torch version never produces
 NaN gradients; pass ``nan_unknown=True`` to get NaN at invalid samples instead.
@@ -145,7 +145,7 @@ class Patches:
         asked; unknown samples hold the filled map's value, or NaN with
         ``nan_unknown=True``.
     valid : bool array, same shape
-        True where the sample is on the map and its four surrounding cells are known.
+        True where the sample is on the map and every cell it interpolates (nonzero weight) is known.
     z_ref : array, shape (B,) or ()
         The reference height subtracted per pose [m].
     """
@@ -239,8 +239,14 @@ def _bilinear_np(H: np.ndarray, i0, j0, fi, fj) -> np.ndarray:
     )
 
 
-def _known4_np(K: np.ndarray, i0, j0) -> np.ndarray:
-    return K[i0, j0] & K[i0 + 1, j0] & K[i0, j0 + 1] & K[i0 + 1, j0 + 1]
+def _known_np(K: np.ndarray, i0, j0, fi, fj) -> np.ndarray:
+    """Every cell with a nonzero bilinear weight is known."""
+    return (
+        (K[i0, j0] | ((fi == 1) | (fj == 1)))
+        & (K[i0 + 1, j0] | ((fi == 0) | (fj == 1)))
+        & (K[i0, j0 + 1] | ((fi == 1) | (fj == 0)))
+        & (K[i0 + 1, j0 + 1] | ((fi == 0) | (fj == 0)))
+    )
 
 
 def extract_patches(
@@ -286,7 +292,7 @@ def extract_patches(
     X, Y = patch_points(p, spec)
     i0, j0, fi, fj, inside = _locate_np(heightmap, X, Y)
     vals = _bilinear_np(grid.heights, i0, j0, fi, fj)
-    valid = inside & _known4_np(grid.known, i0, j0)
+    valid = inside & _known_np(grid.known, i0, j0, fi, fj)
     B = p.shape[0]
     if z_ref is None:
         ci0, cj0, cfi, cfj, _ = _locate_np(heightmap, p[:, 0], p[:, 1])
@@ -377,9 +383,18 @@ class MapTensor:
         vals = out.reshape(X.shape)
         with torch.no_grad():
             inside = (i >= 0) & (i <= nx - 1) & (j >= 0) & (j <= ny - 1)
-            i0 = torch.clamp(torch.floor(i.clamp(0, nx - 1)), max=nx - 2).long()
-            j0 = torch.clamp(torch.floor(j.clamp(0, ny - 1)), max=ny - 2).long()
-            valid = inside & K[i0, j0] & K[i0 + 1, j0] & K[i0, j0 + 1] & K[i0 + 1, j0 + 1]
+            ic, jc = i.clamp(0, nx - 1), j.clamp(0, ny - 1)
+            i0 = torch.clamp(torch.floor(ic), max=nx - 2)
+            j0 = torch.clamp(torch.floor(jc), max=ny - 2)
+            fi, fj = ic - i0, jc - j0
+            i0, j0 = i0.long(), j0.long()
+            valid = (
+                inside
+                & (K[i0, j0] | (fi == 1) | (fj == 1))
+                & (K[i0 + 1, j0] | (fi == 0) | (fj == 1))
+                & (K[i0, j0 + 1] | (fi == 1) | (fj == 0))
+                & (K[i0 + 1, j0 + 1] | (fi == 0) | (fj == 0))
+            )
         return vals, valid
 
     def height_at(self, x, y):

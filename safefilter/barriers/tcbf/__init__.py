@@ -1,0 +1,50 @@
+"""T-CBF: the learned traversability barrier — network, loss, training and model files.
+
+The :class:`TCBFBarrier` that plugs the network into the filter lives here too
+once written; this package has no dependency on the simulator.
+"""
+
+from safefilter.barriers.tcbf.io import (
+    DEFAULT_MODEL_NAME,
+    MODEL_SCHEMA_VERSION,
+    ModelFiles,
+    ModelInfo,
+    default_model_path,
+    load_default,
+    load_model,
+    read_model_info,
+    save_model,
+)
+from safefilter.barriers.tcbf.loss import LossConfig, LossTerms, tcbf_loss
+from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
+from safefilter.barriers.tcbf.train import (
+    EpochRecord,
+    Metrics,
+    TrainConfig,
+    TrainResult,
+    evaluate_tcbf,
+    train_tcbf,
+)
+
+__all__ = [
+    "TCBF",
+    "TCBFConfig",
+    "LossConfig",
+    "LossTerms",
+    "tcbf_loss",
+    "TrainConfig",
+    "TrainResult",
+    "EpochRecord",
+    "Metrics",
+    "train_tcbf",
+    "evaluate_tcbf",
+    "ModelFiles",
+    "ModelInfo",
+    "MODEL_SCHEMA_VERSION",
+    "DEFAULT_MODEL_NAME",
+    "save_model",
+    "load_model",
+    "read_model_info",
+    "default_model_path",
+    "load_default",
+]

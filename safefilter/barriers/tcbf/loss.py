@@ -101,7 +101,7 @@ class LossConfig:
         return {"c": list(self.c), "eps": list(self.eps), "gamma": self.gamma}
 
     @classmethod
-    def from_dict(cls, data: Any) -> "LossConfig":
+    def from_dict(cls, data: Any) -> LossConfig:
         """Inverse of :meth:`to_dict`; unknown keys are a :class:`ConfigError`."""
         if not isinstance(data, dict):
             raise ConfigError(f"a LossConfig must be a JSON object, got {type(data).__name__}")
@@ -188,7 +188,9 @@ def tcbf_loss(
     h_next = _vector(h_next, "h_next")
     h_now = _vector(h_now, "h_now")
     if h_next.shape != h_now.shape:
-        raise InputError(f"h_next and h_now must have the same shape, got {tuple(h_next.shape)} and {tuple(h_now.shape)}")
+        raise InputError(
+            f"h_next and h_now must have the same shape, got {tuple(h_next.shape)} and {tuple(h_now.shape)}"
+        )
     unsafe = c[0] * _hinge_mean(h_unsafe + eps[0])
     safe = c[1] * _hinge_mean(eps[1] - h_safe)
     cbf = c[2] * _hinge_mean(eps[2] - (h_next - (1.0 - gamma) * h_now))

@@ -18,13 +18,18 @@ What the model does with them
    arithmetic op (``nan_to_num`` first), so NaN cells give finite ``h`` and
    finite gradients (zero gradient w.r.t. an unknown cell's value).
 2. **CNN** over the 2-channel image: strided 2-D convolutions, then a linear
-   layer to a feature vector φ(o).
-3. **Control encoder** ψ(u): a small MLP over ``(v / v_scale, ω / ω_scale)``.
+   layer to a feature vector φ(o). The default stem is a 2 × 2 convolution
+   of stride 2 (non-overlapping: it sees 0.016 m cells, still far below the
+   0.06 m wheel radius); at batch 1 on a CPU the cost of a convolution is
+   dominated by per-call overhead and by the input-gradient pass, and a 5 × 5
+   stem at full resolution cost ≈ 4× more in forward + backward.
+3. **Control encoder** ψ(u): a small MLP over ``(v / v_scale, ω / ω_scale)``
+   (default: one layer of 32 with SiLU).
 4. **Head** to the scalar ``h`` (h ≥ 0 safe), chosen by name from
    :data:`HEADS`:
 
    * ``"film"`` (default): ψ(u) produces a per-feature scale and shift,
-     ``z = act(φ(o) ⊙ (1 + a(u)) + b(u))``, then an MLP to ``h``.
+     ``z = act(φ(o) ⊙ a(u) + b(u))`` (a starts near 1), then an MLP to ``h``.
    * ``"concat"``: an MLP over ``concat(φ(o), ψ(u))``.
 
 Why the command must enter the head
@@ -45,17 +50,20 @@ re-linearization relies on.
 
 Size
 ----
-The default configuration has ≈ 67k parameters; see the report in the tests'
-module / the project's benchmarks for forward and forward + backward timings at
-batch 1.
+The default configuration has 66,745 parameters (CNN 2→8→16→32→32 channels
+over 100 × 40 → 50 × 20 → 25 × 10 → 13 × 5 → 7 × 3, φ of 64, ψ of 32, FiLM
+head with one hidden layer of 64). Measured at batch 1 with
+``torch.set_num_threads(1)`` on the shared 2-core development machine: see
+the engineer's report for forward and forward + backward timings.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import nn
@@ -180,7 +188,7 @@ class TCBFConfig:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, data: Any) -> "TCBFConfig":
+    def from_dict(cls, data: Any) -> TCBFConfig:
         """Build from :meth:`to_dict` output; unknown keys are a :class:`ConfigError`."""
         if not isinstance(data, dict):
             raise ConfigError(f"a TCBFConfig must be a JSON object, got {type(data).__name__}")
@@ -195,7 +203,7 @@ class TCBFConfig:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
-    def from_json(cls, text: str) -> "TCBFConfig":
+    def from_json(cls, text: str) -> TCBFConfig:
         """Parse :meth:`to_json` output."""
         try:
             data = json.loads(text)
@@ -279,9 +287,7 @@ class TCBF(nn.Module):
         self.cnn = nn.Sequential(*convs)
         oh, ow = config.conv_output_size()
         self.features = nn.Linear(c_in * oh * ow, config.feature_dim)
-        self.encoder = _mlp(
-            [2, *config.encoder_hidden, config.encoder_dim], config.activation, last_activation=True
-        )
+        self.encoder = _mlp([2, *config.encoder_hidden, config.encoder_dim], config.activation, last_activation=True)
         self.head = HEADS[config.head](config)
         self.register_buffer(
             "command_scale", torch.tensor([config.v_scale, config.omega_scale], dtype=torch.float32), persistent=False

@@ -14,6 +14,7 @@ a box row ``lb ≤ x ≤ ub``.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -36,10 +37,24 @@ def finite_data(qp: QP) -> bool:
     )
 
 
+_PASS_THROUGH = (KeyboardInterrupt, SystemExit, GeneratorExit)
+
+
+def _error(message: str, info: dict | None = None) -> QPSolution:
+    return QPSolution(x=None, status=QPStatus.SOLVER_ERROR, info={**(info or {}), "message": message})
+
+
 class Backend:
     """Base class: ``solve`` times ``_solve`` and turns any exception it raises into
     ``QPStatus.SOLVER_ERROR`` (message in ``info["message"]``), so a backend never
-    raises for a failed problem and never returns ``None``.
+    raises for a failed problem and never returns ``None``. Rust panics of the
+    Clarabel bindings (``BaseException`` subclasses) are caught too; only
+    ``KeyboardInterrupt``, ``SystemExit`` and ``GeneratorExit`` pass.
+
+    Two guards follow every solve: a returned ``x`` with NaN/inf becomes
+    SOLVER_ERROR ("non-finite solution"), and a failed solve of a QP with
+    non-finite data (a ``QP`` built by hand, bypassing ``QP.build``) is reported as
+    SOLVER_ERROR ("non-finite QP data") whatever the backend said.
 
     Subclasses set ``name`` and implement ``_solve(qp) -> QPSolution``; a capability
     check that should raise (e.g. too many variables) goes in ``_check(qp)``.
@@ -59,12 +74,14 @@ class Backend:
         t0 = time.perf_counter()
         try:
             sol = self._solve(qp)
-        except Exception as exc:  # noqa: BLE001 - every backend failure becomes a status
-            sol = QPSolution(
-                x=None,
-                status=QPStatus.SOLVER_ERROR,
-                info={"message": f"{type(exc).__name__}: {exc}"},
-            )
+        except _PASS_THROUGH:
+            raise
+        except BaseException as exc:  # noqa: BLE001 - every backend failure becomes a status
+            sol = _error(f"{type(exc).__name__}: {exc}")
+        if sol.x is not None and not math.isfinite(float(sol.x.sum())):
+            sol = _error("backend returned a non-finite solution", sol.info)
+        elif sol.status is not QPStatus.OPTIMAL and not finite_data(qp):
+            sol = _error("non-finite QP data (NaN/inf in P, q, A, b or NaN in the box)", sol.info)
         sol.solve_time = time.perf_counter() - t0
         sol.solver = self.name
         return sol

@@ -247,7 +247,6 @@ def _enumerate_2(P, q, A, b, lb, ub, ft, dt, gt):
     if feasible0:
         return (x0, x1), (), box_map, 1
 
-    K = len(cons)
     W0 = [i00 * c[0] + i01 * c[1] for c in cons]
     W1 = [i01 * c[0] + i11 * c[1] for c in cons]
     G = [c[0] * w0 + c[1] * w1 for c, w0, w1 in zip(cons, W0, W1)]
@@ -256,49 +255,70 @@ def _enumerate_2(P, q, A, b, lb, ub, ft, dt, gt):
         viol.sort(key=lambda k: -R[k] * R[k] / G[k])
     tried = 1
 
-    # size 1: projection onto one violated constraint
+    # size 1: projection onto one violated constraint; remember, for each, the
+    # constraint it violates most (in the metric of P) as the likely partner
+    partner = []
     for k in viol:
         tried += 1
         lam = R[k] / G[k]
         y0 = x0 + lam * W0[k]
         y1 = x1 + lam * W1[k]
+        worst, worst_j = 0.0, -1
+        for j, (a0, a1, bk, t) in enumerate(cons):
+            sj = a0 * y0 + a1 * y1 - bk
+            if sj < t:
+                v = sj * sj / G[j] if G[j] > 0.0 else _INF
+                if v > worst:
+                    worst, worst_j = v, j
+        if worst_j < 0:
+            return (y0, y1), ((k, lam),), box_map, tried
+        partner.append(worst_j)
+
+    # size 2: vertices; each pair contains at least one violated constraint.
+    # The likely pairs (k, partner of k) go first, then every other pair.
+    seen = set()
+
+    def vertex(i, j):
+        gi, gj = G[i], G[j]
+        gij = cons[i][0] * W0[j] + cons[i][1] * W1[j]
+        d = gi * gj - gij * gij
+        if d <= gt * gi * gj:
+            return None  # parallel normals
+        ri, rj = R[i], R[j]
+        li = (gj * ri - gij * rj) / d
+        lj = (gi * rj - gij * ri) / d
+        tol = -dt * (1.0 + abs(li) + abs(lj))
+        if li < tol or lj < tol:
+            return None
+        y0 = x0 + li * W0[i] + lj * W0[j]
+        y1 = x1 + li * W1[i] + lj * W1[j]
         for a0, a1, bk, t in cons:
             if a0 * y0 + a1 * y1 - bk < t:
-                break
-        else:
-            return (y0, y1), ((k, lam),), box_map, tried
+                return None
+        return (y0, y1), ((i, li), (j, lj))
 
-    # size 2: vertices; each pair contains at least one violated constraint
-    done = set()
+    for i, j in zip(viol, partner):
+        key = (i, j) if i < j else (j, i)
+        if key in seen:
+            continue
+        seen.add(key)
+        tried += 1
+        hit = vertex(i, j)
+        if hit is not None:
+            return hit[0], hit[1], box_map, tried
+    K = len(cons)
     for i in viol:
-        ai0, ai1, _, _ = cons[i]
-        gi = G[i]
-        ri = R[i]
-        wi0 = W0[i]
-        wi1 = W1[i]
         for j in range(K):
-            if j == i or j in done:
+            if j == i:
                 continue
+            key = (i, j) if i < j else (j, i)
+            if key in seen:
+                continue
+            seen.add(key)
             tried += 1
-            gj = G[j]
-            gij = ai0 * W0[j] + ai1 * W1[j]
-            d = gi * gj - gij * gij
-            if d <= gt * gi * gj:
-                continue  # parallel normals
-            rj = R[j]
-            li = (gj * ri - gij * rj) / d
-            lj = (gi * rj - gij * ri) / d
-            tol = -dt * (1.0 + abs(li) + abs(lj))
-            if li < tol or lj < tol:
-                continue
-            y0 = x0 + li * wi0 + lj * W0[j]
-            y1 = x1 + li * wi1 + lj * W1[j]
-            for a0, a1, bk, t in cons:
-                if a0 * y0 + a1 * y1 - bk < t:
-                    break
-            else:
-                return (y0, y1), ((i, li), (j, lj)), box_map, tried
-        done.add(i)
+            hit = vertex(i, j)
+            if hit is not None:
+                return hit[0], hit[1], box_map, tried
     return None, (), box_map, tried
 
 

@@ -24,12 +24,20 @@ Statuses: solved → OPTIMAL; solved inaccurate → INACCURATE; primal infeasibl
 (also "inaccurate") → INFEASIBLE; max iterations → ITERATION_LIMIT; time limit →
 TIME_LIMIT; dual infeasible, non-convex, interrupted, unsolved → SOLVER_ERROR.
 The raw OSQP status and the polish status are in ``info``.
+
+OSQP 1.x prints "Polishing not needed - no active set detected at optimal point"
+on every such solve even with ``verbose=False`` (osqp/osqp issue #785). While
+OSQP solves, ``sys.stdout`` is wrapped in a filter that drops exactly that line and
+forwards everything else.
 """
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
+from safefilter.errors import ConfigError
 from safefilter.qp.backends._common import Backend
 from safefilter.qp.problem import QP, QPSolution, QPStatus
 
@@ -60,6 +68,24 @@ _STATUS_BY_NAME = {
     "OSQP_SIGINT": QPStatus.SOLVER_ERROR,
     "OSQP_UNSOLVED": QPStatus.SOLVER_ERROR,
 }
+
+
+_POLISH_NOTICE = "Polishing not needed"
+
+
+class _DropPolishNotice:
+    """A stdout stand-in forwarding everything but OSQP's unconditional polish notice."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        if text.startswith(_POLISH_NOTICE):
+            return len(text)
+        return self._stream.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
 
 
 class _Pattern:
@@ -106,6 +132,11 @@ class OSQPSolver(Backend):
     ----------
     **settings
         OSQP settings overriding :data:`DEFAULT_SETTINGS` (e.g. ``eps_abs=1e-6``).
+
+    Raises
+    ------
+    ConfigError
+        For a setting name OSQP does not know.
     """
 
     name = "osqp"
@@ -115,13 +146,17 @@ class OSQPSolver(Backend):
 
         self._osqp = osqp
         self.settings = {**DEFAULT_SETTINGS, **settings}
+        known = set(dir(osqp.OSQP().ext.OSQPSettings())) | {"polish"}
+        unknown = sorted(set(self.settings) - known)
+        if unknown:
+            raise ConfigError(f"OSQP has no setting(s) {unknown}")
         self._status = {
             int(getattr(osqp.SolverStatus, k)): v for k, v in _STATUS_BY_NAME.items() if hasattr(osqp.SolverStatus, k)
         }
         self._prob = None
         self._shape: tuple[int, int] | None = None
         self._pattern: _Pattern | None = None
-        self._last: dict[str, np.ndarray] = {}
+        self._last: tuple = ()
         self.setups = 0  # how many times a workspace was built (for tests and benchmarks)
 
     def __repr__(self) -> str:
@@ -131,7 +166,7 @@ class OSQPSolver(Backend):
         """Drop the cached workspace (the next solve sets up anew)."""
         self._prob = None
         self._shape = None
-        self._last = {}
+        self._last = ()
 
     def _solve(self, qp: QP) -> QPSolution:
         n, m = qp.q.shape[0], qp.b.shape[0]
@@ -144,7 +179,12 @@ class OSQPSolver(Backend):
                 self._setup(qp, n, m, l, u)
             else:
                 self._update(P, q, A, l, u)
-            res = self._prob.solve(raise_error=False)
+            stdout = sys.stdout
+            sys.stdout = _DropPolishNotice(stdout)
+            try:
+                res = self._prob.solve(raise_error=False)
+            finally:
+                sys.stdout = stdout
         except Exception:
             self.reset()  # never keep a workspace in an unknown state
             raise
@@ -157,7 +197,7 @@ class OSQPSolver(Backend):
             return QPSolution(
                 x=x,
                 status=status,
-                objective=qp.objective(x),
+                objective=float(info.obj_val),
                 duals_rows=-y[:m],
                 duals_box=y[m:],
                 iterations=int(info.iter),
@@ -173,26 +213,24 @@ class OSQPSolver(Backend):
         prob = self._osqp.OSQP()
         prob.setup(P=pattern.p_csc(qp.P), q=qp.q.copy(), A=pattern.a_csc(qp.A), l=l, u=u, **self.settings)
         self._prob, self._pattern, self._shape = prob, pattern, (n, m)
-        self._last = {"P": qp.P.copy(), "A": qp.A.copy(), "q": qp.q.copy(), "l": l, "u": u}
+        self._last = (qp.P.tobytes(), qp.A.tobytes(), qp.q.tobytes(), l.tobytes(), u.tobytes())
         self.setups += 1
 
     def _update(self, P, q, A, l, u) -> None:
+        """Pass OSQP only what changed (byte-wise comparison with the last data)."""
+        new = (P.tobytes(), A.tobytes(), q.tobytes(), l.tobytes(), u.tobytes())
         last = self._last
+        if new == last:
+            return
         kw = {}
-        if not np.array_equal(q, last["q"]):
+        if new[2] != last[2]:
             kw["q"] = q.copy()
-            last["q"] = kw["q"]
-        if not np.array_equal(l, last["l"]):
+        if new[3] != last[3] or new[4] != last[4]:
             kw["l"] = l
-            last["l"] = l
-        if not np.array_equal(u, last["u"]):
             kw["u"] = u
-            last["u"] = u
-        if not np.array_equal(P, last["P"]):
+        if new[0] != last[0]:
             kw["Px"] = self._pattern.p_data(P)
-            last["P"] = P.copy()
-        if not np.array_equal(A, last["A"]):
+        if new[1] != last[1]:
             kw["Ax"] = self._pattern.a_data(A)
-            last["A"] = A.copy()
-        if kw:
-            self._prob.update(**kw)
+        self._prob.update(**kw)
+        self._last = new

@@ -1,0 +1,454 @@
+"""Training and evaluating T-CBF on logged transitions.
+
+What the network is trained on (the convention of
+:mod:`safefilter.data.dataset`): every sample i gives the pair
+``(patch_t, u_t)`` — the patch at instant t and the command in effect at t —
+with label ``label_unsafe``, and the pair ``(patch_next, u_next)`` at t+1.
+
+* safe / unsafe terms: ``h = TCBF(patch_t, u_t)`` over the batch, split by
+  ``label_unsafe``;
+* CBF term, over the batch's *safe transitions* (t and t+1 both safe):
+  ``h_now = TCBF(patch_t, u_t)``, ``h_next = TCBF(patch_next, u_next)``.
+
+This is the row the filter builds at time t: ``h_now`` from the current patch
+and the last command, ``h_next(u)`` from the patch at the predicted next pose
+and the candidate command u. Gradients flow through both h_now and h_next.
+
+Optimizer: Adam (``weight_decay`` is Adam's L2 term). Everything random
+(initialization, shuffling, augmentation) is drawn inside
+:func:`torch.random.fork_rng` from ``config.seed``, so the caller's global
+torch RNG state is unchanged and two runs with the same seed (and thread
+count) give the same weights.
+
+Augmentation (``mirror=True``): each sample is reflected left–right with
+probability 1/2 — patch columns reversed and ω negated, for both instants of
+the sample. The robot and the labels (|roll|, |pitch|, immobilization) are
+symmetric under this reflection.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from safefilter.barriers.tcbf.loss import LossConfig, tcbf_loss
+from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
+from safefilter.data.dataset import TransitionDataset
+from safefilter.errors import ConfigError, InputError
+
+__all__ = ["TrainConfig", "Metrics", "EpochRecord", "TrainResult", "train_tcbf", "evaluate_tcbf"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters of :func:`train_tcbf`.
+
+    Attributes
+    ----------
+    epochs : int
+        Passes over the training set (the paper: 150).
+    lr : float
+        Adam learning rate.
+    batch_size : int
+        Samples per step.
+    weight_decay : float
+        Adam L2 coefficient.
+    seed : int
+        Seeds initialization, shuffling and augmentation.
+    mirror : bool
+        Left–right reflection augmentation.
+    loss : LossConfig
+        c, ε, γ of the loss.
+    model : TCBFConfig
+        Network architecture.
+    device : str
+        Torch device for training (the returned model is on the CPU).
+    num_threads : int or None
+        CPU threads torch uses during training (restored afterwards); None
+        leaves torch's setting alone. On a shared machine 1 is often fastest.
+    """
+
+    epochs: int = 150
+    lr: float = 1e-3
+    batch_size: int = 64
+    weight_decay: float = 1e-5
+    seed: int = 0
+    mirror: bool = True
+    loss: LossConfig = field(default_factory=LossConfig)
+    model: TCBFConfig = field(default_factory=TCBFConfig)
+    device: str = "cpu"
+    num_threads: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"TrainConfig.{name} must be a positive integer, got {v!r}")
+        if self.num_threads is not None and (
+            isinstance(self.num_threads, bool) or not isinstance(self.num_threads, int) or self.num_threads < 1
+        ):
+            raise ConfigError(f"TrainConfig.num_threads must be None or a positive integer, got {self.num_threads!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ConfigError(f"TrainConfig.seed must be an integer, got {self.seed!r}")
+        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
+            raise ConfigError(f"TrainConfig.lr must be a positive number, got {self.lr!r}")
+        if not (
+            isinstance(self.weight_decay, (int, float)) and math.isfinite(self.weight_decay) and self.weight_decay >= 0
+        ):
+            raise ConfigError(f"TrainConfig.weight_decay must be ≥ 0, got {self.weight_decay!r}")
+        if not isinstance(self.loss, LossConfig):
+            raise ConfigError("TrainConfig.loss must be a LossConfig")
+        if not isinstance(self.model, TCBFConfig):
+            raise ConfigError("TrainConfig.model must be a TCBFConfig")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError) as exc:
+            raise ConfigError(f"TrainConfig.device {self.device!r} is not a torch device: {exc}") from exc
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        out = {k: v for k, v in asdict(self).items() if k not in ("loss", "model")}
+        out["loss"] = self.loss.to_dict()
+        out["model"] = self.model.to_dict()
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`."""
+        if not isinstance(data, dict):
+            raise ConfigError("a TrainConfig must be a JSON object")
+        data = dict(data)
+        if "loss" in data:
+            data["loss"] = LossConfig.from_dict(data["loss"])
+        if "model" in data:
+            data["model"] = TCBFConfig.from_dict(data["model"])
+        try:
+            return cls(**data)
+        except TypeError as exc:
+            raise ConfigError(f"invalid TrainConfig fields: {exc}") from exc
+
+
+def _fraction(num: int, den: int) -> float:
+    return num / den if den else math.nan
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Classification and CBF-condition scores of a model on a dataset.
+
+    A sample is *predicted safe* when ``h(patch_t, u_t) ≥ 0``. Fractions over an
+    empty subset are NaN (``None`` in :meth:`to_dict`).
+
+    Attributes
+    ----------
+    n, n_safe, n_unsafe : int
+        Samples; labelled safe / unsafe at t.
+    accuracy : float
+        Fraction of samples classified correctly.
+    accuracy_safe, accuracy_unsafe : float
+        Fraction of safe samples predicted safe; of unsafe samples predicted unsafe.
+    false_safe_rate : float
+        Fraction of unsafe samples predicted safe (``1 − accuracy_unsafe``),
+        the number that matters most.
+    n_safe_transitions : int
+        Samples with t and t+1 both safe.
+    cbf_satisfied : float
+        Fraction of those with ``h_next ≥ (1 − γ) h_now``.
+    gamma : float
+        The γ used for ``cbf_satisfied``.
+    """
+
+    n: int
+    n_safe: int
+    n_unsafe: int
+    accuracy: float
+    accuracy_safe: float
+    accuracy_unsafe: float
+    false_safe_rate: float
+    n_safe_transitions: int
+    cbf_satisfied: float
+    gamma: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (NaN → None)."""
+        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Metrics:
+        """Inverse of :meth:`to_dict`."""
+        return cls(**{k: (math.nan if v is None else v) for k, v in data.items()})
+
+
+@dataclass(frozen=True)
+class EpochRecord:
+    """One epoch of training.
+
+    Attributes
+    ----------
+    epoch : int
+        1-based.
+    train : dict
+        Mean loss terms over the epoch's batches (``total``, ``unsafe``, ``safe``, ``cbf``).
+    val : dict or None
+        Loss terms on the whole validation set (no augmentation).
+    val_metrics : Metrics or None
+    seconds : float
+        Wall time of the epoch [s].
+    """
+
+    epoch: int
+    train: dict[str, float]
+    val: dict[str, float] | None
+    val_metrics: Metrics | None
+    seconds: float
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What :func:`train_tcbf` returns.
+
+    Attributes
+    ----------
+    model : TCBF
+        The trained network after the last epoch, on the CPU, in eval mode.
+    config : TrainConfig
+    history : list of EpochRecord
+    metrics : Metrics or None
+        On the validation set (None without one).
+    train_metrics : Metrics
+        On the training set.
+    """
+
+    model: TCBF
+    config: TrainConfig
+    history: list[EpochRecord]
+    metrics: Metrics | None
+    train_metrics: Metrics
+
+
+@dataclass(frozen=True)
+class _Tensors:
+    patch_t: torch.Tensor
+    u_t: torch.Tensor
+    patch_next: torch.Tensor
+    u_next: torch.Tensor
+    unsafe: torch.Tensor
+    pair: torch.Tensor
+
+    @classmethod
+    def of(cls, ds: TransitionDataset, device: torch.device, dtype: torch.dtype) -> _Tensors:
+        def t(a: np.ndarray, dt: torch.dtype | None = dtype) -> torch.Tensor:
+            return torch.tensor(np.asarray(a), dtype=dt, device=device)
+
+        return cls(
+            patch_t=t(ds.patch_t),
+            u_t=t(ds.u_t),
+            patch_next=t(ds.patch_next),
+            u_next=t(ds.u_next),
+            unsafe=t(ds.label_unsafe, torch.bool),
+            pair=t(ds.safe_transition, torch.bool),
+        )
+
+
+def _check_dataset(ds: Any, model_config: TCBFConfig, what: str) -> None:
+    if not isinstance(ds, TransitionDataset):
+        raise InputError(f"{what} must be a TransitionDataset, got {type(ds).__name__}")
+    shape = (model_config.rows, model_config.cols)
+    if ds.metadata.patch_shape != shape:
+        raise InputError(f"{what} has patches of {ds.metadata.patch_shape}, the model takes {shape}")
+
+
+def _batch_loss(model: TCBF, data: _Tensors, idx: torch.Tensor, loss: LossConfig, flip: torch.Tensor | None):
+    p_t, u_t = data.patch_t[idx], data.u_t[idx]
+    pair = data.pair[idx]
+    p_n, u_n = data.patch_next[idx][pair], data.u_next[idx][pair]
+    if flip is not None:
+        sign = torch.tensor([1.0, -1.0], dtype=u_t.dtype, device=u_t.device)
+        p_t = torch.where(flip[:, None, None], p_t.flip(-1), p_t)
+        u_t = torch.where(flip[:, None], u_t * sign, u_t)
+        f_n = flip[pair]
+        p_n = torch.where(f_n[:, None, None], p_n.flip(-1), p_n)
+        u_n = torch.where(f_n[:, None], u_n * sign, u_n)
+    h = model(torch.cat([p_t, p_n]), torch.cat([u_t, u_n]))
+    b = len(idx)
+    h_t, h_next = h[:b], h[b:]
+    unsafe = data.unsafe[idx]
+    return tcbf_loss(h_t[unsafe], h_t[~unsafe], h_next, h_t[pair], c=loss.c, eps=loss.eps, gamma=loss.gamma)
+
+
+@torch.no_grad()
+def _predict(model: TCBF, data: _Tensors, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """h(patch_t, u_t) for every sample and h(patch_next, u_next) for the safe transitions."""
+    n = data.u_t.shape[0]
+    h_t = [model(data.patch_t[i : i + batch_size], data.u_t[i : i + batch_size]) for i in range(0, n, batch_size)]
+    pair_idx = torch.nonzero(data.pair).flatten()
+    h_n = [
+        model(data.patch_next[pair_idx[i : i + batch_size]], data.u_next[pair_idx[i : i + batch_size]])
+        for i in range(0, len(pair_idx), batch_size)
+    ]
+    dtype = model.features.weight.dtype
+    cat = lambda xs: torch.cat(xs) if xs else torch.zeros(0, dtype=dtype, device=data.u_t.device)  # noqa: E731
+    return cat(h_t), cat(h_n)
+
+
+def _metrics(h_t: torch.Tensor, h_next: torch.Tensor, data: _Tensors, gamma: float) -> Metrics:
+    unsafe = data.unsafe
+    pred_safe = h_t >= 0
+    n = int(unsafe.numel())
+    n_unsafe = int(unsafe.sum())
+    n_safe = n - n_unsafe
+    correct_safe = int((pred_safe & ~unsafe).sum())
+    correct_unsafe = int((~pred_safe & unsafe).sum())
+    h_now = h_t[data.pair]
+    n_tr = int(h_now.numel())
+    ok = int((h_next >= (1.0 - gamma) * h_now).sum())
+    return Metrics(
+        n=n,
+        n_safe=n_safe,
+        n_unsafe=n_unsafe,
+        accuracy=_fraction(correct_safe + correct_unsafe, n),
+        accuracy_safe=_fraction(correct_safe, n_safe),
+        accuracy_unsafe=_fraction(correct_unsafe, n_unsafe),
+        false_safe_rate=_fraction(n_unsafe - correct_unsafe, n_unsafe),
+        n_safe_transitions=n_tr,
+        cbf_satisfied=_fraction(ok, n_tr),
+        gamma=float(gamma),
+    )
+
+
+def evaluate_tcbf(
+    model: TCBF, dataset: TransitionDataset, *, gamma: float = LossConfig.gamma, batch_size: int = 256
+) -> Metrics:
+    """Score a model on a dataset (no augmentation, no gradients).
+
+    Parameters
+    ----------
+    model : TCBF
+    dataset : TransitionDataset
+    gamma : float
+        γ of the CBF condition ``h_next ≥ (1 − γ) h_now``.
+    batch_size : int
+        Evaluation batch size (memory only; results do not depend on it).
+
+    Returns
+    -------
+    Metrics
+    """
+    if not isinstance(model, TCBF):
+        raise InputError(f"model must be a TCBF, got {type(model).__name__}")
+    _check_dataset(dataset, model.config, "dataset")
+    gamma = LossConfig(gamma=gamma).gamma
+    param = model.features.weight
+    data = _Tensors.of(dataset, param.device, param.dtype)
+    was_training = model.training
+    model.eval()
+    try:
+        h_t, h_n = _predict(model, data, batch_size)
+    finally:
+        model.train(was_training)
+    return _metrics(h_t, h_n, data, gamma)
+
+
+def _val_loss(model: TCBF, data: _Tensors, h_t: torch.Tensor, h_n: torch.Tensor, loss: LossConfig) -> dict[str, float]:
+    terms = tcbf_loss(
+        h_t[data.unsafe], h_t[~data.unsafe], h_n, h_t[data.pair], c=loss.c, eps=loss.eps, gamma=loss.gamma
+    )
+    return terms.item()
+
+
+def train_tcbf(
+    train_ds: TransitionDataset,
+    val_ds: TransitionDataset | None,
+    config: TrainConfig | None = None,
+    *,
+    progress: bool = True,
+) -> TrainResult:
+    """Train a T-CBF network with Adam on the three-term loss.
+
+    Parameters
+    ----------
+    train_ds : TransitionDataset
+        Training samples (balance them first; see :func:`safefilter.data.balance`).
+    val_ds : TransitionDataset or None
+        Held-out samples (by testbed), scored every epoch.
+    config : TrainConfig, optional
+    progress : bool
+        Show a tqdm progress bar over the epochs.
+
+    Returns
+    -------
+    TrainResult
+    """
+    config = TrainConfig() if config is None else config
+    if not isinstance(config, TrainConfig):
+        raise ConfigError(f"config must be a TrainConfig, got {type(config).__name__}")
+    _check_dataset(train_ds, config.model, "train_ds")
+    if len(train_ds) == 0:
+        raise InputError("train_ds is empty")
+    if val_ds is not None:
+        _check_dataset(val_ds, config.model, "val_ds")
+    threads = torch.get_num_threads()
+    if config.num_threads is not None:
+        torch.set_num_threads(config.num_threads)
+    try:
+        return _train(train_ds, val_ds, config, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(
+    train_ds: TransitionDataset, val_ds: TransitionDataset | None, config: TrainConfig, progress: bool
+) -> TrainResult:
+    device = torch.device(config.device)
+    loss_cfg = config.loss
+    history: list[EpochRecord] = []
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        model = TCBF(config.model).to(device)
+        gen = torch.Generator(device="cpu").manual_seed(config.seed)
+        dtype = model.features.weight.dtype
+        train = _Tensors.of(train_ds, device, dtype)
+        val = _Tensors.of(val_ds, device, dtype) if val_ds is not None and len(val_ds) else None
+        opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        n = len(train_ds)
+        bar = tqdm(range(1, config.epochs + 1), desc="train T-CBF", unit="epoch", disable=not progress)
+        for epoch in bar:
+            t0 = time.perf_counter()
+            model.train()
+            perm = torch.randperm(n, generator=gen).to(device)
+            sums = {"total": 0.0, "unsafe": 0.0, "safe": 0.0, "cbf": 0.0}
+            for start in range(0, n, config.batch_size):
+                idx = perm[start : start + config.batch_size]
+                flip = (torch.rand(len(idx), generator=gen) < 0.5).to(device) if config.mirror else None
+                terms = _batch_loss(model, train, idx, loss_cfg, flip)
+                opt.zero_grad(set_to_none=True)
+                terms.total.backward()
+                opt.step()
+                for k, v in terms.item().items():
+                    sums[k] += v * len(idx)
+            train_terms = {k: v / n for k, v in sums.items()}
+            val_terms = val_metrics = None
+            if val is not None:
+                model.eval()
+                h_t, h_n = _predict(model, val, 256)
+                val_terms = _val_loss(model, val, h_t, h_n, loss_cfg)
+                val_metrics = _metrics(h_t, h_n, val, loss_cfg.gamma)
+            history.append(EpochRecord(epoch, train_terms, val_terms, val_metrics, time.perf_counter() - t0))
+            postfix = {"loss": f"{train_terms['total']:.4f}"}
+            if val_metrics is not None:
+                postfix["val_acc"] = f"{val_metrics.accuracy:.3f}"
+                postfix["val_false_safe"] = f"{val_metrics.false_safe_rate:.3f}"
+            bar.set_postfix(postfix)
+        bar.close()
+
+    model = model.cpu().eval()
+    train_metrics = evaluate_tcbf(model, train_ds, gamma=loss_cfg.gamma)
+    metrics = evaluate_tcbf(model, val_ds, gamma=loss_cfg.gamma) if val_ds is not None else None
+    return TrainResult(model=model, config=config, history=history, metrics=metrics, train_metrics=train_metrics)

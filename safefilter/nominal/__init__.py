@@ -1,0 +1,27 @@
+"""Nominal controllers: what the robot would do without the safety filter.
+
+* :class:`GoalStabilityMPC` — the T-CBF paper's planner: sampling MPC (MPPI)
+  on the kinodynamic model with control, goal and stability costs, optionally
+  rejecting samples that violate a barrier (the paper's eq. 6c).
+* :class:`GoToGoalController` — a pure-pursuit style proportional controller.
+* :class:`Controller` — the interface both follow; :class:`PlanInfo` — their diagnostics.
+"""
+
+from safefilter.nominal.base import Controller, PlanInfo, goal_distance
+from safefilter.nominal.costs import COST_TERMS, CostContext, CostWeights, total_cost
+from safefilter.nominal.mppi import ALL_REJECTED_POLICIES, BARRIER_MODES, GoalStabilityMPC
+from safefilter.nominal.simple import GoToGoalController
+
+__all__ = [
+    "Controller",
+    "PlanInfo",
+    "goal_distance",
+    "CostWeights",
+    "CostContext",
+    "COST_TERMS",
+    "total_cost",
+    "GoalStabilityMPC",
+    "BARRIER_MODES",
+    "ALL_REJECTED_POLICIES",
+    "GoToGoalController",
+]

@@ -1,0 +1,233 @@
+"""Cost terms of the goal-plus-stability planner (T-CBF paper, eqs. 6a, 7, 8).
+
+Each term maps the K sampled command sequences ``U`` (K, T, 2) and their
+predicted states ``states`` (K, T + 1, 6) to a weighted per-step cost (K, T);
+the planner sums the terms of :data:`COST_TERMS` over the horizon. The paper's
+terms are
+
+    control    λ1 ‖u_t‖
+    goal       λ2 C_goal(s_{t+1}),  C_goal = w_x |x − x_g| + w_y |y − y_g|      (eq. 7)
+    stability  λ3 C_stab(s_{t+1}),  C_stab = w_r |roll| + w_p |pitch|           (eq. 8)
+
+Normalization
+-------------
+The three terms have different units (m/s and rad/s, m, rad), so their
+weights only mean something against a scale. Here each term is divided by a
+characteristic size that makes it dimensionless and ≈ 1 at its typical value:
+
+* control:   ‖(v / v_ref, ω / ω_ref)‖ with (v_ref, ω_ref) the planner's upper
+  command bound by default — 1 when cruising straight at top speed;
+* goal:      C_goal / d_ref with d_ref = v_ref · T · dt by default, the distance
+  one horizon covers at top speed — the goal distance in horizon lengths;
+* stability: C_stab / θ_ref with θ_ref = 10° (the tilt the public RobotiXX
+  planner starts to penalize) — the tilt in units of 10°.
+
+Why not λ1 ≫ λ2 ≫ λ3
+--------------------
+The paper states λ1 ≫ λ2 ≫ λ3 "to give more importance on minimizing the
+control action". Taken literally this makes the robot stand still. Driving
+straight at speed v for the whole horizon adds λ1 · T · v / v_ref of control
+cost and removes λ2 · (v dt / d_ref) · (1 + 2 + … + T) = λ2 · (T + 1)/2 · v / v_ref
+of goal cost (with d_ref = v_ref T dt). Both are linear in v, so the planner
+either drives at full speed or not at all, and it moves only if
+
+    λ2 / λ1  >  2T / (T + 1)          (≈ 1.8 for T = 10, independent of v_ref and dt).
+
+Any λ1 ≫ λ2 is below that break-even. The defaults keep the paper's terms and
+order of the *secondary* pair but put the goal above break-even with margin:
+λ1 : λ2 : λ3 = 1 : 4 : 1 (goal 2.2 × break-even). In these units a 10° tilt on
+one step costs as much as one step of full-speed driving, and a quarter of
+one horizon length of goal distance; so stability decides between paths of
+similar progress (tilting by 10° for a whole horizon costs about what
+losing 0.25 horizon lengths ≈ 0.25 m of progress costs), which is what
+λ2 ≫ λ3 asks for, while a path that stays on a 20°+ side slope is avoided if
+a detour of a few decimetres exists.
+
+Terminal weight
+---------------
+``CostWeights.terminal`` adds ``terminal · λ2 · C_goal(s_T)/d_ref`` once at the end of
+the horizon (default 0: the paper's sum over the horizon only).
+
+Off-map penalty
+---------------
+The kinodynamic model clamps the terrain at its border, so a rollout that
+leaves the map sees flat ground; ``CostWeights.off_map`` [per step] is charged
+for each predicted state whose centre lies within ``off_map_margin`` [m] of the
+map's edge or outside it (default 100 — far above every other term).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+from safefilter.errors import ConfigError
+
+__all__ = [
+    "CostWeights",
+    "CostContext",
+    "COST_TERMS",
+    "control_cost",
+    "goal_cost",
+    "stability_cost",
+    "off_map_cost",
+    "total_cost",
+]
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights and scales of the planner's cost (see the module docstring).
+
+    Attributes
+    ----------
+    control, goal, stability : float
+        λ1, λ2, λ3 of eq. 6a, applied to the normalized terms [-].
+    w_x, w_y : float
+        Goal weights of eq. 7 [-] (multiplying |x − x_g| and |y − y_g| [m]).
+    w_roll, w_pitch : float
+        Stability weights of eq. 8 [-] (multiplying |roll| and |pitch| [rad]).
+    terminal : float
+        Extra multiple of the goal term at the last predicted state [-].
+    off_map : float
+        Cost per predicted state near or beyond the map edge [-].
+    off_map_margin : float
+        Distance from the map edge that already counts as off the map [m].
+    control_scale : (float, float) or None
+        (v_ref [m/s], ω_ref [rad/s]); ``None``: the planner's upper command bound.
+    goal_scale : float or None
+        d_ref [m]; ``None``: v_ref · T · dt.
+    stability_scale : float
+        θ_ref [rad] (default 10°).
+    """
+
+    control: float = 1.0
+    goal: float = 4.0
+    stability: float = 1.0
+    w_x: float = 1.0
+    w_y: float = 1.0
+    w_roll: float = 1.0
+    w_pitch: float = 1.0
+    terminal: float = 0.0
+    off_map: float = 100.0
+    off_map_margin: float = 0.3
+    control_scale: tuple[float, float] | None = None
+    goal_scale: float | None = None
+    stability_scale: float = math.radians(10.0)
+
+    def __post_init__(self) -> None:
+        for name in ("control", "goal", "stability", "w_x", "w_y", "w_roll", "w_pitch", "terminal", "off_map",
+                     "off_map_margin"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"CostWeights.{name} must be a finite number >= 0, got {v!r}")
+        if self.control_scale is not None:
+            cs = tuple(float(c) for c in self.control_scale)
+            if len(cs) != 2 or not all(math.isfinite(c) and c > 0 for c in cs):
+                raise ConfigError(f"CostWeights.control_scale must be two positive numbers, got {self.control_scale!r}")
+            object.__setattr__(self, "control_scale", cs)
+        for name in ("goal_scale", "stability_scale"):
+            v = getattr(self, name)
+            if v is None and name == "goal_scale":
+                continue
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"CostWeights.{name} must be a positive number, got {v!r}")
+
+
+@dataclass(frozen=True)
+class CostContext:
+    """Everything a cost term needs besides the rollout, resolved by the planner once per call.
+
+    Attributes
+    ----------
+    goal : Tensor (2,)
+        (x_g, y_g) [m], in the rollout's dtype.
+    weights : CostWeights
+    control_scale : Tensor (2,)
+        (v_ref, ω_ref) actually used.
+    goal_scale : float
+        d_ref [m] actually used.
+    extent : (x_min, x_max, y_min, y_max)
+        The map's covered area [m].
+    """
+
+    goal: torch.Tensor
+    weights: CostWeights
+    control_scale: torch.Tensor
+    goal_scale: float
+    extent: tuple[float, float, float, float]
+
+
+CostTerm = Callable[[torch.Tensor, torch.Tensor, CostContext], torch.Tensor]
+
+
+def control_cost(states: torch.Tensor, U: torch.Tensor, ctx: CostContext) -> torch.Tensor:
+    """λ1 ‖(v/v_ref, ω/ω_ref)‖ per step, shape (K, T)."""
+    return ctx.weights.control * torch.linalg.vector_norm(U / ctx.control_scale, dim=-1)
+
+
+def goal_cost(states: torch.Tensor, U: torch.Tensor, ctx: CostContext) -> torch.Tensor:
+    """λ2 (w_x|x − x_g| + w_y|y − y_g|)/d_ref at the states after each command, shape (K, T).
+
+    The terminal weight is added to the last step.
+    """
+    w = ctx.weights
+    d = states[:, 1:, :2] - ctx.goal
+    c = (w.w_x * d[..., 0].abs() + w.w_y * d[..., 1].abs()) * (w.goal / ctx.goal_scale)
+    if w.terminal:
+        c = torch.cat([c[:, :-1], c[:, -1:] * (1.0 + w.terminal)], dim=1)
+    return c
+
+
+def stability_cost(states: torch.Tensor, U: torch.Tensor, ctx: CostContext) -> torch.Tensor:
+    """λ3 (w_r|roll| + w_p|pitch|)/θ_ref at the states after each command, shape (K, T)."""
+    w = ctx.weights
+    s = states[:, 1:]
+    return (w.w_roll * s[..., 3].abs() + w.w_pitch * s[..., 4].abs()) * (w.stability / w.stability_scale)
+
+
+def off_map_cost(states: torch.Tensor, U: torch.Tensor, ctx: CostContext) -> torch.Tensor:
+    """``off_map`` for each state after a command whose centre is within the margin of the edge, (K, T)."""
+    w = ctx.weights
+    x0, x1, y0, y1 = ctx.extent
+    m = w.off_map_margin
+    x, y = states[:, 1:, 0], states[:, 1:, 1]
+    out = (x < x0 + m) | (x > x1 - m) | (y < y0 + m) | (y > y1 - m)
+    return out.to(states.dtype) * w.off_map
+
+
+COST_TERMS: dict[str, CostTerm] = {
+    "control": control_cost,
+    "goal": goal_cost,
+    "stability": stability_cost,
+    "off_map": off_map_cost,
+}
+"""Registry of the planner's cost terms (name → per-step weighted cost)."""
+
+
+def total_cost(
+    states: torch.Tensor, U: torch.Tensor, ctx: CostContext, terms: dict[str, CostTerm] | None = None
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Sum of the terms over the horizon.
+
+    Parameters
+    ----------
+    states : Tensor (K, T + 1, 6)
+    U : Tensor (K, T, 2)
+    ctx : CostContext
+    terms : dict, optional
+        Defaults to :data:`COST_TERMS`.
+
+    Returns
+    -------
+    total : Tensor (K,)
+    parts : dict[str, Tensor (K,)]
+        Each term summed over the horizon.
+    """
+    terms = COST_TERMS if terms is None else terms
+    parts = {name: fn(states, U, ctx).sum(dim=1) for name, fn in terms.items()}
+    total = torch.stack(list(parts.values()), dim=0).sum(dim=0)
+    return total, parts

@@ -1,0 +1,176 @@
+"""Training T-CBF: it separates flat from cliff patches, is seeded, and its metrics are exact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from safefilter.barriers.tcbf.loss import LossConfig
+from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
+from safefilter.barriers.tcbf.train import (
+    Metrics,
+    TrainConfig,
+    evaluate_tcbf,
+    train_tcbf,
+)
+from safefilter.data.dataset import (
+    REASON_FLAGS,
+    DatasetMetadata,
+    TransitionDataset,
+    balance,
+    split_by_testbed,
+)
+from safefilter.errors import ConfigError, InputError
+
+
+def synthetic(n_testbeds: int = 10, per_testbed: int = 24, *, seed: int = 0, rows: int = 100, cols: int = 40):
+    """Flat patches driven forward are safe; a 0.3 m drop in the front half driven forward is unsafe.
+
+    Heights have a few millimetres of noise, a random overall offset and ~3 % unknown cells; the
+    cliff's position varies within the front half. Safe samples are followed by safe ones.
+    """
+    rng = np.random.default_rng(seed)
+    n = n_testbeds * per_testbed
+    unsafe = np.tile(np.arange(per_testbed) % 2 == 1, n_testbeds)
+
+    def patches() -> np.ndarray:
+        p = rng.normal(0.0, 0.004, (n, rows, cols)) + rng.uniform(-0.02, 0.02, (n, 1, 1))
+        for i in np.flatnonzero(unsafe):
+            edge = int(rng.integers(rows // 2, rows - rows // 10))
+            p[i, edge:, :] -= 0.3
+        p[rng.random(p.shape) < 0.03] = np.nan
+        return p.astype(np.float32)
+
+    def commands() -> np.ndarray:
+        return np.stack([rng.uniform(0.3, 1.0, n), rng.uniform(-0.5, 0.5, n)], axis=1).astype(np.float32)
+
+    testbed = np.repeat(np.arange(n_testbeds), per_testbed)
+    return TransitionDataset(
+        patch_t=patches(),
+        u_t=commands(),
+        patch_next=patches(),
+        u_next=commands(),
+        state_t=np.zeros((n, 6)),
+        state_next=np.zeros((n, 6)),
+        label_unsafe=unsafe,
+        next_unsafe=unsafe,
+        unsafe_reason=np.where(unsafe, REASON_FLAGS["pitch"], 0).astype(np.uint8),
+        testbed_id=testbed,
+        drive_id=testbed,
+        step=np.tile(np.arange(per_testbed), n_testbeds),
+        difficulty=(testbed % 3).astype(np.int8),
+        metadata=DatasetMetadata(patch_shape=(rows, cols), seeds={"synthetic": seed}),
+    )
+
+
+FAST = TrainConfig(epochs=6, lr=3e-3, batch_size=32, seed=0, num_threads=1)
+
+
+def test_short_training_separates_flat_from_cliff_on_held_out_testbeds():
+    train_ds, val_ds = split_by_testbed(balance(synthetic(), seed=0), 0.2, seed=0)
+    assert not set(train_ds.testbed_id.tolist()) & set(val_ds.testbed_id.tolist())
+    result = train_tcbf(train_ds, val_ds, FAST, progress=False)
+    m = result.metrics
+    assert m is not None and m.n == len(val_ds) and m.n_unsafe > 0 and m.n_safe > 0
+    assert m.accuracy >= 0.95
+    assert m.false_safe_rate <= 0.05
+    assert len(result.history) == FAST.epochs
+    assert result.history[-1].train["total"] < result.history[0].train["total"]
+    assert result.history[-1].val_metrics == m
+    assert not result.model.training
+
+
+def test_training_is_seeded_and_leaves_global_rng_alone():
+    ds = synthetic(n_testbeds=3, per_testbed=8)
+    cfg = TrainConfig(
+        epochs=2,
+        batch_size=8,
+        seed=5,
+        num_threads=1,
+        model=TCBFConfig(conv_channels=(4, 8), conv_kernels=(2, 3), conv_strides=(2, 4)),
+    )
+    torch.manual_seed(123)
+    state, threads = torch.random.get_rng_state(), torch.get_num_threads()
+    a = train_tcbf(ds, None, cfg, progress=False)
+    assert torch.equal(torch.random.get_rng_state(), state)
+    assert torch.get_num_threads() == threads
+    b = train_tcbf(ds, None, cfg, progress=False)
+    c = train_tcbf(ds, None, TrainConfig(**{**cfg.__dict__, "seed": 6}), progress=False)
+    sa, sb, sc = a.model.state_dict(), b.model.state_dict(), c.model.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+    assert a.metrics is None and a.history[0].val is None
+
+
+def _constant_model(value: float) -> TCBF:
+    """A T-CBF whose output is exactly ``value`` for every input (last layer zeroed)."""
+    model = TCBF(TCBFConfig())
+    last = model.head.mlp[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.fill_(value)
+    return model
+
+
+def test_metrics_exact_for_constant_barriers():
+    ds = synthetic(n_testbeds=2, per_testbed=10)
+    n, n_unsafe = len(ds), ds.n_unsafe
+    n_tr = int(ds.safe_transition.sum())
+    safe_everywhere = evaluate_tcbf(_constant_model(1.0), ds, gamma=0.1)
+    assert safe_everywhere == Metrics(
+        n=n,
+        n_safe=n - n_unsafe,
+        n_unsafe=n_unsafe,
+        accuracy=(n - n_unsafe) / n,
+        accuracy_safe=1.0,
+        accuracy_unsafe=0.0,
+        false_safe_rate=1.0,
+        n_safe_transitions=n_tr,
+        cbf_satisfied=1.0,  # 1 ≥ 0.9 · 1
+        gamma=0.1,
+    )
+    unsafe_everywhere = evaluate_tcbf(_constant_model(-1.0), ds, gamma=0.1)
+    assert unsafe_everywhere.accuracy_unsafe == 1.0 and unsafe_everywhere.false_safe_rate == 0.0
+    assert unsafe_everywhere.accuracy_safe == 0.0
+    assert unsafe_everywhere.cbf_satisfied == 0.0  # −1 < 0.9 · (−1)
+    assert evaluate_tcbf(_constant_model(-1.0), ds, gamma=1.0).cbf_satisfied == 0.0  # −1 < 0 · (−1)
+    on_boundary = evaluate_tcbf(_constant_model(0.0), ds, gamma=0.5)
+    assert on_boundary.cbf_satisfied == 1.0 and on_boundary.accuracy_safe == 1.0  # h = 0 counts as safe
+
+
+def test_metrics_to_dict_turns_nan_into_none():
+    ds = synthetic(n_testbeds=2, per_testbed=4)
+    only_safe = ds.subset(~ds.label_unsafe)
+    m = evaluate_tcbf(_constant_model(0.5), only_safe)
+    assert m.n_unsafe == 0 and np.isnan(m.false_safe_rate)
+    d = m.to_dict()
+    assert d["false_safe_rate"] is None and d["accuracy_unsafe"] is None and d["accuracy"] == 1.0
+    back = Metrics.from_dict(d)
+    assert np.isnan(back.false_safe_rate) and back.accuracy == 1.0
+
+
+def test_train_config_round_trip_and_validation():
+    cfg = TrainConfig(epochs=3, loss=LossConfig(gamma=0.3), model=TCBFConfig(head="concat"))
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.to_dict()["epochs"] == 3 and TrainConfig().epochs == 150
+    for bad in (
+        dict(epochs=0),
+        dict(lr=-1.0),
+        dict(batch_size=2.5),
+        dict(weight_decay=-0.1),
+        dict(device="toaster"),
+        dict(num_threads=0),
+    ):
+        with pytest.raises(ConfigError):
+            TrainConfig(**bad)
+    with pytest.raises(ConfigError):
+        TrainConfig.from_dict({"epochs": 3, "momentum": 0.9})
+
+
+def test_patch_shape_mismatch_is_an_input_error():
+    ds = synthetic(n_testbeds=2, per_testbed=4, rows=20, cols=8)
+    with pytest.raises(InputError, match="the model takes"):
+        train_tcbf(ds, None, FAST, progress=False)
+    with pytest.raises(InputError):
+        evaluate_tcbf(TCBF(), ds)
