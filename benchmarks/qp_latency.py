@@ -39,16 +39,21 @@ _UB = np.array([2.1, 2.0])
 
 
 def make_problems(count: int, m: int, *, seed: int = 0) -> list[QP]:
-    """``count`` filter-like QPs with 2 variables and ``m`` rows (a few active, some
-    nominal commands already safe)."""
+    """``count`` feasible filter-like QPs with 2 variables and ``m`` rows.
+
+    Every problem has a safe command ``u_safe`` (a perturbation of the nominal one,
+    inside the box) satisfying all rows with a small margin, so the QP is feasible;
+    the nominal command violates some rows (about half of the problems need a
+    correction), as in a filter near an obstacle.
+    """
     rng = np.random.default_rng(seed)
     a0 = rng.normal(size=(m, 2))
     out = []
     for _ in range(count):
         u_nom = rng.uniform(_LB, _UB)
+        u_safe = np.clip(u_nom + rng.normal(scale=0.3, size=2), _LB, _UB)
         A = a0 + 0.1 * rng.normal(size=(m, 2))
-        # right-hand sides around the nominal command: roughly half the rows violated
-        b = A @ u_nom + rng.normal(scale=0.3, size=m) - 0.15
+        b = A @ u_safe - rng.exponential(0.1, size=m)
         out.append(QP.build(_P, -_P @ u_nom, A, b, _LB, _UB))
     return out
 

@@ -14,6 +14,7 @@ from safefilter.terrain.generate import (
     TRAIN_SEEDS,
     DifficultyParams,
     Testbed,
+    TestbedLayout,
     generate,
     seed_split,
     testbed_seeds,
@@ -122,6 +123,15 @@ def test_registry_and_bad_arguments():
         generate("low", seed=-1)
     with pytest.raises(ConfigError):
         generate("low", seed=1.5)
+    with pytest.raises(ConfigError):
+        TestbedLayout(resolution=0.0)
+    with pytest.raises(ConfigError):
+        TestbedLayout(start_x=3.0)
+
+
+def test_custom_layout_resolution():
+    tb = generate("medium", seed=3, layout=TestbedLayout(resolution=0.04))
+    assert tb.heightmap.resolution == 0.04 and tb.heightmap.shape == (126, 79)
 
 
 def test_reproducible_and_seed_dependent():

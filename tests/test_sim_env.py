@@ -273,7 +273,7 @@ def test_default_observation_is_the_real_robots_map(rocky):
     y = info["map_origin"][1] + j * 0.008
     np.testing.assert_allclose(lhm.heights[i, j], rocky.height_at(x, y), atol=1e-5)
     # the robot sits in the middle of the window, and at reset only what lies ahead is known
-    np.testing.assert_allclose(lhm.origin + 180 * 0.008, info["state"][:2], atol=0.008)
+    np.testing.assert_allclose(info["map_origin"] + 180 * 0.008, info["state"][:2], atol=0.0041)
     assert not known[:170].any()  # behind the robot (facing +x)
     assert known[250:300, 170:190].mean() > 0.9  # 0.55–0.95 m ahead
 

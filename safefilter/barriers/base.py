@@ -167,9 +167,13 @@ class Barrier(ABC):
         """
 
     # -- autograd defaults -----------------------------------------------------------
+    def _command_tensor(self, u: np.ndarray) -> torch.Tensor:
+        """A fresh tensor of ``u`` in the barrier's dtype (the cast is done in numpy: cheaper)."""
+        return torch.from_numpy(np.array(u, dtype=_NUMPY_DTYPE.get(self.dtype, np.float64))).to(self.dtype)
+
     def linearize(self, obs: Any, u0: np.ndarray) -> Linearization:
         """Value and gradient of :meth:`h_next` at ``u0`` (shape (n,)) by autograd."""
-        u = torch.from_numpy(np.array(u0, dtype=np.float64)).to(self.dtype).requires_grad_(True)
+        u = self._command_tensor(u0).requires_grad_(True)
         with torch.enable_grad():
             h = self.h_next(obs, u)
             _check_tensor_shape(self, "h_next", h, ())
@@ -177,8 +181,8 @@ class Barrier(ABC):
                 (g,) = torch.autograd.grad(h, u, allow_unused=True)
             else:
                 g = None
-        grad = np.zeros(u.shape[0]) if g is None else g.detach().to(torch.float64).numpy()
-        return Linearization(float(h.detach()), grad)
+        grad = np.zeros(u.shape[0]) if g is None else g.numpy().astype(np.float64)
+        return Linearization(h.item(), grad)
 
     def linearize_batch(self, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Values (B,) and gradients (B, n) of :meth:`h_next` at the rows of ``U0`` (B, n).
@@ -188,7 +192,7 @@ class Barrier(ABC):
         depends only on row ``i`` of the input (true for batched models without
         cross-sample coupling, e.g. no batch norm in training mode).
         """
-        U = torch.from_numpy(np.array(U0, dtype=np.float64)).to(self.dtype).requires_grad_(True)
+        U = self._command_tensor(U0).requires_grad_(True)
         with torch.enable_grad():
             h = self.h_next(obs, U)
             _check_tensor_shape(self, "h_next", h, (U.shape[0],))
@@ -196,20 +200,25 @@ class Barrier(ABC):
                 (g,) = torch.autograd.grad(h.sum(), U, allow_unused=True)
             else:
                 g = None
-        G = np.zeros(U.shape) if g is None else g.detach().to(torch.float64).numpy()
-        return h.detach().to(torch.float64).numpy(), G
+        G = np.zeros(U.shape) if g is None else g.numpy().astype(np.float64)
+        return h.detach().numpy().astype(np.float64), G
 
-    def evaluate_next(self, obs: Any, u: np.ndarray) -> np.ndarray:
+    def evaluate_next(self, obs: Any, u: np.ndarray) -> float | np.ndarray:
         """:meth:`h_next` without gradient, for ``u`` of shape (n,) or (B, n).
 
-        Returns an array of shape () or (B,), float64.
+        Returns a float (one command) or a float64 array of shape (B,).
         """
-        u_t = torch.from_numpy(np.array(u, dtype=np.float64)).to(self.dtype)
+        u_t = self._command_tensor(u)
         with torch.no_grad():
             h = self.h_next(obs, u_t)
         if not isinstance(h, torch.Tensor):
             return np.asarray(h, dtype=np.float64)
-        return h.to(torch.float64).numpy()
+        if u_t.ndim == 1 and h.ndim == 0:
+            return h.item()
+        return h.numpy().astype(np.float64)
+
+
+_NUMPY_DTYPE = {torch.float64: np.float64, torch.float32: np.float32, torch.float16: np.float16}
 
 
 # ----------------------------------------------------------------------------------

@@ -64,7 +64,8 @@ class FunctionBarrier(Barrier):
         self._grad = grad
 
     def h_now(self, obs: Any) -> float | torch.Tensor:
-        return self._h_now(obs)
+        with torch.no_grad():  # h_now is a value, never differentiated
+            return self._h_now(obs)
 
     def h_next(self, obs: Any, u: torch.Tensor) -> torch.Tensor:
         return self._h_next(obs, u)
@@ -73,9 +74,10 @@ class FunctionBarrier(Barrier):
         if self._grad is None:
             return super().linearize(obs, u0)
         value = self.evaluate_next(obs, u0)
-        if value.shape != ():
-            raise BarrierError(f"barrier {self.name!r}: h_next returned shape {value.shape}, expected ()")
-        return Linearization(float(value), np.asarray(self._grad(obs, np.array(u0, dtype=np.float64)), dtype=np.float64))
+        if np.shape(value) != ():
+            raise BarrierError(f"barrier {self.name!r}: h_next returned shape {np.shape(value)}, expected ()")
+        grad = np.asarray(self._grad(obs, np.array(u0, dtype=np.float64)), dtype=np.float64)
+        return Linearization(float(value), grad)
 
     def linearize_batch(self, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._grad is None:

@@ -70,6 +70,7 @@ __all__ = [
     "CostWeights",
     "CostContext",
     "COST_TERMS",
+    "GOAL_NORMS",
     "control_cost",
     "goal_cost",
     "stability_cost",
@@ -102,6 +103,9 @@ class CostWeights:
         d_ref [m]; ``None``: v_ref · T · dt.
     stability_scale : float
         θ_ref [rad] (default 10°).
+    goal_norm : {"l1", "l2"}
+        ``"l1"``: w_x|Δx| + w_y|Δy| (the paper's eq. 7, default); ``"l2"``:
+        √((w_x Δx)² + (w_y Δy)²) (see "The L1 trap" in the module docstring).
     """
 
     control: float = 1.0
@@ -117,8 +121,11 @@ class CostWeights:
     control_scale: tuple[float, float] | None = None
     goal_scale: float | None = None
     stability_scale: float = math.radians(10.0)
+    goal_norm: str = "l1"
 
     def __post_init__(self) -> None:
+        if self.goal_norm not in GOAL_NORMS:
+            raise ConfigError(f"unknown goal_norm {self.goal_norm!r}; choose one of {sorted(GOAL_NORMS)}")
         for name in ("control", "goal", "stability", "w_x", "w_y", "w_roll", "w_pitch", "terminal", "off_map",
                      "off_map_margin"):
             v = getattr(self, name)
@@ -161,6 +168,17 @@ class CostContext:
     extent: tuple[float, float, float, float]
 
 
+def _l1(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
+    return dx.abs() + dy.abs()
+
+
+def _l2(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
+    return torch.sqrt(dx * dx + dy * dy)
+
+
+GOAL_NORMS: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {"l1": _l1, "l2": _l2}
+"""Distance of the weighted offsets (w_x·Δx, w_y·Δy) used by the goal term: ``"l1"`` is eq. 7."""
+
 CostTerm = Callable[[torch.Tensor, torch.Tensor, CostContext], torch.Tensor]
 
 
@@ -176,7 +194,7 @@ def goal_cost(states: torch.Tensor, U: torch.Tensor, ctx: CostContext) -> torch.
     """
     w = ctx.weights
     d = states[:, 1:, :2] - ctx.goal
-    c = (w.w_x * d[..., 0].abs() + w.w_y * d[..., 1].abs()) * (w.goal / ctx.goal_scale)
+    c = GOAL_NORMS[w.goal_norm](w.w_x * d[..., 0], w.w_y * d[..., 1]) * (w.goal / ctx.goal_scale)
     if w.terminal:
         c = torch.cat([c[:, :-1], c[:, -1:] * (1.0 + w.terminal)], dim=1)
     return c

@@ -134,7 +134,7 @@ class GoalStabilityMPC:
         samples: int = 800,
         noise_sigma: tuple[float, float] = (0.2, 0.5),
         temperature: float = 0.1,
-        noise_correlation: float = 0.0,
+        noise_correlation: float = 0.6,
         u_min: tuple[float, float] = (-0.8, -1.5),
         u_max: tuple[float, float] = (1.0, 1.5),
         weights: CostWeights | None = None,
@@ -303,13 +303,7 @@ class GoalStabilityMPC:
             mean_cost = None
         else:
             S = cost[accepted]
-            s_min, s_max = S.min(), S.max()
-            span = float(s_max - s_min)
-            if getattr(self, "_norm", "range") == "range":
-                z = (S - s_min) / span if span > 0 else torch.zeros_like(S)
-            else:
-                z = S - s_min
-            w = torch.softmax(-z / self.temperature, dim=0).to(self.dtype)
+            w = torch.softmax(-(S - S.min()) / self.temperature, dim=0).to(self.dtype)
             new_plan = (w[:, None, None] * U[accepted]).sum(dim=0)
             new_plan = torch.maximum(torch.minimum(new_plan, self._hi), self._lo)
             best = int(torch.argmin(cost))

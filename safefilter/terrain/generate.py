@@ -230,6 +230,18 @@ class TestbedLayout:
     lane_blend: float = 0.2
     lane_offset: Range = (0.75, 1.05)
 
+    def __post_init__(self) -> None:
+        for name in ("length", "width", "resolution", "max_height", "pad_blend", "edge_blend", "lane_blend"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f"TestbedLayout.{name} must be positive, got {v!r}")
+        if not 0 < self.start_x < self.length / 2:
+            raise ConfigError(f"TestbedLayout.start_x must lie in (0, length/2), got {self.start_x!r}")
+        if self.border < 0 or 2 * (self.border + self.edge_blend) >= min(self.length, self.width):
+            raise ConfigError("TestbedLayout.border and edge_blend leave no room for the bed")
+        if self.resolution > min(self.length, self.width) / 4:
+            raise ConfigError(f"TestbedLayout.resolution {self.resolution!r} m is too coarse for the bed")
+
 
 @dataclass(frozen=True)
 class Hazard:

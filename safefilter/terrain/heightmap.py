@@ -231,6 +231,18 @@ class HeightMap:
             cache[key] = h
         return cache[key]
 
+    def derived(self, key, factory):
+        """Memo for data derived from this (immutable) map: ``factory()`` runs once per ``key``.
+
+        For modules that build lookup tables from a map (e.g. patch extraction);
+        the result should be treated as read-only.
+        """
+        cache = self._filled_cache
+        k = ("derived", key)
+        if k not in cache:
+            cache[k] = factory()
+        return cache[k]
+
     def resampled(self, resolution: float) -> "HeightMap":
         """This terrain on a grid of another cell size [m], by bilinear interpolation.
 

@@ -29,9 +29,9 @@ samples at s ∈ [−0.256, +0.536] m and its cells (half a cell around each
 sample) at [−0.26, +0.54] m: the whole 0.523 m body (rear bumper at −0.2615 m),
 both axles (±0.156 m) with their wheels, and ≈ 0.28 m of ground ahead of the
 front bumper — the terrain the robot stands on plus what a 0.1 s step at full
-speed drives onto. (RobotiXX's public code crops its patch
-ahead of the robot; we keep the wheels in it because roll, pitch and getting
-stuck are decided under them.)
+speed drives onto. (RobotiXX's public code crops its patch ahead of the
+robot; we keep the wheels in it because roll, pitch and getting stuck are
+decided under them.)
 
 Heights
 -------
@@ -43,11 +43,12 @@ public code's normalized form, ``clip(h − z_robot, ±0.5 m) / 0.5``.
 Unknown cells
 -------------
 A sample is *valid* when it lies on the map and every cell with a nonzero
-bilinear weight in it is known (the rule of :meth:`HeightMap.height_at`). Values are computed on a
-filled copy of the map (see :meth:`HeightMap.filled`; default: the lowest
-known height), so they are always finite and the torch version never produces
-NaN gradients; pass ``nan_unknown=True`` to get NaN at invalid samples instead.
-Off the map, lookups clamp to the border (zero gradient there).
+bilinear weight in it is known (the rule of :meth:`HeightMap.height_at`).
+Values are computed on a filled copy of the map (see :meth:`HeightMap.filled`;
+default: the lowest known height), so they are always finite and the torch
+version never produces NaN gradients; pass ``nan_unknown=True`` to get NaN at
+invalid samples instead. Off the map, lookups clamp to the border (zero
+gradient there).
 """
 
 from __future__ import annotations
@@ -209,34 +210,48 @@ def patch_points(poses, spec: PatchSpec = DEFAULT_SPEC) -> tuple[np.ndarray, np.
 # ---------------------------------------------------------------------- numpy
 @dataclass(frozen=True, eq=False)
 class _FilledGrid:
-    heights: np.ndarray  # (nx, ny) float64, finite
+    """Lookup tables of one map and fill rule, built once (cached on the map)."""
+
+    heights: np.ndarray  # (nx, ny) float64, finite (unknown cells filled)
     known: np.ndarray  # (nx, ny) bool
+    coef: np.ndarray  # ((nx-1)·(ny-1), 4): bilinear a + b·fi + c·fj + d·fi·fj per cell block
+    block_known: np.ndarray  # ((nx-1)·(ny-1),) bool: all four corners of the block known
+    all_known: bool
+
+
+def _build_grid(hm: HeightMap, fill) -> _FilledGrid:
+    H = hm.filled_view(fill)
+    K = hm.known
+    h00, h10, h01, h11 = H[:-1, :-1], H[1:, :-1], H[:-1, 1:], H[1:, 1:]
+    coef = np.stack([h00, h10 - h00, h01 - h00, h11 - h10 - h01 + h00], axis=-1).reshape(-1, 4)
+    bk = (K[:-1, :-1] & K[1:, :-1] & K[:-1, 1:] & K[1:, 1:]).reshape(-1)
+    for a in (coef, bk):
+        a.flags.writeable = False
+    return _FilledGrid(H, K, coef, bk, bool(K.all()))
 
 
 def _filled_grid(hm: HeightMap, fill) -> _FilledGrid:
-    """Filled heights + known mask of a map (both cached on the immutable map)."""
-    return _FilledGrid(hm.filled_view(fill), hm.known)
+    """Filled heights, known mask and lookup tables of a map (cached on the immutable map)."""
+    key = fill if fill is None or isinstance(fill, str) else float(fill)
+    return hm.derived(("patch_grid", key), lambda: _build_grid(hm, fill))
 
 
 def _locate_np(hm: HeightMap, X: np.ndarray, Y: np.ndarray):
+    """Block index k (into the (nx-1)·(ny-1) tables), fractions, on-map flag."""
     nx, ny = hm.shape
     i = (X - hm.origin[0]) / hm.resolution
     j = (Y - hm.origin[1]) / hm.resolution
     inside = (i >= 0) & (i <= nx - 1) & (j >= 0) & (j <= ny - 1)
-    i = np.clip(i, 0, nx - 1)
-    j = np.clip(j, 0, ny - 1)
-    i0 = np.minimum(np.floor(i).astype(np.intp), nx - 2)
-    j0 = np.minimum(np.floor(j).astype(np.intp), ny - 2)
-    return i0, j0, i - i0, j - j0, inside
+    np.clip(i, 0, nx - 1, out=i)
+    np.clip(j, 0, ny - 1, out=j)
+    i0 = np.minimum(i.astype(np.intp), nx - 2)  # i ≥ 0, so truncation is floor
+    j0 = np.minimum(j.astype(np.intp), ny - 2)
+    return i0 * (ny - 1) + j0, i0, j0, i - i0, j - j0, inside
 
 
-def _bilinear_np(H: np.ndarray, i0, j0, fi, fj) -> np.ndarray:
-    return (
-        H[i0, j0] * (1 - fi) * (1 - fj)
-        + H[i0 + 1, j0] * fi * (1 - fj)
-        + H[i0, j0 + 1] * (1 - fi) * fj
-        + H[i0 + 1, j0 + 1] * fi * fj
-    )
+def _bilinear_np(grid: _FilledGrid, k, fi, fj) -> np.ndarray:
+    c = grid.coef[k]
+    return c[..., 0] + c[..., 1] * fi + c[..., 2] * fj + c[..., 3] * (fi * fj)
 
 
 def _known_np(K: np.ndarray, i0, j0, fi, fj) -> np.ndarray:
@@ -247,6 +262,17 @@ def _known_np(K: np.ndarray, i0, j0, fi, fj) -> np.ndarray:
         & (K[i0, j0 + 1] | ((fi == 1) | (fj == 0)))
         & (K[i0 + 1, j0 + 1] | ((fi == 0) | (fj == 0)))
     )
+
+
+def _valid_np(grid: _FilledGrid, k, i0, j0, fi, fj, inside) -> np.ndarray:
+    if grid.all_known:
+        return inside
+    valid = inside & grid.block_known[k]
+    # blocks with an unknown corner: known only if every corner with nonzero weight is
+    redo = inside & ~valid
+    if redo.any():
+        valid[redo] = _known_np(grid.known, i0[redo], j0[redo], fi[redo], fj[redo])
+    return valid
 
 
 def extract_patches(
@@ -290,13 +316,13 @@ def extract_patches(
     p, single = _check_poses_np(poses)
     grid = _filled_grid(heightmap, fill)
     X, Y = patch_points(p, spec)
-    i0, j0, fi, fj, inside = _locate_np(heightmap, X, Y)
-    vals = _bilinear_np(grid.heights, i0, j0, fi, fj)
-    valid = inside & _known_np(grid.known, i0, j0, fi, fj)
+    k, i0, j0, fi, fj, inside = _locate_np(heightmap, X, Y)
+    vals = _bilinear_np(grid, k, fi, fj)
+    valid = _valid_np(grid, k, i0, j0, fi, fj, inside)
     B = p.shape[0]
     if z_ref is None:
-        ci0, cj0, cfi, cfj, _ = _locate_np(heightmap, p[:, 0], p[:, 1])
-        zr = _bilinear_np(grid.heights, ci0, cj0, cfi, cfj)
+        ck, _, _, cfi, cfj, _ = _locate_np(heightmap, p[:, 0], p[:, 1])
+        zr = _bilinear_np(grid, ck, cfi, cfj)
     else:
         zr = np.asarray(z_ref, dtype=np.float64)
         if zr.ndim > 1 or (zr.ndim == 1 and zr.shape[0] != B):
@@ -350,6 +376,8 @@ class MapTensor:
         self._filled_np = grid.heights
         self.heights = torch.from_numpy(np.array(grid.heights)).to(dtype=dtype, device=device).reshape(1, 1, *self.shape)
         self.known = torch.from_numpy(np.array(grid.known)).to(device=device)
+        self.all_known = grid.all_known
+        self._block_known_np = grid.block_known
         self._cache: dict[tuple, tuple[Any, Any]] = {(dtype, self.heights.device): (self.heights, self.known)}
 
     @classmethod
@@ -365,6 +393,14 @@ class MapTensor:
         if key not in self._cache:
             h = torch.from_numpy(np.array(self._filled_np)).to(dtype=dtype, device=device).reshape(1, 1, *self.shape)
             self._cache[key] = (h, self.known.to(device))
+        return self._cache[key]
+
+    def _block_known(self, device):
+        import torch
+
+        key = ("block_known", torch.device(device))
+        if key not in self._cache:
+            self._cache[key] = torch.from_numpy(np.array(self._block_known_np)).to(device=device)
         return self._cache[key]
 
     def _sample(self, X, Y):
@@ -383,18 +419,23 @@ class MapTensor:
         vals = out.reshape(X.shape)
         with torch.no_grad():
             inside = (i >= 0) & (i <= nx - 1) & (j >= 0) & (j <= ny - 1)
+            if self.all_known:
+                return vals, inside
             ic, jc = i.clamp(0, nx - 1), j.clamp(0, ny - 1)
             i0 = torch.clamp(torch.floor(ic), max=nx - 2)
             j0 = torch.clamp(torch.floor(jc), max=ny - 2)
             fi, fj = ic - i0, jc - j0
             i0, j0 = i0.long(), j0.long()
-            valid = (
-                inside
-                & (K[i0, j0] | (fi == 1) | (fj == 1))
-                & (K[i0 + 1, j0] | (fi == 0) | (fj == 1))
-                & (K[i0, j0 + 1] | (fi == 1) | (fj == 0))
-                & (K[i0 + 1, j0 + 1] | (fi == 0) | (fj == 0))
-            )
+            valid = inside & self._block_known(X.device)[i0 * (ny - 1) + j0]
+            redo = inside & ~valid  # a corner is unknown: known only if its weight is zero
+            if bool(redo.any()):
+                a, b, u, v = i0[redo], j0[redo], fi[redo], fj[redo]
+                valid[redo] = (
+                    (K[a, b] | (u == 1) | (v == 1))
+                    & (K[a + 1, b] | (u == 0) | (v == 1))
+                    & (K[a, b + 1] | (u == 1) | (v == 0))
+                    & (K[a + 1, b + 1] | (u == 0) | (v == 0))
+                )
         return vals, valid
 
     def height_at(self, x, y):

@@ -52,9 +52,12 @@ Size
 ----
 The default configuration has 66,745 parameters (CNN 2→8→16→32→32 channels
 over 100 × 40 → 50 × 20 → 25 × 10 → 13 × 5 → 7 × 3, φ of 64, ψ of 32, FiLM
-head with one hidden layer of 64). Measured at batch 1 with
-``torch.set_num_threads(1)`` on the shared 2-core development machine: see
-the engineer's report for forward and forward + backward timings.
+head with one hidden layer of 64). At batch 1 with ``torch.set_num_threads(1)``
+on the shared 2-core development machine (load average 2–4, medians):
+forward ≈ 0.24 ms; forward + backward w.r.t. (patch, u), the filter's
+h_next(u), ≈ 0.62–0.72 ms; forward + backward w.r.t. the parameters ≈ 0.86 ms.
+A 5 × 5 full-resolution stem with the same widths took 1.6–1.8× longer for
+forward + backward in the same process.
 """
 
 from __future__ import annotations

@@ -89,13 +89,20 @@ def _subsets(K: int, s: int) -> np.ndarray:
     return np.array(list(combinations(range(K), s)), dtype=np.intp).reshape(-1, s)
 
 
-def _as_batch(name: str, arr, shape_one: tuple, shape_b: tuple) -> np.ndarray:
+def _checked(name: str, arr, shape_one: tuple, shape_b: tuple) -> np.ndarray:
+    """Validate P, lb or ub (checks run on the unbroadcast array) and broadcast it."""
     a = np.asarray(arr, dtype=np.float64)
-    if a.shape == shape_one:
-        return np.broadcast_to(a, shape_b)
-    if a.shape != shape_b:
+    if a.shape != shape_one and a.shape != shape_b:
         raise InputError(f"{name} must have shape {shape_one} or {shape_b}, got {a.shape}")
-    return a
+    if name == "P":
+        if not np.isfinite(a).all():
+            raise InputError("solve_batch: P has non-finite entries")
+        asym = np.abs(a - np.swapaxes(a, -1, -2)).max()
+        if asym > 1e-12 + 1e-10 * np.abs(a).max():
+            raise InputError("solve_batch: P must be symmetric")
+    elif np.isnan(a).any():
+        raise InputError("solve_batch: box bounds contain NaN")
+    return np.broadcast_to(a, shape_b)
 
 
 def _pd_inverse(P: np.ndarray, gt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -217,18 +224,14 @@ def solve_batch(
     b = np.asarray(b, dtype=np.float64)
     if b.shape != (B, m):
         raise InputError(f"b must have shape ({B}, {m}), got {b.shape}")
-    P = _as_batch("P", P, (n, n), (B, n, n))
-    lb = _as_batch("lb", np.full(n, -np.inf) if lb is None else lb, (n,), (B, n))
-    ub = _as_batch("ub", np.full(n, np.inf) if ub is None else ub, (n,), (B, n))
-    for name, arr in (("P", P), ("q", q), ("A", A), ("b", b)):
-        if not np.isfinite(arr).all():
-            raise InputError(f"solve_batch: {name} has non-finite entries")
-    if np.isnan(lb).any() or np.isnan(ub).any():
-        raise InputError("solve_batch: box bounds contain NaN")
+    P = _checked("P", P, (n, n), (B, n, n))
+    lb = _checked("lb", np.full(n, -np.inf) if lb is None else lb, (n,), (B, n))
+    ub = _checked("ub", np.full(n, np.inf) if ub is None else ub, (n,), (B, n))
     if (lb > ub).any():
         raise InputError("solve_batch: empty box (lb > ub)")
-    if not np.allclose(P, np.swapaxes(P, 1, 2), rtol=1e-10, atol=1e-12):
-        raise InputError("solve_batch: P must be symmetric")
+    for name, arr in (("q", q), ("A", A), ("b", b)):
+        if not np.isfinite(arr).all():
+            raise InputError(f"solve_batch: {name} has non-finite entries")
 
     gt = degen_tol
     # Internally every array is batch-last, (..., B): reductions over the short
@@ -253,6 +256,8 @@ def solve_batch(
     fin = np.isfinite(d)
     d0 = np.where(fin, d, 0.0)
     W = sum(CT[:, j, None, :] * Pinv[None, j] for j in range(n))  # (K, n, B): P⁻¹aₖ
+    Wc = np.ascontiguousarray(np.swapaxes(W, 0, 1))  # (n, K, B)
+    G = sum(W[:, None, i] * CT[None, :, i] for i in range(n))  # (K, K, B): aᵢᵀP⁻¹aⱼ
     r = np.where(fin, d0 - sum(CT[:, i] * x0[i] for i in range(n)), 0.0)  # (K, B)
     thr = np.where(fin, feas_tol * (1.0 + np.abs(d0)), np.inf)  # (K, B)
     lo = lbT - thr[m : m + n]  # box with its tolerance, (n, B)
@@ -272,36 +277,46 @@ def solve_batch(
             break
         # the problems still open (np.take keeps the batch axis contiguous), and
         # their candidate active sets of size s
-        W_t, C_t, r_t, fin_t, x0_t, lo_t, hi_t = (
-            np.take(arr, todo, axis=-1) for arr in (W, CT, r, fin, x0, lo, hi)
+        G_t, Wc_t, r_t, fin_t, x0_t, lo_t, hi_t = (
+            np.take(arr, todo, axis=-1) for arr in (G, Wc, r, fin, x0, lo, hi)
         )
         cols = [idx[:, i] for i in range(s)]
-        Gs = [[sum(C_t[cols[i], c] * W_t[cols[j], c] for c in range(n)) for j in range(s)] for i in range(s)]
-        lams, ok = _solve_sets(Gs, [r_t[c] for c in cols], gt)  # (C, B_t)
+        Gs = [[G_t[cols[i], cols[j]] for j in range(s)] for i in range(s)]  # (C, B_t)
+        lams, ok = _solve_sets(Gs, [r_t[c] for c in cols], gt)
         tol = -dual_tol * (1.0 + sum(np.abs(l) for l in lams))
-        x = x0_t[None]
         for i in range(s):
             ok &= lams[i] >= tol
             ok &= fin_t[cols[i]]
-            x = x + lams[i][:, None, :] * W_t[cols[i]]  # (C, n, B_t)
+        # only the dual-feasible (problem, candidate) pairs go on, ordered by problem
+        # then candidate, so the first feasible one per problem is easy to pick
+        pb, pc = np.nonzero(ok.T)
+        if pb.size == 0:
+            continue
+        lam_p = [lams[i][pc, pb] for i in range(s)]  # (N,)
+        mem_p = [cols[i][pc] for i in range(s)]
+        x = [x0_t[c, pb] + sum(lam_p[i] * Wc_t[c, mem_p[i], pb] for i in range(s)) for c in range(n)]
+        feas = np.ones(pb.size, dtype=bool)
         for c in range(n):
-            ok &= x[:, c] >= lo_t[c]
-            ok &= x[:, c] <= hi_t[c]
+            feas &= x[c] >= lo_t[c, pb]
+            feas &= x[c] <= hi_t[c, pb]
         if m:
-            A_t, b_t, thr_t = (np.take(arr, todo, axis=-1) for arr in (AT, bT, row_thr))
-            slack = sum(A_t[None, :, c] * x[:, None, c] for c in range(n)) - b_t[None]  # (C, m, B_t)
-            ok &= (slack >= thr_t[None]).all(axis=1)
-        hit = ok.any(axis=0)
-        if hit.any():
-            hb = np.flatnonzero(hit)
-            sel = ok[:, hb].argmax(axis=0)
-            bs = todo[hb]
-            xT[:, bs] = x[sel, :, hb].T
-            for i in range(s):
-                k = cols[i][sel]
-                lam_full[k, bs] = np.maximum(lams[i][sel, hb], 0.0)
-                act_full[k, bs] = True
-            done[bs] = True
+            ob = todo[pb]
+            A_p, b_p, t_p = (np.take(arr, ob, axis=-1) for arr in (AT, bT, row_thr))  # (m, n, N), (m, N)
+            for i in range(m):
+                feas &= sum(A_p[i, c] * x[c] for c in range(n)) - b_p[i] >= t_p[i]
+        hit = np.flatnonzero(feas)
+        if hit.size == 0:
+            continue
+        ph = pb[hit]
+        first = hit[np.r_[True, ph[1:] != ph[:-1]]]  # the first feasible candidate per problem
+        bs = todo[pb[first]]
+        for c in range(n):
+            xT[c, bs] = x[c][first]
+        for i in range(s):
+            k = mem_p[i][first]
+            lam_full[k, bs] = np.maximum(lam_p[i][first], 0.0)
+            act_full[k, bs] = True
+        done[bs] = True
 
     status = np.full(B, _INFEAS, dtype=np.int8)
     status[done] = _OPT

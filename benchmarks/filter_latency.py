@@ -1,0 +1,321 @@
+"""Latency of the safety filter, measured (not asserted) on one thread.
+
+Sections, every number measured in this process (median and p99 over many calls):
+
+1. **QP per backend** (2 variables; 1, 3 and 10 rows): ``benchmarks/qp_latency.py``'s
+   ``run()`` (updated solves, fresh set-ups, the vectorized batch).
+2. **filter(), analytic barrier with its own gradient**: ``UnicycleCircleBarrier``
+   (closed-form value and gradient, no torch) on (state, nominal) pairs recorded
+   where the unicycle example's filter had to project. Target ≤ 50 µs.
+3. **filter(), the same barrier through autograd**: a ``FunctionBarrier`` over the
+   barrier's torch ``h_next``; reference: that ``h_next``'s own forward + backward
+   (gradient w.r.t. u) + forward (the check), in the same process. Target ≤ 2×.
+4. **filter(), a CNN barrier** (≈ 91k parameters, float32) on a 100 × 40 patch; the
+   command enters as two constant input channels, so the gradient w.r.t. u runs the
+   full backward through the convolutions. ``h_now`` is the network at the
+   previous command (one more forward). Reference: the network's forward, and
+   forward + backward, timed alone. The filter needs one forward + backward
+   (linearize) and one forward (check), plus one forward for ``h_now``; the overhead
+   is reported both against "linearize + check" (the target's count, ≤ 15 %) and
+   against "h_now + linearize + check" (every network evaluation the call makes).
+5. **filter_batch() of 1024 commands** with the analytic barrier (1024 robots):
+   µs per command of the QP part (``timings.qp_s``; target ≤ 2) and of the whole call.
+
+Run ``python benchmarks/filter_latency.py [--n-iter N] [--skip-qp]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from safefilter import FilterStatus, FunctionBarrier, SafetyFilter, UnicycleCircleBarrier
+from safefilter.barriers.analytic import go_to_goal, unicycle_step
+
+# the unicycle example's set-up (examples/unicycle_obstacle.py)
+OBSTACLE, RADIUS, DT = (2.0, 0.1), 0.5, 0.05
+U_MIN, U_MAX = (0.0, -2.0), (1.0, 2.0)
+WEIGHTS = (1.0, 0.01)
+
+
+def stats(seconds: list[float] | np.ndarray) -> tuple[float, float]:
+    """(median, p99) in µs."""
+    a = np.asarray(seconds) * 1e6
+    return float(np.median(a)), float(np.percentile(a, 99))
+
+
+def time_each(fn: Callable[[int], object], count: int, warmup: int = 50) -> np.ndarray:
+    """Wall time [s] of ``fn(i)`` for i in range(count), after ``warmup`` untimed calls."""
+    for i in range(warmup):
+        fn(i)
+    out = np.empty(count)
+    clock = time.perf_counter
+    for i in range(count):
+        t = clock()
+        fn(i)
+        out[i] = clock() - t
+    return out
+
+
+# ------------------------------------------------------------------------------ cases
+def projected_cases(seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(state, nominal command) pairs where the example's filter projects.
+
+    Drives the unicycle example from a few start points and keeps every step at
+    which the filter returned PROJECTED.
+    """
+    rng = np.random.default_rng(seed)
+    bar = UnicycleCircleBarrier(OBSTACLE, RADIUS, dt=DT, lookahead=0.2, gamma=0.2)
+    flt = SafetyFilter([bar], U_MIN, U_MAX, weights=WEIGHTS)
+    cases = []
+    for _ in range(8):
+        state = np.array([0.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)])
+        for _ in range(300):
+            u_nom = go_to_goal(state, np.array([4.0, 0.0]))
+            res = flt.filter(u_nom, state)
+            if res.status is FilterStatus.PROJECTED:
+                cases.append((state.copy(), u_nom))
+            state = unicycle_step(state, res.u, DT)
+    return cases
+
+
+# ------------------------------------------------------------------------------ 1. QP
+def bench_qp(n_iter: int, seed: int) -> list[dict]:
+    path = Path(__file__).with_name("qp_latency.py")
+    if not path.exists():
+        print("(benchmarks/qp_latency.py not found: QP section skipped)")
+        return []
+    spec = importlib.util.spec_from_file_location("qp_latency", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.run(n_iter, seed=seed, progress=True)
+
+
+# ------------------------------------------------------------------------------ 2.-3. analytic
+def bench_analytic(cases, n_iter: int) -> dict:
+    bar = UnicycleCircleBarrier(OBSTACLE, RADIUS, dt=DT, lookahead=0.2, gamma=0.2)
+    flt = SafetyFilter([bar], U_MIN, U_MAX, weights=WEIGHTS)
+    k = len(cases)
+    statuses = [flt.filter(u, s).status for s, u in cases]
+    t_proj = time_each(lambda i: flt.filter(cases[i % k][1], cases[i % k][0]), n_iter)
+    # the pass-through path: a command that is already safe
+    far = np.array([0.0, 0.0, 0.0])
+    t_pass = time_each(lambda i: flt.filter(np.array([0.3, 0.1]), far), n_iter)
+    return dict(
+        projected=stats(t_proj), passed=stats(t_pass),
+        share_projected=sum(s is FilterStatus.PROJECTED for s in statuses) / k,
+    )
+
+
+def bench_autograd(cases, n_iter: int) -> dict:
+    bar = UnicycleCircleBarrier(OBSTACLE, RADIUS, dt=DT, lookahead=0.2, gamma=0.2)
+    auto = FunctionBarrier(h_now=bar.h_now, h_next=bar.h_next, gamma=bar.gamma, name="obstacle")
+    flt = SafetyFilter([auto], U_MIN, U_MAX, weights=WEIGHTS)
+    fast = SafetyFilter([bar], U_MIN, U_MAX, weights=WEIGHTS)
+    k = len(cases)
+    answers = [fast.filter(u, s).u for s, u in cases]
+    diff = max(float(np.abs(flt.filter(u, s).u - a).max()) for (s, u), a in zip(cases, answers))
+    t_filter = time_each(lambda i: flt.filter(cases[i % k][1], cases[i % k][0]), n_iter)
+
+    def reference(i: int) -> None:
+        s, u = cases[i % k]
+        x = answers[i % k]
+        ut = torch.from_numpy(u.copy()).requires_grad_(True)
+        h = bar.h_next(s, ut)
+        (g,) = torch.autograd.grad(h, ut)
+        h.item(), g.numpy()
+        with torch.no_grad():
+            bar.h_next(s, torch.from_numpy(x)).item()
+
+    t_ref = time_each(reference, n_iter)
+    return dict(filter=stats(t_filter), reference=stats(t_ref), max_diff=diff)
+
+
+# ------------------------------------------------------------------------------ 4. CNN
+class PatchCNN(nn.Module):
+    """h(patch, u): 100 × 40 patch plus the command as two constant channels → scalar.
+
+    A T-CBF-like trunk (a non-overlapping 2 × 2 stem of stride 2, then 3 × 3 convolutions
+    of stride 2: 3→8→16→32→32 channels, 100 × 40 → 7 × 3), SiLU, then 672 → 112 → 1:
+    90,761 parameters. The command enters at the input, so ∂h/∂u needs the full
+    input-gradient pass, as in T-CBF, where u moves the patch.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        act = nn.SiLU
+        self.trunk = nn.Sequential(
+            nn.Conv2d(3, 8, 2, stride=2), act(),
+            nn.Conv2d(8, 16, 3, stride=2, padding=1), act(),
+            nn.Conv2d(16, 32, 3, stride=2, padding=1), act(),
+            nn.Conv2d(32, 32, 3, stride=2, padding=1), act(),
+        )
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(32 * 7 * 3, 112), act(), nn.Linear(112, 1))
+
+    def forward(self, patch: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """patch (B, 1, 100, 40), u (B, 2) → h (B,)."""
+        B, _, H, W = patch.shape
+        cmd = u[:, :, None, None].expand(B, 2, H, W)
+        return self.head(self.trunk(torch.cat([patch, cmd], dim=1))).squeeze(-1)
+
+
+def bench_cnn(n_iter: int, seed: int) -> dict:
+    torch.manual_seed(seed)
+    net = PatchCNN().float().eval()
+    n_params = sum(p.numel() for p in net.parameters())
+    gen = torch.Generator().manual_seed(seed)
+    patch_now = torch.rand((1, 1, 100, 40), generator=gen) - 0.5
+    patch_next = torch.rand((1, 1, 100, 40), generator=gen) - 0.5
+    u_prev = torch.tensor([[0.5, 0.0]])
+    u_nom = np.array([0.8, 0.3])
+    gamma = 0.3
+    with torch.no_grad():
+        h0 = float(net(patch_now, u_prev))
+    u0 = torch.tensor(u_nom, dtype=torch.float32)[None].requires_grad_(True)
+    hn = net(patch_next, u0)[0]
+    (g0,) = torch.autograd.grad(hn, u0)
+    # an untrained network barely depends on u: scale h_next to a unit gradient and shift it
+    # so that u_nom violates the condition by 0.01 (one linearization then suffices)
+    scale = 1.0 / float(g0.norm())
+    offset = (1 - gamma) * h0 - scale * hn.item() - 1e-2
+
+    def h_now(obs):
+        return net(obs["patch_now"], obs["u_prev"])[0]
+
+    def h_next(obs, u):
+        return scale * net(obs["patch_next"], u.reshape(1, 2))[0] + offset
+
+    obs = dict(patch_now=patch_now, patch_next=patch_next, u_prev=u_prev)
+    bar = FunctionBarrier(h_now=h_now, h_next=h_next, gamma=gamma, name="cnn", dtype=torch.float32)
+    flt = SafetyFilter([bar], [-0.8, -2.0], [2.1, 2.0])
+    res = flt.filter(u_nom, obs)
+    x = res.u
+
+    t_filter = time_each(lambda i: flt.filter(u_nom, obs), n_iter)
+    # per-phase reference timings of the network alone
+    u_t = torch.tensor(u_nom, dtype=torch.float32)[None]
+    x_t = torch.tensor(x, dtype=torch.float32)[None]
+
+    def fwd(i: int) -> None:
+        with torch.no_grad():
+            net(patch_next, x_t).item()
+
+    def fwd_bwd(i: int) -> None:
+        u = u_t.clone().requires_grad_(True)
+        h = net(patch_next, u)[0]
+        (g,) = torch.autograd.grad(h, u)
+        h.item(), g.numpy()
+
+    def fwd_bwd_fwd(i: int) -> None:
+        fwd_bwd(i)
+        fwd(i)
+
+    def all_evals(i: int) -> None:
+        with torch.no_grad():
+            net(patch_now, u_prev).item()
+        fwd_bwd_fwd(i)
+
+    return dict(
+        n_params=n_params, status=res.status.value, n_lin=res.n_linearizations,
+        filter=stats(t_filter), fwd=stats(time_each(fwd, n_iter)), fwd_bwd=stats(time_each(fwd_bwd, n_iter)),
+        needed=stats(time_each(fwd_bwd_fwd, n_iter)), all_evals=stats(time_each(all_evals, n_iter)),
+    )
+
+
+# ------------------------------------------------------------------------------ 5. batch
+def bench_batch(cases, reps: int, batch: int = 1024, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, len(cases), size=batch)
+    S = np.array([cases[i][0] for i in pick])
+    U = np.array([cases[i][1] for i in pick])
+    bar = UnicycleCircleBarrier(OBSTACLE, RADIUS, dt=DT, lookahead=0.2, gamma=0.2)
+    flt = SafetyFilter([bar], U_MIN, U_MAX, weights=WEIGHTS)
+    res = flt.filter_batch(U, S)
+    qp, total = [], []
+    for _ in range(reps):
+        r = flt.filter_batch(U, S)
+        qp.append(r.timings.qp_s / batch)
+        total.append(r.timings.total_s / batch)
+    t_loop = time_each(lambda i: flt.filter(U[i % batch], S[i % batch]), batch, warmup=10)
+    return dict(
+        qp=stats(qp), total=stats(total), loop=stats(t_loop),
+        share_projected=float((res.status == FilterStatus.PROJECTED).mean()),
+    )
+
+
+# ------------------------------------------------------------------------------ main
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-iter", type=int, default=5000, help="timed calls per measurement")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--skip-qp", action="store_true", help="skip the QP backend section")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    n = args.n_iter
+
+    steps = ["cases", "qp", "analytic", "autograd", "cnn", "batch"]
+    bar = tqdm(steps, desc="filter latency", leave=False, file=sys.stderr)
+    results: dict = {}
+    for step in bar:
+        bar.set_postfix_str(step)
+        if step == "cases":
+            cases = projected_cases(args.seed)
+        elif step == "qp":
+            results["qp"] = [] if args.skip_qp else bench_qp(max(200, n // 2), args.seed)
+        elif step == "analytic":
+            results["analytic"] = bench_analytic(cases, n)
+        elif step == "autograd":
+            results["autograd"] = bench_autograd(cases, n)
+        elif step == "cnn":
+            results["cnn"] = bench_cnn(max(200, n // 5), args.seed)
+        elif step == "batch":
+            results["batch"] = bench_batch(cases, reps=max(20, n // 100), seed=args.seed)
+
+    print(f"safefilter filter latency — torch {torch.__version__}, 1 thread; µs (median / p99)")
+    print(f"cases: {len(cases)} (state, u_nom) pairs where the unicycle example's filter projects\n")
+    if results["qp"]:
+        print("1. QP solve, 2 variables (benchmarks/qp_latency.py)")
+        print(f"   {'solver':<12}{'mode':<9}{'m':>3}{'median':>10}{'p99':>10}")
+        for r in results["qp"]:
+            print(f"   {r['solver']:<12}{r['mode']:<9}{r['m']:>3}{r['median_us']:>10.2f}{r['p99_us']:>10.2f}")
+        print()
+    a = results["analytic"]
+    print("2. filter(), analytic barrier with its own gradient (closed_form)")
+    print(f"   projecting ({a['share_projected']:.0%} PROJECTED): {a['projected'][0]:8.2f} / {a['projected'][1]:8.2f}   target ≤ 50")
+    print(f"   passing through:            {a['passed'][0]:8.2f} / {a['passed'][1]:8.2f}\n")
+    g = results["autograd"]
+    ratio = g["filter"][0] / g["reference"][0]
+    print("3. filter(), the same barrier through autograd")
+    print(f"   filter():                   {g['filter'][0]:8.2f} / {g['filter'][1]:8.2f}")
+    print(f"   h_next fwd + bwd + fwd:     {g['reference'][0]:8.2f} / {g['reference'][1]:8.2f}")
+    print(f"   ratio (medians):            {ratio:8.2f}   target ≤ 2   (max |u − analytic u| {g['max_diff']:.1e})\n")
+    c = results["cnn"]
+    over_needed = c["filter"][0] / c["needed"][0] - 1
+    over_all = c["filter"][0] / c["all_evals"][0] - 1
+    print(f"4. filter(), CNN barrier ({c['n_params']:,} parameters, 100 × 40; status {c['status']}, "
+          f"{c['n_lin']} linearization)")
+    print(f"   CNN forward:                {c['fwd'][0]:8.2f} / {c['fwd'][1]:8.2f}")
+    print(f"   CNN forward + backward:     {c['fwd_bwd'][0]:8.2f} / {c['fwd_bwd'][1]:8.2f}")
+    print(f"   fwd+bwd + fwd (needed):     {c['needed'][0]:8.2f} / {c['needed'][1]:8.2f}")
+    print(f"   + h_now fwd (all evals):    {c['all_evals'][0]:8.2f} / {c['all_evals'][1]:8.2f}")
+    print(f"   filter():                   {c['filter'][0]:8.2f} / {c['filter'][1]:8.2f}")
+    print(f"   overhead vs needed:         {over_needed:8.1%}   target ≤ 15 % (h_now's forward counted as overhead)")
+    print(f"   overhead vs all evals:      {over_all:8.1%}   (h_now's forward counted as a needed evaluation)\n")
+    b = results["batch"]
+    print(f"5. filter_batch(), 1024 robots, analytic barrier ({b['share_projected']:.0%} PROJECTED), per command")
+    print(f"   QP part (solve_batch):      {b['qp'][0]:8.3f} / {b['qp'][1]:8.3f}   target ≤ 2")
+    print(f"   whole call:                 {b['total'][0]:8.3f} / {b['total'][1]:8.3f}")
+    print(f"   filter() one by one:        {b['loop'][0]:8.3f} / {b['loop'][1]:8.3f}")
+
+
+if __name__ == "__main__":
+    main()
