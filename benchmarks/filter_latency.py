@@ -10,11 +10,12 @@ Sections, every number measured in this process (median and p99 over many calls)
 3. **filter(), the same barrier through autograd**: a ``FunctionBarrier`` over the
    barrier's torch ``h_next``; reference: that ``h_next``'s own forward + backward
    (gradient w.r.t. u) + forward (the check), in the same process. Target ≤ 2×.
-4. **filter(), a CNN barrier** (≈ 91k parameters, float32) on a 100 × 40 patch; the
+4. **filter(), a CNN barrier** (90,649 parameters, float32) on a 100 × 40 patch; the
    command enters as two constant input channels, so the gradient w.r.t. u runs the
    full backward through the convolutions. ``h_now`` is the network at the
-   previous command (one more forward). Reference: the network's forward, and
-   forward + backward, timed alone. The filter needs one forward + backward
+   previous command (one more forward). Reference: the barrier's own forward, and
+   forward + backward (the CNN and an affine rescaling), timed alone, interleaved
+   with the filter calls. The filter needs one forward + backward
    (linearize) and one forward (check), plus one forward for ``h_now``; the overhead
    is reported both against "linearize + check" (the target's count, ≤ 15 %) and
    against "h_now + linearize + check" (every network evaluation the call makes).
@@ -63,6 +64,22 @@ def time_each(fn: Callable[[int], object], count: int, warmup: int = 50) -> np.n
         t = clock()
         fn(i)
         out[i] = clock() - t
+    return out
+
+
+def time_interleaved(fns: dict[str, Callable[[int], object]], count: int, warmup: int = 20) -> dict[str, np.ndarray]:
+    """Wall times [s] of several callables measured in turn (round robin), so that
+    load from other processes hits all of them alike; ``fn(i)`` for i in range(count)."""
+    for i in range(warmup):
+        for fn in fns.values():
+            fn(i)
+    out = {k: np.empty(count) for k in fns}
+    clock = time.perf_counter
+    for i in range(count):
+        for k, fn in fns.items():
+            t = clock()
+            fn(i)
+            out[k][i] = clock() - t
     return out
 
 
@@ -124,20 +141,21 @@ def bench_autograd(cases, n_iter: int) -> dict:
     k = len(cases)
     answers = [fast.filter(u, s).u for s, u in cases]
     diff = max(float(np.abs(flt.filter(u, s).u - a).max()) for (s, u), a in zip(cases, answers))
-    t_filter = time_each(lambda i: flt.filter(cases[i % k][1], cases[i % k][0]), n_iter)
 
     def reference(i: int) -> None:
+        """The barrier's own torch forward + backward (∂h/∂u) + forward (check)."""
         s, u = cases[i % k]
-        x = answers[i % k]
         ut = torch.from_numpy(u.copy()).requires_grad_(True)
         h = bar.h_next(s, ut)
         (g,) = torch.autograd.grad(h, ut)
         h.item(), g.numpy()
         with torch.no_grad():
-            bar.h_next(s, torch.from_numpy(x)).item()
+            bar.h_next(s, torch.from_numpy(answers[i % k])).item()
 
-    t_ref = time_each(reference, n_iter)
-    return dict(filter=stats(t_filter), reference=stats(t_ref), max_diff=diff)
+    t = time_interleaved(
+        dict(filter=lambda i: flt.filter(cases[i % k][1], cases[i % k][0]), reference=reference), n_iter
+    )
+    return dict(filter=stats(t["filter"]), reference=stats(t["reference"]), max_diff=diff)
 
 
 # ------------------------------------------------------------------------------ 4. CNN
@@ -146,7 +164,7 @@ class PatchCNN(nn.Module):
 
     A T-CBF-like trunk (a non-overlapping 2 × 2 stem of stride 2, then 3 × 3 convolutions
     of stride 2: 3→8→16→32→32 channels, 100 × 40 → 7 × 3), SiLU, then 672 → 112 → 1:
-    90,761 parameters. The command enters at the input, so ∂h/∂u needs the full
+    90,649 parameters. The command enters at the input, so ∂h/∂u needs the full
     input-gradient pass, as in T-CBF, where u moves the patch.
     """
 
@@ -200,35 +218,35 @@ def bench_cnn(n_iter: int, seed: int) -> dict:
     res = flt.filter(u_nom, obs)
     x = res.u
 
-    t_filter = time_each(lambda i: flt.filter(u_nom, obs), n_iter)
-    # per-phase reference timings of the network alone
-    u_t = torch.tensor(u_nom, dtype=torch.float32)[None]
-    x_t = torch.tensor(x, dtype=torch.float32)[None]
+    u32, x32 = u_nom.astype(np.float32), x.astype(np.float32)
 
     def fwd(i: int) -> None:
+        """The barrier's own forward: h_next at the returned command (the check)."""
         with torch.no_grad():
-            net(patch_next, x_t).item()
+            h_next(obs, torch.from_numpy(x32)).item()
 
     def fwd_bwd(i: int) -> None:
-        u = u_t.clone().requires_grad_(True)
-        h = net(patch_next, u)[0]
+        """The barrier's own forward + backward: h_next and ∂h_next/∂u at u_nom (the linearization)."""
+        u = torch.from_numpy(u32.copy()).requires_grad_(True)
+        h = h_next(obs, u)
         (g,) = torch.autograd.grad(h, u)
         h.item(), g.numpy()
 
-    def fwd_bwd_fwd(i: int) -> None:
+    def needed(i: int) -> None:
         fwd_bwd(i)
         fwd(i)
 
     def all_evals(i: int) -> None:
         with torch.no_grad():
-            net(patch_now, u_prev).item()
-        fwd_bwd_fwd(i)
+            h_now(obs).item()
+        needed(i)
 
-    return dict(
-        n_params=n_params, status=res.status.value, n_lin=res.n_linearizations,
-        filter=stats(t_filter), fwd=stats(time_each(fwd, n_iter)), fwd_bwd=stats(time_each(fwd_bwd, n_iter)),
-        needed=stats(time_each(fwd_bwd_fwd, n_iter)), all_evals=stats(time_each(all_evals, n_iter)),
+    t = time_interleaved(
+        dict(filter=lambda i: flt.filter(u_nom, obs), fwd=fwd, fwd_bwd=fwd_bwd, needed=needed, all_evals=all_evals),
+        n_iter,
     )
+    return dict(n_params=n_params, status=res.status.value, n_lin=res.n_linearizations,
+                **{k: stats(v) for k, v in t.items()})
 
 
 # ------------------------------------------------------------------------------ 5. batch
@@ -303,8 +321,8 @@ def main(argv: list[str] | None = None) -> None:
     over_all = c["filter"][0] / c["all_evals"][0] - 1
     print(f"4. filter(), CNN barrier ({c['n_params']:,} parameters, 100 × 40; status {c['status']}, "
           f"{c['n_lin']} linearization)")
-    print(f"   CNN forward:                {c['fwd'][0]:8.2f} / {c['fwd'][1]:8.2f}")
-    print(f"   CNN forward + backward:     {c['fwd_bwd'][0]:8.2f} / {c['fwd_bwd'][1]:8.2f}")
+    print(f"   CNN forward (check):        {c['fwd'][0]:8.2f} / {c['fwd'][1]:8.2f}")
+    print(f"   CNN fwd + bwd (linearize):  {c['fwd_bwd'][0]:8.2f} / {c['fwd_bwd'][1]:8.2f}")
     print(f"   fwd+bwd + fwd (needed):     {c['needed'][0]:8.2f} / {c['needed'][1]:8.2f}")
     print(f"   + h_now fwd (all evals):    {c['all_evals'][0]:8.2f} / {c['all_evals'][1]:8.2f}")
     print(f"   filter():                   {c['filter'][0]:8.2f} / {c['filter'][1]:8.2f}")

@@ -17,8 +17,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from safefilter import SafetyFilter, UnicycleCircleBarrier
 from safefilter.barriers.analytic import UnicycleRun, simulate_unicycle
 

@@ -21,9 +21,11 @@ planar slopes:
 * Diagonal headings (30–60° to the fall line) slide and yaw before tipping;
   total tilt stayed stable up to ≈ 54–58° and tipped from 47° slopes.
   → ``tilt_thresh = 0.87 rad`` (49.8°) for combined roll and pitch.
-* Ledges (driving straight at 0.3–0.5 m/s): climbs 0.075 m (1.25 wheel
-  radii), stranded at 0.09 m and above; at the ledge the chassis stays
-  within 1 cm while the wheels spin.
+* Ledges, approached squarely at 0.3–0.5 m/s: it climbs 0.075 m (1.25 wheel
+  radii) and is stranded from 0.09 m (1.5 radii) up; at the ledge the chassis
+  stays within 1 cm while the wheels spin. Approached at an angle (one wheel
+  at a time) or faster than ≈ 0.6 m/s (momentum) it sometimes gets up 0.09 to
+  0.12 m: with friction 1 a wheel can climb a face, and the front axle hops.
   → ``stuck_distance = 0.05 m`` over ``stuck_window = 2.0 s`` while
   ``|v_cmd| ≥ stuck_speed = 0.1 m/s`` (driving at 0.1 m/s covers 0.2 m in
   the window, four times the distance threshold).

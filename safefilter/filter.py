@@ -24,15 +24,16 @@ and the actuator box ``u_min ≤ u ≤ u_max``. Steps of :meth:`SafetyFilter.fil
    what the controller asked for; it also keeps a saturated nominal from sitting
    exactly on the box boundary with a zero multiplier, a degenerate point where
    interior-point solvers lose accuracy) and check the true condition at the
-   solution. If it holds
-   within ``tol``: status ``PROJECTED``. If not, re-linearize there and solve again,
-   at most ``max_relinearizations`` times. The rows of earlier linearizations of
-   the same call are kept (cutting planes): where ``h_next`` is concave in ``u``
-   (a convex set of safe commands) every linearization over-approximates that
-   set, so the cuts close in on the true projection, whereas replacing the rows
-   can oscillate and diverge (seen for a disk constraint linearized at the last
-   command). Where ``h_next`` is convex in ``u`` the first linearization
-   under-approximates the safe set and its solution verifies at once.
+   solution. If it holds within ``tol``: status ``PROJECTED``. If not,
+   re-linearize there and solve again, at most ``max_relinearizations`` times.
+   The rows of earlier linearizations of the same call are kept (cutting
+   planes): where ``h_next`` is concave in ``u`` (a convex set of safe commands)
+   every linearization over-approximates that set, so the cuts close in on the
+   true projection, whereas replacing the rows can oscillate and diverge (seen
+   for a disk constraint linearized at the last command). Where ``h_next`` is
+   convex in ``u`` the first linearization under-approximates the safe set and
+   its solution verifies at once. (Each re-linearization adds m rows, so an
+   OSQP/Clarabel backend sees a new shape and sets up anew for that solve.)
 5. A solver status other than OPTIMAL, an unusable solution (NaN, wrong shape,
    outside the box), a loop that did not converge, or an exhausted
    ``time_budget`` hands over to the infeasibility policy

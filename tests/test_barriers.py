@@ -310,3 +310,12 @@ def test_unicycle_barrier_rejects_bad_config_and_state():
         bar.h_now(np.zeros(4))
     with pytest.raises(BarrierError, match="raised in h_now: InputError"):
         checked_h_now(bar, np.zeros(4))
+
+
+def test_autograd_linearization_works_under_no_grad():
+    bar = quadratic_barrier(np.eye(2), np.array([1.0, -1.0]), 0.0)
+    with torch.no_grad():
+        lin = bar.linearize(None, np.array([0.5, 2.0]))
+        V, G = bar.linearize_batch(None, np.array([[0.5, 2.0]]))
+    np.testing.assert_allclose(lin.grad, [2.0, 3.0], rtol=1e-14)
+    np.testing.assert_allclose(G[0], [2.0, 3.0], rtol=1e-14)

@@ -345,8 +345,6 @@ def test_policy_raise(solver):
 def test_policy_slack_minimizes_violation(solver, u0):
     """Rows u0 + s ≥ 1 and −u0 + s ≥ 1: the shared slack is s ≥ 1 + |u0|, so with
     ρ = 1e3 ≫ |ū0| the optimum is u0 = 0, s = 1, u1 = ū1."""
-    if solver == "closed_form":
-        pytest.skip("covered below: closed form with slack needs n + 1 ≤ 3")
     flt = SafetyFilter(contradiction(True), [-3, -3], [3, 3], solver=solver, on_infeasible="slack")
     res = flt.filter(np.array([u0, 0.7]), {"conflict": True})
     assert res.status is FilterStatus.RELAXED

@@ -326,6 +326,11 @@ def test_warm_resolves_equal_fresh_solves(solver):
     # same shape, infeasible (x0 + x1 ≥ 1 and −x0 − x1 ≥ 0), in the middle of the sequence
     infeasible = QP.build(base.P, base.q, [[1.0, 1.0], [-1.0, -1.0], [0.0, 1.0]], [1.0, 0.0, 0.0], base.lb, base.ub)
     problems.insert(6, infeasible)
+    # structural zeros appear and disappear in A and in P's off-diagonal: the stored
+    # (dense) patterns must not change
+    P_diag = np.diag(np.diag(base.P))
+    problems.append(QP.build(P_diag, base.q, [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]], [-0.2, -0.3, -1.0], base.lb, base.ub))
+    problems.append(QP.build(base.P, base.q, [[0.5, 0.7], [0.0, 1.0], [1.0, 1.0]], [0.1, -0.3, 0.2], base.lb, base.ub))
     problems.append(problems[0])  # identical data again: nothing to update
     for qp in problems:
         w = warm.solve(qp)
@@ -407,6 +412,25 @@ def test_backend_exception_becomes_solver_error(solver, monkeypatch):
     assert sol.x is None
     assert "backend exploded" in sol.info["message"]
     assert sol.solver == solver
+
+
+def test_impossible_box_bounds():
+    with pytest.raises(InputError, match=r"\+inf"):
+        QP.build(np.eye(2), np.zeros(2), lb=[np.inf, 0.0], ub=[np.inf, 1.0])
+    by_hand = QP(P=np.eye(2), q=np.zeros(2), A=np.zeros((0, 2)), b=np.zeros(0),
+                 lb=np.array([np.inf, 0.0]), ub=np.array([np.inf, 1.0]))
+    assert ClosedFormSolver().solve(by_hand).status is QPStatus.INFEASIBLE
+    with pytest.raises(InputError):
+        solve_batch(np.eye(2), np.zeros((1, 2)), np.zeros((1, 0, 2)), np.zeros((1, 0)), [np.inf, 0.0], [np.inf, 1.0])
+
+
+def test_osqp_prints_nothing(capsys):
+    if "osqp" not in SOLVERS:
+        pytest.skip("osqp not installed")
+    backend = make_solver("osqp")
+    sol = backend.solve(QP.build(np.eye(2), [0.1, 0.2], [[1.0, 0.0]], [-5.0], [-1.0, -1.0], [1.0, 1.0]))
+    assert sol.status is QPStatus.OPTIMAL and sol.info["polish"] != 1  # no active set to polish
+    assert capsys.readouterr().out == ""
 
 
 # ----------------------------------------------------------------------------- batch

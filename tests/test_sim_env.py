@@ -372,6 +372,10 @@ def test_control_rate():
     assert info["time"] == pytest.approx(0.05)
     with pytest.raises(ConfigError, match="whole number"):
         small_env(flat_map(), control_rate=30.0)  # 1/30 s is not a multiple of 2 ms
+    # the padding grows with the distance the robot can drive between event checks
+    assert small_env(flat_map(), control_rate=2.0).border > 2.1 / 2.0 + 0.26
+    with pytest.raises(ConfigError, match="too narrow"):
+        small_env(flat_map(), border=0.4)
 
 
 def test_generated_testbed_when_no_map_is_given():

@@ -174,13 +174,13 @@ class Barrier(ABC):
     def linearize(self, obs: Any, u0: np.ndarray) -> Linearization:
         """Value and gradient of :meth:`h_next` at ``u0`` (shape (n,)) by autograd."""
         u = self._command_tensor(u0).requires_grad_(True)
-        with torch.enable_grad():
+        if torch.is_grad_enabled():
             h = self.h_next(obs, u)
-            _check_tensor_shape(self, "h_next", h, ())
-            if h.requires_grad:
-                (g,) = torch.autograd.grad(h, u, allow_unused=True)
-            else:
-                g = None
+        else:
+            with torch.enable_grad():
+                h = self.h_next(obs, u)
+        _check_tensor_shape(self, "h_next", h, ())
+        g = torch.autograd.grad(h, u, allow_unused=True)[0] if h.requires_grad else None
         grad = np.zeros(u.shape[0]) if g is None else g.numpy().astype(np.float64)
         return Linearization(h.item(), grad)
 

@@ -98,6 +98,8 @@ class QP:
             raise InputError("QP box bounds contain NaN")
         if np.any(lb > ub):
             raise InputError(f"QP box is empty: lb {lb} > ub {ub}")
+        if np.any(lb == np.inf) or np.any(ub == -np.inf):
+            raise InputError(f"QP box has lb = +inf or ub = -inf (no point satisfies it): lb {lb}, ub {ub}")
         if not np.allclose(P, P.T, rtol=1e-10, atol=1e-12):
             raise InputError("P must be symmetric")
         return QP(P=P, q=q, A=A, b=b, lb=lb, ub=ub)

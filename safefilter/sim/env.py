@@ -32,7 +32,7 @@ Episode end
 or ``"timeout"`` (``truncated``, after ``timeout`` seconds of simulated time).
 Events are checked once per control step (:class:`~safefilter.sim.events.EventDetector`
 with :class:`~safefilter.criteria.SafetyCriteria`). The hfield extends
-``border`` beyond the map, farther than the robot travels in one control step
+``border`` beyond the map, farther than the robot reaches in one control step
 at top speed, so the episode ends with ``"off_map"`` before it can fall off.
 """
 
@@ -46,7 +46,6 @@ import numpy as np
 
 from safefilter.criteria import DEFAULT_CRITERIA, SafetyCriteria
 from safefilter.errors import ConfigError, InputError, SimulationError, TerrainError
-from safefilter.robot import V4W
 from safefilter.sim._deps import require
 from safefilter.sim.events import TERMINAL_EVENTS, EventDetector
 from safefilter.sim.localmap import LocalMapConfig, LocalMapper
@@ -118,8 +117,11 @@ class TerrainEnv(gym.Env):
         Action bounds [m/s], [rad/s].
     settle_time : float
         Seconds of physics at reset for the robot to come to rest (not counted in the clock).
-    border : float
-        Width of the hfield's padding around the map [m].
+    border : float, optional
+        Width of the hfield's padding around the map [m]; default
+        ``max(0.75, v_max / control_rate + 0.4)``. It must exceed the distance driven in one
+        control step at top speed plus half the robot's length, so that ``"off_map"`` ends
+        the episode while the robot is still on the padded ground.
     """
 
     metadata = {"render_modes": []}
@@ -140,7 +142,7 @@ class TerrainEnv(gym.Env):
         v_range: tuple[float, float] | None = None,
         omega_range: tuple[float, float] | None = None,
         settle_time: float = 0.3,
-        border: float = 0.75,
+        border: float | None = None,
     ):
         super().__init__()
         if heightmap is not None and not isinstance(heightmap, HeightMap):
@@ -181,6 +183,14 @@ class TerrainEnv(gym.Env):
         self.local_map_config = local_map
         self.reward_weights = reward
         self.settle_time = float(settle_time)
+        reach = float(max(abs(hi[0]), abs(lo[0]))) / self.control_rate + 0.5 * robot.length
+        if border is None:
+            border = max(0.75, reach + 0.15)
+        if not (math.isfinite(border) and border > reach):
+            raise ConfigError(
+                f"border {border!r} m is too narrow: at top speed the robot reaches {reach:.2f} m beyond the map "
+                "(a control step plus half its length) before off_map is detected"
+            )
         self.border = float(border)
         self._fixed_heightmap = heightmap
         self._fixed_start = None if start is None else _pose(start, 3, "start")
@@ -258,6 +268,24 @@ class TerrainEnv(gym.Env):
         return hm, start, goal
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Seeds ``self.np_random``, which draws the generated testbed's seed.
+        options : dict, optional
+            ``"heightmap"`` (HeightMap), ``"start"`` (x, y, yaw), ``"goal"`` (x, y); each
+            overrides the constructor's. Without any height map a testbed is generated with
+            :func:`safefilter.terrain.generate` (its start and goal unless given).
+
+        Returns
+        -------
+        observation : dict
+        info : dict
+            ``event`` (None), ``time`` [s], ``state`` (float64 true state), ``command``,
+            ``distance_to_goal`` [m], ``map_origin`` (float64 (x, y) of the local map's cell [0, 0]).
+        """
         super().reset(seed=seed)
         hm, start, goal = self._scenario(dict(options or {}))
         if self._world is None:
@@ -276,6 +304,12 @@ class TerrainEnv(gym.Env):
         return self._observation(vec), self._info(vec, None, np.zeros(2))
 
     def step(self, action):
+        """Apply ``action`` = (v [m/s], ω [rad/s]) (clipped to the action box) for one control period.
+
+        Returns ``(observation, reward, terminated, truncated, info)``; ``info["event"]``
+        names what ended the episode. Raises :class:`SimulationError` if MuJoCo goes unstable
+        or the episode is over (call :meth:`reset`), :class:`InputError` on a malformed action.
+        """
         if self._episode_over:
             raise SimulationError("the episode is over (or was never started): call reset()")
         a = np.asarray(action, dtype=np.float64).reshape(-1)

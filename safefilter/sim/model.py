@@ -7,9 +7,15 @@ chassis on a slide joint (heave, spring/damper, preloaded so that the static
 ride height is the nominal one) and a hinge about the body x axis
 (articulation, spring/damper). The front axle carries two steering knuckles
 (hinges about z, position servos); every wheel is a cylinder on a spin joint
-about the axle (y) with a velocity servo and an armature of ≈ 0.005 kg·m²
-(without the armature the explicit velocity servo at a 2 ms step is unstable:
-kv·dt/I must stay well below 2).
+about the axle (y) with a velocity servo (locked differentials: each wheel
+held at the spin of its own Ackermann path, see :mod:`safefilter.sim.ackermann`).
+
+The spin joints carry an armature (reflected motor inertia): without it the
+explicit velocity servo at a 2 ms Euler step is unstable (kv·dt/I must stay
+well below 2; :class:`CrawlerParams` refuses kv·dt/I > 1). DESIGN.md notes
+≈ 0.005 kg·m²; 0.002 kg·m² is used here (kv = 0.5 N·m·s/rad, kv·dt/I ≈ 0.4):
+at 0.005 the spinning wheels stored ≈ 3 J at 1 m/s — more than the robot's
+translational energy — and hopped 2-wheel-radius ledges even at 0.5 m/s.
 
 Frames
 ------
@@ -28,7 +34,8 @@ has x on its *first* axis, so the data MuJoCo sees is ``heights.T`` (see
 :func:`hfield_data_from_heights`). Vertices sit on the HeightMap's cell
 centres; MuJoCo interpolates each cell by two triangles, so it agrees with
 ``HeightMap.height_at`` exactly at cell centres and on planar terrain, and to
-within ``|h00 + h11 − h01 − h10| / 4`` inside a cell.
+within ``|h00 + h11 − h01 − h10| / 4`` inside a cell (MuJoCo splits cell
+(i, j) along its (i, j)–(i+1, j+1) diagonal, i along x).
 
 The map is padded by a flat-ish border (edge heights repeated) so that the
 robot does not fall off the world before the environment ends the episode

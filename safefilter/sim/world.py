@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from safefilter.dynamics.frames import rotation_matrix_from_rpy, rpy_from_quaternion
-from safefilter.errors import InputError, SimulationError, TerrainError
+from safefilter.errors import ConfigError, InputError, SimulationError, TerrainError
 from safefilter.sim.ackermann import AckermannTargets, ackermann_targets
 from safefilter.sim.model import (
     WHEEL_NAMES,
@@ -106,9 +106,9 @@ class World:
 
     def __init__(self, heightmap: HeightMap, *, params: CrawlerParams = CrawlerParams(), border: float = 0.75):
         if not isinstance(params, CrawlerParams):
-            raise InputError(f"params must be CrawlerParams, got {type(params).__name__}")
+            raise ConfigError(f"params must be CrawlerParams, got {type(params).__name__}")
         if not np.isfinite(border) or border < 0.3:
-            raise InputError(f"border must be at least 0.3 m (the robot must not fall off the world), got {border!r}")
+            raise ConfigError(f"border must be at least 0.3 m (the robot must not fall off the world), got {border!r}")
         self.params = params
         self.border = float(border)
         self._model = None
@@ -133,7 +133,6 @@ class World:
         self._chassis = mujoco.mj_name2id(model, name.mjOBJ_BODY, "chassis")
         self._drive = np.array([mujoco.mj_name2id(model, name.mjOBJ_ACTUATOR, f"{w}_drive") for w in WHEEL_NAMES])
         self._steer = np.array([mujoco.mj_name2id(model, name.mjOBJ_ACTUATOR, f"{w}_steer") for w in ("fl", "fr")])
-        self._robot_geoms = np.array([g for g in range(model.ngeom) if g != self._terrain_geom])
 
     @staticmethod
     def _center(heightmap: HeightMap) -> tuple[float, float]:

@@ -5,10 +5,14 @@ Every problem ``b`` of the batch is::
     minimize ½ xᵀ P_b x + q_bᵀ x   subject to   A_b x ≥ b_b,   lb_b ≤ x ≤ ub_b
 
 It is the method of :mod:`safefilter.qp.backends.closed_form` (active-set
-enumeration with the same exactness argument and the same tolerances), but all
-candidate active sets of all problems are evaluated at once in numpy instead of one
-after the other with early exit. The box is always part of the candidate
-constraints (``K = m + 2n`` of them); infinite bounds are masked out.
+enumeration with the same exactness argument and the same tolerances), vectorized:
+for each active-set size s = 0, 1, ..., n in turn, every candidate set of that size
+of every problem not yet solved is evaluated at once in numpy (multipliers by
+Cramer's rule), the dual-feasible (problem, set) pairs are checked for primal
+feasibility, and each problem takes its first accepted set. The box is always part
+of the candidate constraints (``K = m + 2n`` of them); infinite bounds are masked
+out. Arrays are stored batch-last so that reductions over the short constraint
+axis stay fast.
 
 Sign convention of the duals: ``P x + q = Aᵀλ − μ`` with ``λ ≥ 0`` (rows) and
 ``μ = μ_upper − μ_lower`` (box), as for the scalar backends.
@@ -227,8 +231,8 @@ def solve_batch(
     P = _checked("P", P, (n, n), (B, n, n))
     lb = _checked("lb", np.full(n, -np.inf) if lb is None else lb, (n,), (B, n))
     ub = _checked("ub", np.full(n, np.inf) if ub is None else ub, (n,), (B, n))
-    if (lb > ub).any():
-        raise InputError("solve_batch: empty box (lb > ub)")
+    if (lb > ub).any() or (lb == np.inf).any() or (ub == -np.inf).any():
+        raise InputError("solve_batch: empty box (lb > ub, lb = +inf or ub = -inf)")
     for name, arr in (("q", q), ("A", A), ("b", b)):
         if not np.isfinite(arr).all():
             raise InputError(f"solve_batch: {name} has non-finite entries")

@@ -130,6 +130,8 @@ class ClosedFormSolver(Backend):
         for v in lb + ub:
             if v != v:
                 return _error("QP box bounds contain NaN")
+        if _INF in lb or -_INF in ub:  # only a QP built by hand gets here (QP.build rejects it)
+            return QPSolution(x=None, status=QPStatus.INFEASIBLE, info={"message": "lb = +inf or ub = -inf"})
         if n == 2:
             res = _enumerate_2(P, q, A, b, lb, ub, self.feas_tol, self.dual_tol, self.degen_tol)
         else:
