@@ -44,8 +44,9 @@ def test_filtered_run_avoids_the_obstacle_and_reaches_the_goal(tmp_path, capsys)
 
 
 def test_cli_demo_prints_the_table_and_writes_the_png(tmp_path, capsys):
-    from safefilter.cli import SUBCOMMANDS, main
+    from safefilter.cli import SUBCOMMANDS, build_parser, main
 
+    build_parser()  # imports the subcommand modules
     assert "demo" in SUBCOMMANDS
     assert main(["demo", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

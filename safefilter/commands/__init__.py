@@ -1,0 +1,1 @@
+"""One module per ``safefilter`` subcommand family; each registers itself with :func:`safefilter.cli.register_subcommand`."""
