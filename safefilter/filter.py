@@ -69,6 +69,9 @@ import numpy as np
 from safefilter.barriers.base import (
     Barrier,
     check_gamma,
+    checked_begin_linearize_batch,
+    checked_begin_linearize_with_now,
+    checked_gradient,
     checked_h_now,
     checked_h_now_batch,
     checked_linearize,
@@ -79,8 +82,8 @@ from safefilter.barriers.base import (
 from safefilter.errors import ConfigError, InfeasibleError, InputError
 from safefilter.qp.backends.batch import STATUS_CODES
 from safefilter.qp.backends.closed_form import MAX_VARIABLES as _CLOSED_FORM_MAX
-from safefilter.qp.backends.closed_form import solve_batch
-from safefilter.qp.problem import QP, QPStatus
+from safefilter.qp.backends.closed_form import ClosedFormSolver, solve_batch
+from safefilter.qp.problem import QP, QPSolution, QPStatus
 from safefilter.qp.registry import make_solver
 
 __all__ = [
@@ -96,6 +99,9 @@ __all__ = [
 ]
 
 _OPTIMAL = QPStatus.OPTIMAL
+_ROW_TOL = 1e-6
+"""Relative tolerance of the check that a backend's OPTIMAL point satisfies its own rows:
+``a·x − b ≥ −_ROW_TOL·(1 + |b| + Σ|aⱼxⱼ|)``."""
 
 
 class FilterStatus(enum.Enum):
@@ -472,6 +478,10 @@ class SafetyFilter:
             (self._ub + 1e-6 * (1.0 + np.abs(self._ub))).tolist(),
         )
         self._neg_wdiag = -np.diag(self._W).copy()
+        self._neg_wdiag_l = self._neg_wdiag.tolist()
+        self._P_l = self._P.tolist()
+        # the exact built-in solver is called on plain lists (no numpy round trip)
+        self._fast_solver = self._solver if type(self._solver) is ClosedFormSolver else None
         self._at_nominal = linearize_at == "nominal"
         self._thr_factor = np.array([1.0 - g for g in self._gammas])
         self._thr_list = self._thr_factor.tolist()
@@ -589,31 +599,38 @@ class SafetyFilter:
         self._last_batch_u = None
 
     # -- input checks -------------------------------------------------------------------
-    def _prepare(self, u_nom: Any) -> tuple[np.ndarray, list, np.ndarray, bool]:
+    def _prepare(self, u_nom: Any) -> tuple[np.ndarray, list, list, np.ndarray, bool]:
         """Check ``u_nom`` and clip it into the box.
 
-        Returns (u_nom as float64 array, ū as a list of floats, ū as a new array, clipped).
+        Returns (u_nom as float64 array, u_nom as a list, ū as a list of floats,
+        ū as a new array, clipped).
         """
         if type(u_nom) is np.ndarray and u_nom.dtype == np.float64:
             a = u_nom
         else:
-            a = np.asarray(u_nom)
-            if a.dtype.kind not in "iuf":
-                raise InputError(f"u_nom must be real numbers, got dtype {a.dtype}")
-            a = a.astype(np.float64)
+            a = self._as_real_array(u_nom, "u_nom")
         if a.shape != self._shape:
             raise InputError(f"u_nom must have shape ({self.n},), got {a.shape}")
         vals = a.tolist()
         if not all(map(math.isfinite, vals)):
             raise InputError(f"u_nom must be finite, got {vals}")
         ubar = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(vals, self._lb_list, self._ub_list)]
-        return a, ubar, np.array(ubar), ubar != vals
+        return a, vals, ubar, np.array(ubar), ubar != vals
+
+    @staticmethod
+    def _as_real_array(value: Any, what: str) -> np.ndarray:
+        """``value`` as a float64 array, or :class:`InputError` (ragged lists, strings,
+        complex, bool, objects, tensors that need grad ...)."""
+        try:
+            a = np.asarray(value)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise InputError(f"{what} must be an array of real numbers: {type(exc).__name__}: {exc}") from None
+        if a.dtype.kind not in "iuf":
+            raise InputError(f"{what} must be real numbers, got dtype {a.dtype}")
+        return a.astype(np.float64)
 
     def _prepare_batch(self, u_nom: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a = np.asarray(u_nom)
-        if a.dtype.kind not in "iuf":
-            raise InputError(f"u_nom must be real numbers, got dtype {a.dtype}")
-        a = a.astype(np.float64)
+        a = self._as_real_array(u_nom, "u_nom")
         if a.ndim != 2 or a.shape[1] != self.n:
             raise InputError(f"u_nom must have shape (B, {self.n}), got {a.shape}")
         if not np.isfinite(a).all():
@@ -662,14 +679,31 @@ class SafetyFilter:
             X = np.full((k, nv), np.nan)
             statuses = []
             for i in range(k):
-                s = solver.solve(QP(P=P, q=q[i], A=A[i], b=b[i], lb=lb, ub=ub))
+                try:
+                    s = solver.solve(QP(P=P, q=q[i], A=A[i], b=b[i], lb=lb, ub=ub))
+                except (KeyboardInterrupt, SystemExit):
+                    raise
+                except Exception:  # noqa: BLE001 - a failing backend goes to the policy
+                    statuses.append(QPStatus.SOLVER_ERROR)
+                    continue
+                if not isinstance(s, QPSolution) or not isinstance(s.status, QPStatus):
+                    statuses.append(QPStatus.SOLVER_ERROR)
+                    continue
                 statuses.append(s.status)
                 if s.status is _OPTIMAL and s.x is not None:
-                    xi = np.asarray(s.x, dtype=np.float64).reshape(-1)
+                    try:
+                        xi = np.asarray(s.x, dtype=np.float64).reshape(-1)
+                    except (TypeError, ValueError):
+                        continue
                     if xi.shape == (nv,):
                         X[i] = xi
         ok = np.array([s is _OPTIMAL for s in statuses], dtype=bool) & np.isfinite(X).all(axis=1)
         ok &= (X >= lb - 1e-6 * (1 + np.abs(lb))).all(axis=1) & (X <= ub + 1e-6 * (1 + np.abs(ub))).all(axis=1)
+        if k and A.shape[1]:  # an OPTIMAL point must satisfy its own rows
+            Xs = np.where(np.isfinite(X), X, 0.0)
+            res = np.einsum("kmn,kn->km", A, Xs) - b
+            scale = 1.0 + np.abs(b) + np.einsum("kmn,kn->km", np.abs(A), np.abs(Xs))
+            ok &= (res >= -_ROW_TOL * scale).all(axis=1)
         X = np.minimum(np.maximum(X, lb), ub)
         X[~ok] = np.nan
         return X, statuses
@@ -699,114 +733,179 @@ class SafetyFilter:
             With ``on_infeasible="raise"`` when no verified command was found.
         """
         t_start = perf_counter()
-        unom, ubar_l, ubar, clipped = self._prepare(u_nom)
+        unom, unom_l, ubar_l, ubar, clipped = self._prepare(u_nom)
         barriers = self._barriers
-        tol = -self.tol  # margins must be ≥ −tol
+        ntol = -self.tol  # margins must be ≥ −tol
+        budget = self.time_budget
 
+        # h_now and h_next(ū); with linearize_at="nominal" the value comes from a lazy
+        # linearization whose backward pass runs only if a QP is needed
         t = perf_counter()
-        h_now = [checked_h_now(b, obs) for b in barriers]
-        thr = [f * h for f, h in zip(self._thr_list, h_now)]
-        at_nominal = self._at_nominal or self._last_u is None
-        if at_nominal:
-            lins = [checked_linearize(b, obs, ubar) for b in barriers]
-            h_bar = [v for v, _ in lins]
-            n_lin = 1
+        if self._at_nominal or self._last_u is None:
+            h_now, lazies = [], []
+            for bar in barriers:
+                hn, lz = checked_begin_linearize_with_now(bar, obs, ubar)
+                h_now.append(hn)
+                lazies.append(lz)
+            h_bar = [lz.value for lz in lazies]
         else:
-            h_bar = [checked_next(b, obs, ubar) for b in barriers]
-            lins = None
-            n_lin = 0
+            h_now = [checked_h_now(bar, obs) for bar in barriers]
+            h_bar = [checked_next(bar, obs, ubar) for bar in barriers]
+            lazies = None
+        thr = [f * h for f, h in zip(self._thr_list, h_now)]
         barrier_s = perf_counter() - t
 
-        if all(h - r >= tol for h, r in zip(h_bar, thr)) and not (clipped and self._weights_kind == "matrix"):
+        if all(h - r >= ntol for h, r in zip(h_bar, thr)) and not (clipped and self._weights_kind == "matrix"):
             return self._finish(
-                ubar, FilterStatus.PASSED, h_now, h_bar, thr, self._no_active, 0.0, n_lin, None,
+                ubar, FilterStatus.PASSED, h_now, h_bar, thr, self._no_active, 0.0, 0, None,
                 barrier_s, 0.0, t_start, "clipped into the box" if clipped else "", clipped,
             )
 
-        if lins is None:
-            t = perf_counter()
-            u0 = self._last_u
-            lins = [checked_linearize(b, obs, u0) for b in barriers]
-            n_lin = 1
-            barrier_s += perf_counter() - t
-            u0_l = u0.tolist()
+        # the first linearization: at ū (the lazy gradients) or at the last command
+        t = perf_counter()
+        if lazies is not None:
+            shape = self._shape
+            grads = [checked_gradient(bar, lz, shape) for bar, lz in zip(barriers, lazies)]
+            lin_l, lin_values = ubar_l, h_bar
         else:
-            u0_l = ubar_l
+            u0 = self._last_u
+            lins = [checked_linearize(bar, obs, u0) for bar in barriers]
+            grads = [g for _, g in lins]
+            lin_l, lin_values = u0.tolist(), [v for v, _ in lins]
+        barrier_s += perf_counter() - t
+        n_lin = 1
 
         kind = self._weights_kind
-        q = -unom if kind == "identity" else unom * self._neg_wdiag if kind == "diagonal" else -(self._W @ unom)
-        solver = self._solver
-        P, lb, ub = self._P, self._lb, self._ub
+        if kind == "identity":
+            q_l = [-v for v in unom_l]
+        elif kind == "diagonal":
+            q_l = [v * w for v, w in zip(unom_l, self._neg_wdiag_l)]
+        else:
+            q_l = (-(self._W @ unom)).tolist()
         m = len(barriers)
         qp_s = 0.0
+        status = None
+        over_budget = False
         # every linearization of this call stays in the QP as a cut (see the module notes)
-        grads = [g for _, g in lins]
-        rhs = [r - v + _dot(g.tolist(), u0_l) for (v, g), r in zip(lins, thr)]
+        A_l = [g.tolist() for g in grads]
+        rhs = [r - v + _dot(a, lin_l) for a, v, r in zip(A_l, lin_values, thr)]
         while True:
-            A = grads[0].reshape(1, -1) if len(grads) == 1 else np.array(grads)
+            if budget is not None and perf_counter() - t_start > budget:
+                reason = f"time budget of {budget:g} s exhausted after {n_lin} linearization(s)"
+                over_budget = True
+                break
             t = perf_counter()
-            sol = solver.solve(QP(P, q, A, np.array(rhs), lb, ub))
+            x_l, status, reason = self._solve_one(q_l, A_l, rhs)
             qp_s += perf_counter() - t
-            status = sol.status
-            x_l = self._valid_x(sol.x) if status is _OPTIMAL else None
             if x_l is None:
-                detail = sol.info.get("message", "") if isinstance(sol.info, dict) else ""
-                reason = f"QP solver {self.solver_name!r} returned {status.value}" + (
-                    " with an unusable solution" if status is _OPTIMAL else ""
-                ) + (f" ({detail})" if detail else "")
                 break
             x = np.array(x_l)
-            t = perf_counter()
-            h_x = [checked_next(bar, obs, x) for bar in barriers]
-            barrier_s += perf_counter() - t
-            if all(h - r >= tol for h, r in zip(h_x, thr)):
-                tight = [
-                    _dot(g.tolist(), x_l) - bi <= self.tol * (1.0 + abs(bi)) for g, bi in zip(grads, rhs)
-                ]
+            if x_l == lin_l:  # the QP returned the linearization point: its values are known
+                h_x = list(lin_values)
+            else:
+                t = perf_counter()
+                h_x = [checked_next(bar, obs, x) for bar in barriers]
+                barrier_s += perf_counter() - t
+            if all(h - r >= ntol for h, r in zip(h_x, thr)):
+                tol = self.tol
+                tight = [_dot(a, x_l) - bi <= tol * (1.0 + abs(bi)) for a, bi in zip(A_l, rhs)]
                 if n_lin > 1:  # a barrier is active if any of its cuts is
                     tight = [any(tight[i::m]) for i in range(m)]
                 return self._finish(
                     x, FilterStatus.PROJECTED, h_now, h_x, thr, dict(zip(self._names, tight)), 0.0, n_lin,
                     status, barrier_s, qp_s, t_start, "clipped into the box; projected" if clipped else "", clipped,
                 )
-            worst = min(h - r for h, r in zip(h_x, thr))
             if n_lin > self.max_relinearizations:
+                worst = min(h - r for h, r in zip(h_x, thr))
                 reason = (
                     f"the true condition is still violated (worst margin {worst:.3g}) after "
                     f"{n_lin} linearization(s)"
                 )
                 break
-            if self.time_budget is not None and perf_counter() - t_start > self.time_budget:
-                reason = f"time budget of {self.time_budget:g} s exhausted after {n_lin} linearization(s)"
+            if budget is not None and perf_counter() - t_start > budget:
+                reason = f"time budget of {budget:g} s exhausted after {n_lin} linearization(s)"
+                over_budget = True
                 break
             t = perf_counter()
             lins = [checked_linearize(bar, obs, x) for bar in barriers]
             n_lin += 1
             barrier_s += perf_counter() - t
-            grads += [g for _, g in lins]
-            rhs += [r - v + _dot(g.tolist(), x_l) for (v, g), r in zip(lins, thr)]
+            lin_l, lin_values = x_l, [v for v, _ in lins]
+            new_rows = [g.tolist() for _, g in lins]
+            A_l += new_rows
+            rhs += [r - v + _dot(a, x_l) for a, v, r in zip(new_rows, lin_values, thr)]
 
         # -- infeasibility policy; it sees the latest linearization (m rows)
-        A = np.array(grads[-m:])
-        b = np.array(rhs[-m:])
         ctx = InfeasibleContext(
-            u_nom=unom[None, :], A=A[None], b=b[None], rows=np.zeros(1, dtype=int),
-            batch_size=None, reasons=[reason],
+            u_nom=unom[None, :], A=np.array(A_l[-m:]).reshape(1, m, self.n), b=np.array(rhs[-m:]).reshape(1, m),
+            rows=np.zeros(1, dtype=int), batch_size=None, reasons=[reason],
         )
         out = self._policy(self, ctx)
         qp_s += out.qp_s
-        u = np.minimum(np.maximum(np.asarray(out.u[0], dtype=np.float64), lb), ub)
+        u = np.minimum(np.maximum(np.asarray(out.u[0], dtype=np.float64), self._lb), self._ub)
         if not np.isfinite(u).all():  # a custom policy gone wrong: never return NaN
             u = self.backup.copy()
-        t = perf_counter()
-        h_u = [checked_next(bar, obs, u) for bar in barriers]
-        barrier_s += perf_counter() - t
+        message = f"{reason}; {out.message}"
+        if over_budget:  # no more barrier calls once the budget is spent
+            h_u = [math.nan] * m
+            message += "; h_next at the returned command not evaluated (time budget)"
+        else:
+            t = perf_counter()
+            h_u = [checked_next(bar, obs, u) for bar in barriers]
+            barrier_s += perf_counter() - t
         act = dict(zip(self._names, np.asarray(out.active[0], dtype=bool).tolist()))
         solver_status = out.solver_status[0] if out.solver_status[0] is not None else status
         return self._finish(
             u, out.status[0], h_now, h_u, thr, act, float(out.slack[0]), n_lin, solver_status,
-            barrier_s, qp_s, t_start, f"{reason}; {out.message}", clipped,
+            barrier_s, qp_s, t_start, message, clipped,
         )
+
+    def _solve_one(self, q: list, A: list, b: list) -> tuple[list | None, QPStatus, str]:
+        """Solve the filter's QP for rows ``A u ≥ b`` (lists).
+
+        Returns (the solution as a list clipped into the box, or None; the
+        solver's status; why the solution is unusable, "" when it is usable).
+        Whatever the backend does — raise, return something that is not a
+        :class:`QPSolution`, NaN, a point outside the box or one that violates
+        its rows — ends as None with a reason, never as an exception.
+        """
+        name = self.solver_name
+        if self._fast_solver is not None:
+            x, status, msg = self._fast_solver.solve_lists(self._P_l, q, A, b, self._lb_list, self._ub_list)
+            if x is None:
+                return None, status, f"QP solver {name!r} returned {status.value}" + (f" ({msg})" if msg else "")
+            return x, status, ""
+        try:
+            sol = self._solver.solve(QP(self._P, np.array(q), np.array(A), np.array(b), self._lb, self._ub))
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as exc:  # noqa: BLE001 - a failing backend goes to the policy
+            return None, QPStatus.SOLVER_ERROR, f"QP solver {name!r} raised {type(exc).__name__}: {exc}"
+        if not isinstance(sol, QPSolution) or not isinstance(sol.status, QPStatus):
+            return None, QPStatus.SOLVER_ERROR, (
+                f"QP solver {name!r} returned {type(sol).__name__}, not a QPSolution with a QPStatus"
+            )
+        status = sol.status
+        if status is not _OPTIMAL:
+            detail = sol.info.get("message", "") if isinstance(sol.info, dict) else ""
+            return None, status, f"QP solver {name!r} returned {status.value}" + (f" ({detail})" if detail else "")
+        x = self._valid_x(sol.x)
+        if x is None:
+            return None, status, (
+                f"QP solver {name!r} returned optimal with an unusable solution (not {self.n} finite "
+                "numbers inside the box)"
+            )
+        worst = min(
+            (_dot(a, x) - bi + _ROW_TOL * (1.0 + abs(bi) + sum([abs(ai * xi) for ai, xi in zip(a, x)]))
+             for a, bi in zip(A, b)),
+            default=0.0,
+        )
+        if worst < 0.0:
+            return None, status, (
+                f"QP solver {name!r} returned optimal with an unusable solution that violates "
+                f"its linearized rows (by {-worst:.3g})"
+            )
+        return x, status, ""
 
     def _finish(
         self, u, status, h_now, h_next, thr, active, slack, n_lin, solver_status, barrier_s, qp_s, t_start, message, clipped,
@@ -863,7 +962,9 @@ class SafetyFilter:
         t = perf_counter()
         Hn = np.array([checked_h_now_batch(bar, obs, B) for bar in barriers]).reshape(m, B)
         Thr = self._thr_factor[:, None] * Hn
-        V, G = self._lin_batch(obs, Ubar, m, B, n)
+        # values now, gradients (a backward pass) only if some row needs a QP
+        lazies = [checked_begin_linearize_batch(bar, obs, Ubar) for bar in barriers]
+        V = np.array([lz.value for lz in lazies]).reshape(m, B)
         barrier_s = perf_counter() - t
         qp_s = 0.0
 
@@ -871,7 +972,7 @@ class SafetyFilter:
         Hnext = V.copy()
         status = np.full(B, FilterStatus.PASSED, dtype=object)
         solver_status = np.full(B, None, dtype=object)
-        n_lin = np.ones(B, dtype=np.int64)
+        n_lin = np.zeros(B, dtype=np.int64)
         slack = np.zeros(B)
         active = np.zeros((m, B), dtype=bool)
         A_last = np.zeros((B, m, n))
@@ -883,6 +984,23 @@ class SafetyFilter:
         if self._weights_kind == "matrix":
             passed &= ~clipped
         pending = np.flatnonzero(~passed)
+        over_budget = False
+        if pending.size:
+            t = perf_counter()
+            G = np.empty((m, B, n))
+            for i, (bar, lz) in enumerate(zip(barriers, lazies)):
+                G[i] = checked_gradient(bar, lz, (B, n))
+            barrier_s += perf_counter() - t
+            n_lin[pending] = 1
+            if self.time_budget is not None and perf_counter() - t_start > self.time_budget:
+                over_budget = True
+                policy_rows.append(pending)
+                policy_reasons += [
+                    f"time budget of {self.time_budget:g} s exhausted after 1 linearization"
+                ] * pending.size
+        else:
+            G = np.zeros((m, B, n))
+        del lazies  # frees the autograd graphs
         Q = -(Unom @ self._W)
         # cuts of the pending rows, (k, m·iteration, n) and (k, m·iteration), as in filter()
         Ap = np.ascontiguousarray(G[:, pending, :].transpose(1, 0, 2))
@@ -890,7 +1008,7 @@ class SafetyFilter:
         A_last[pending] = Ap
         b_last[pending] = bp
         iteration = 1
-        while pending.size:
+        while pending.size and not over_budget:
             t = perf_counter()
             X, st = self._solve_rows(self._solver, self._P, Q[pending], Ap, bp, self._lb, self._ub, batch=True)
             qp_s += perf_counter() - t
@@ -919,6 +1037,7 @@ class SafetyFilter:
             if still.size == 0:
                 break
             over_time = self.time_budget is not None and perf_counter() - t_start > self.time_budget
+            over_budget = over_time
             if iteration > self.max_relinearizations or over_time:
                 policy_rows.append(still)
                 worst = (Hx[:, still] - Thr[:, still]).min(axis=0)
@@ -960,11 +1079,15 @@ class SafetyFilter:
             for r, s in zip(prow.tolist(), out.solver_status):
                 if s is not None:
                     solver_status[r] = s
-            t = perf_counter()
-            Hp = np.array([checked_next_batch(bar, obs, U) for bar in barriers]).reshape(m, B)
-            barrier_s += perf_counter() - t
-            Hnext[:, prow] = Hp[:, prow]
             message = f"policy {self.on_infeasible!r} for {prow.size} row(s): {policy_reasons[0]}; {out.message}"
+            if over_budget:  # no more barrier calls once the budget is spent
+                Hnext[:, prow] = np.nan
+                message += "; h_next at the policy's commands not evaluated (time budget)"
+            else:
+                t = perf_counter()
+                Hp = np.array([checked_next_batch(bar, obs, U) for bar in barriers]).reshape(m, B)
+                barrier_s += perf_counter() - t
+                Hnext[:, prow] = Hp[:, prow]
 
         self._last_batch_u = U.copy()
         counts = {s.value: int((status == s).sum()) for s in FilterStatus}

@@ -35,6 +35,22 @@ autograd unless a subclass supplies its own gradient (then it overrides
 :meth:`Barrier.linearize_batch` / :meth:`Barrier.evaluate_next` on ``(B, n)``,
 and never touches torch — the fast path).
 
+Lazy linearization (what the filter calls)
+------------------------------------------
+The filter first needs only the *value* ``h_next(u0)``: when the nominal
+command already satisfies every condition it is returned without a QP, and
+the gradient is never used. :meth:`Barrier.begin_linearize` therefore returns
+a :class:`LazyLinearization`: the value now, the gradient on demand. The
+autograd default runs the forward pass with the graph kept and the backward
+pass only when :meth:`LazyLinearization.gradient` is called, so a command that
+passes costs one forward instead of forward + backward, and one that needs a
+QP costs exactly what :meth:`Barrier.linearize` costs. A barrier that overrides
+:meth:`Barrier.linearize` (its own gradient) is called eagerly.
+:meth:`Barrier.begin_linearize_with_now` gives ``h_now`` and the lazy
+linearization together; its default calls the two methods one after the other,
+and a barrier whose two evaluations can share a pass (one batched network call
+on a GPU, a shared patch extraction) overrides it.
+
 Checks
 ------
 The filter never calls a barrier directly: it goes through the ``checked_*``
@@ -59,12 +75,17 @@ from safefilter.errors import BarrierError, ConfigError
 __all__ = [
     "Barrier",
     "Linearization",
+    "LazyLinearization",
     "check_gamma",
     "check_barrier",
     "checked_h_now",
     "checked_h_now_batch",
     "checked_linearize",
     "checked_linearize_batch",
+    "checked_begin_linearize",
+    "checked_begin_linearize_with_now",
+    "checked_begin_linearize_batch",
+    "checked_gradient",
     "checked_next",
     "checked_next_batch",
 ]
@@ -84,6 +105,41 @@ class Linearization:
 
     value: float
     grad: np.ndarray
+
+
+class LazyLinearization:
+    """``h_next`` at ``u0`` now, its gradient when first asked for.
+
+    Parameters
+    ----------
+    value : float or ndarray (B,)
+        ``h_next(obs, u0)`` (a float for one command, a float64 array for a batch).
+    grad : ndarray, optional
+        The gradient, when it is already known (eager barriers).
+    grad_fn : callable ``() -> ndarray``, optional
+        Computes the gradient (called at most once; the result is kept).
+    """
+
+    __slots__ = ("value", "_grad", "_grad_fn")
+
+    def __init__(self, value: Any, grad: np.ndarray | None = None, grad_fn: Any = None) -> None:
+        if grad is None and grad_fn is None:
+            raise ConfigError("a LazyLinearization needs grad or grad_fn")
+        self.value = value
+        self._grad = grad
+        self._grad_fn = grad_fn
+
+    @property
+    def computed(self) -> bool:
+        """Whether the gradient has been computed (or was given)."""
+        return self._grad is not None
+
+    def gradient(self) -> np.ndarray:
+        """``∂h_next/∂u`` at ``u0``: shape (n,) for one command, (B, n) for a batch."""
+        if self._grad is None:
+            self._grad = self._grad_fn()
+            self._grad_fn = None  # drop the graph
+        return self._grad
 
 
 def check_gamma(gamma: Any, name: str = "barrier") -> float:
@@ -169,7 +225,10 @@ class Barrier(ABC):
     # -- autograd defaults -----------------------------------------------------------
     def _command_tensor(self, u: np.ndarray) -> torch.Tensor:
         """A fresh tensor of ``u`` in the barrier's dtype (the cast is done in numpy: cheaper)."""
-        return torch.from_numpy(np.array(u, dtype=_NUMPY_DTYPE.get(self.dtype, np.float64))).to(self.dtype)
+        np_dtype = _NUMPY_DTYPE.get(self.dtype)
+        if np_dtype is None:  # no numpy twin (e.g. bfloat16): cast in torch
+            return torch.from_numpy(np.array(u, dtype=np.float64)).to(self.dtype)
+        return torch.from_numpy(np.array(u, dtype=np_dtype))
 
     def linearize(self, obs: Any, u0: np.ndarray) -> Linearization:
         """Value and gradient of :meth:`h_next` at ``u0`` (shape (n,)) by autograd."""
@@ -202,6 +261,75 @@ class Barrier(ABC):
                 g = None
         G = np.zeros(U.shape) if g is None else g.numpy().astype(np.float64)
         return h.detach().numpy().astype(np.float64), G
+
+    # -- lazy linearization (what the filter calls) ----------------------------------
+    def _overrides(self, method: str) -> bool:
+        """Whether this barrier's class overrides the base method ``method``."""
+        return getattr(type(self), method) is not getattr(Barrier, method)
+
+    def begin_linearize(self, obs: Any, u0: np.ndarray) -> LazyLinearization:
+        """Value of :meth:`h_next` at ``u0`` (n,) now, its gradient on demand.
+
+        The default keeps the autograd graph of one forward pass and runs the
+        backward pass only when the gradient is asked for; a barrier that
+        overrides :meth:`linearize` is called eagerly instead.
+        """
+        if self._overrides("linearize"):
+            lin = self.linearize(obs, u0)
+            return LazyLinearization(lin.value, grad=lin.grad)
+        return self._autograd_begin_linearize(obs, u0)
+
+    def _autograd_begin_linearize(self, obs: Any, u0: np.ndarray) -> LazyLinearization:
+        """The autograd implementation of :meth:`begin_linearize`."""
+        u = self._command_tensor(u0).requires_grad_(True)
+        with torch.enable_grad():
+            h = self.h_next(obs, u)
+        _check_tensor_shape(self, "h_next", h, ())
+        value = h.item()
+        if not h.requires_grad:
+            return LazyLinearization(value, grad=np.zeros(u.shape[0]))
+
+        def grad() -> np.ndarray:
+            (g,) = torch.autograd.grad(h, u, allow_unused=True)
+            return np.zeros(u.shape[0]) if g is None else g.numpy().astype(np.float64)
+
+        return LazyLinearization(value, grad_fn=grad)
+
+    def begin_linearize_with_now(self, obs: Any, u0: np.ndarray) -> tuple[float | torch.Tensor, LazyLinearization]:
+        """``(h_now(obs), begin_linearize(obs, u0))``.
+
+        Override when the two can share work (e.g. one batched network pass on
+        a GPU). On one CPU thread a batch of 2 through a convolutional network
+        costs about as much as two batches of 1, so the default does not batch.
+        """
+        return self.h_now(obs), self.begin_linearize(obs, u0)
+
+    def begin_linearize_batch(self, obs: Any, U0: np.ndarray) -> LazyLinearization:
+        """Values (B,) of :meth:`h_next` at the rows of ``U0`` (B, n) now, gradients (B, n) on demand.
+
+        Same conditions as :meth:`linearize_batch`; a barrier that overrides
+        :meth:`linearize_batch` is called eagerly.
+        """
+        if self._overrides("linearize_batch"):
+            values, grads = self.linearize_batch(obs, U0)
+            return LazyLinearization(values, grad=grads)
+        return self._autograd_begin_linearize_batch(obs, U0)
+
+    def _autograd_begin_linearize_batch(self, obs: Any, U0: np.ndarray) -> LazyLinearization:
+        """The autograd implementation of :meth:`begin_linearize_batch`."""
+        U = self._command_tensor(U0).requires_grad_(True)
+        with torch.enable_grad():
+            h = self.h_next(obs, U)
+        _check_tensor_shape(self, "h_next", h, (U.shape[0],))
+        values = h.detach().numpy().astype(np.float64)
+        if not h.requires_grad:
+            return LazyLinearization(values, grad=np.zeros(U.shape))
+
+        def grad() -> np.ndarray:
+            (g,) = torch.autograd.grad(h.sum(), U, allow_unused=True)
+            return np.zeros(U.shape) if g is None else g.numpy().astype(np.float64)
+
+        return LazyLinearization(values, grad_fn=grad)
 
     def evaluate_next(self, obs: Any, u: np.ndarray) -> float | np.ndarray:
         """:meth:`h_next` without gradient, for ``u`` of shape (n,) or (B, n).
@@ -316,6 +444,75 @@ def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float
     elif not all(map(math.isfinite, grad.tolist())):
         raise BarrierError(f"barrier {barrier.name!r}: linearize (gradient) returned non-finite values")
     return value, grad
+
+
+def checked_begin_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> LazyLinearization:
+    """``barrier.begin_linearize(obs, u0)`` with a finite float value (the gradient: :func:`checked_gradient`)."""
+    try:
+        lazy = barrier.begin_linearize(obs, u0)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _wrap(barrier, "h_next (begin_linearize)", exc) from exc
+    _check_lazy(barrier, lazy)
+    lazy.value = _scalar(barrier, "h_next", lazy.value)
+    return lazy
+
+
+def checked_begin_linearize_with_now(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float, LazyLinearization]:
+    """``barrier.begin_linearize_with_now(obs, u0)`` as (finite h_now, lazy linearization with a finite value).
+
+    Without an override, h_now and the linearization are called (and reported) separately.
+    """
+    if not barrier._overrides("begin_linearize_with_now"):
+        return checked_h_now(barrier, obs), checked_begin_linearize(barrier, obs, u0)
+    try:
+        now, lazy = barrier.begin_linearize_with_now(obs, u0)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _wrap(barrier, "begin_linearize_with_now", exc) from exc
+    _check_lazy(barrier, lazy)
+    lazy.value = _scalar(barrier, "h_next", lazy.value)
+    return _scalar(barrier, "h_now", now), lazy
+
+
+def checked_begin_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> LazyLinearization:
+    """``barrier.begin_linearize_batch(obs, U0)`` with finite (B,) values."""
+    try:
+        lazy = barrier.begin_linearize_batch(obs, U0)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _wrap(barrier, "begin_linearize_batch", exc) from exc
+    _check_lazy(barrier, lazy)
+    lazy.value = _vector(barrier, "h_next (batch values)", lazy.value, (U0.shape[0],))
+    return lazy
+
+
+def checked_gradient(barrier: Barrier, lazy: LazyLinearization, shape: tuple[int, ...]) -> np.ndarray:
+    """The gradient of a lazy linearization as a finite float64 array of ``shape``."""
+    try:
+        grad = lazy.gradient()
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _wrap(barrier, "the gradient of h_next", exc) from exc
+    if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != shape:
+        return _vector(barrier, "gradient", grad, shape)
+    if len(shape) == 1:
+        if not all(map(math.isfinite, grad.tolist())):
+            raise BarrierError(f"barrier {barrier.name!r}: gradient returned non-finite values")
+    elif not np.isfinite(grad).all():
+        raise BarrierError(f"barrier {barrier.name!r}: gradient returned non-finite values")
+    return grad
+
+
+def _check_lazy(barrier: Barrier, lazy: Any) -> None:
+    if not isinstance(lazy, LazyLinearization):
+        raise BarrierError(
+            f"barrier {barrier.name!r}: begin_linearize must return a LazyLinearization, got {type(lazy).__name__}"
+        )
 
 
 def checked_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,41 +3,94 @@
 Every terrain-aware barrier (analytic roll/pitch, the learned T-CBF) takes a
 :class:`TerrainObservation` as ``obs``, so they can be stacked in one
 :class:`~safefilter.filter.SafetyFilter` and fed from a real robot or from
-:class:`safefilter.sim.TerrainEnv` alike.
+:class:`safefilter.sim.TerrainEnv` alike (:meth:`TerrainObservation.from_env`).
+
+Conventions
+-----------
+* ``state`` — (x, y, z, roll, pitch, yaw) [m, m, m, rad, rad, rad] in the world
+  frame (pitch positive = nose down, see :mod:`safefilter.dynamics.frames`):
+  the *measured* pose; a barrier's ``h_now`` reads it, its ``h_next`` predicts
+  from it.
+* ``heightmap`` — the elevation map in the world frame (the robot's local map
+  or a whole testbed); NaN cells are unknown, which is normal input.
+* ``last_command`` — the command (v [m/s], ω [rad/s]) applied over the previous step.
+* ``dt`` — the control period [s]: a barrier's "next state" is ``dt`` ahead
+  unless the barrier was built with its own ``dt``.
+
+The arrays are copied to float64 and made read-only. :meth:`heightfield` gives
+the torch view of the map for differentiable lookups; it is built once per map
+and dtype and cached on the (immutable) :class:`~safefilter.terrain.HeightMap`,
+so a closed loop that builds a new observation every step around the same map
+does not rebuild it. ``cache`` is scratch space for barriers (per observation).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 
+from safefilter.dynamics.heightfield import HeightField
 from safefilter.errors import InputError
 from safefilter.terrain.heightmap import HeightMap
 
-__all__ = ["TerrainObservation"]
+__all__ = ["TerrainObservation", "heightfield_of"]
+
+
+def _frozen_vector(value: Any, n: int, what: str) -> np.ndarray:
+    """``value`` as a read-only finite float64 array of shape (n,), else InputError."""
+    try:
+        raw = np.asarray(value)
+        a = np.array(raw, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise InputError(f"{what} must be {n} finite numbers: {exc}") from None
+    if raw.dtype.kind not in "iuf":
+        raise InputError(f"{what} must be {n} real numbers, got dtype {raw.dtype}")
+    if a.shape != (n,) or not np.isfinite(a).all():
+        raise InputError(f"{what} must be {n} finite numbers, got {value!r}")
+    a.flags.writeable = False
+    return a
+
+
+def heightfield_of(heightmap: HeightMap | HeightField, dtype: torch.dtype = torch.float64) -> HeightField:
+    """The :class:`HeightField` of a map, built once per (map, dtype) and cached on the map.
+
+    A :class:`HeightField` is returned as it is. Unknown (NaN) cells are filled
+    with the lowest known height (the conservative default of
+    :mod:`safefilter.dynamics.heightfield`).
+    """
+    if isinstance(heightmap, HeightField):
+        return heightmap
+    if not isinstance(heightmap, HeightMap):
+        raise InputError(f"expected a HeightMap or HeightField, got {type(heightmap).__name__}")
+    return heightmap.derived(("barrier-heightfield", dtype), lambda: HeightField(heightmap, dtype=dtype))
 
 
 @dataclass(frozen=True, eq=False)
 class TerrainObservation:
-    """One control step's view of the world.
+    """One control step's view of the world (see the module docstring).
 
     Attributes
     ----------
     state : ndarray, shape (6,)
-        Robot pose (x [m], y [m], z [m], roll [rad], pitch [rad], yaw [rad]) in
-        the world frame (pitch positive = nose down, see :mod:`safefilter.dynamics.frames`).
+        Robot pose (x [m], y [m], z [m], roll [rad], pitch [rad], yaw [rad]).
     heightmap : HeightMap
-        Elevation map in the world frame (robot-centred local map or a global
-        one); NaN cells are unknown.
+        Elevation map in the world frame; NaN cells are unknown.
     last_command : ndarray, shape (2,)
-        The command (v [m/s], ω [rad/s]) applied over the previous step.
+        The command (v [m/s], ω [rad/s]) applied over the previous step (default zeros).
     dt : float
-        Control period [s]: the barrier's "next state" is ``dt`` ahead.
+        Control period [s].
     cache : dict
-        Scratch space for barriers to memoize per-observation work (e.g. the
-        torch copy of the map); never read by the filter.
+        Scratch space for barriers to memoize per-observation work; never read by the filter.
+
+    Raises
+    ------
+    InputError
+        On a wrongly shaped, non-numeric or non-finite state or command, a
+        non-positive ``dt``, or a map that is not a HeightMap.
     """
 
     state: np.ndarray
@@ -47,16 +100,45 @@ class TerrainObservation:
     cache: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
-        state = np.asarray(self.state, dtype=np.float64).reshape(-1)
-        if state.shape != (6,) or not np.all(np.isfinite(state)):
-            raise InputError(f"state must be 6 finite numbers (x, y, z, roll, pitch, yaw), got {self.state!r}")
-        cmd = np.asarray(self.last_command, dtype=np.float64).reshape(-1)
-        if cmd.shape != (2,) or not np.all(np.isfinite(cmd)):
-            raise InputError(f"last_command must be 2 finite numbers (v, omega), got {self.last_command!r}")
+        state = _frozen_vector(self.state, 6, "state (x, y, z, roll, pitch, yaw)")
+        cmd = _frozen_vector(self.last_command, 2, "last_command (v, omega)")
         if not isinstance(self.heightmap, HeightMap):
             raise InputError(f"heightmap must be a safefilter.terrain.HeightMap, got {type(self.heightmap).__name__}")
-        if not (np.isfinite(self.dt) and self.dt > 0):
+        try:
+            dt = float(self.dt)
+        except (TypeError, ValueError):
+            raise InputError(f"dt must be a positive number of seconds, got {self.dt!r}") from None
+        if isinstance(self.dt, bool) or not (math.isfinite(dt) and dt > 0):
             raise InputError(f"dt must be a positive number of seconds, got {self.dt!r}")
         object.__setattr__(self, "state", state)
         object.__setattr__(self, "last_command", cmd)
-        object.__setattr__(self, "dt", float(self.dt))
+        object.__setattr__(self, "dt", dt)
+
+    def heightfield(self, dtype: torch.dtype = torch.float64) -> HeightField:
+        """The torch view of :attr:`heightmap` (cached per map and dtype, see :func:`heightfield_of`)."""
+        return heightfield_of(self.heightmap, dtype)
+
+    @classmethod
+    def from_env(
+        cls, obs: dict, resolution: float, *, last_command: Any = (0.0, 0.0), dt: float = 0.1
+    ) -> "TerrainObservation":
+        """From an observation of :class:`safefilter.sim.env.TerrainEnv`.
+
+        Parameters
+        ----------
+        obs : dict
+            With ``"state"`` (12,) = pose (6) then velocities (6), and the local
+            map (``"elevation"``, ``"known"``, ``"map_origin"``).
+        resolution : float
+            The local map's cell size [m] (``LocalMapConfig.resolution``).
+        last_command : array_like (2,)
+        dt : float
+            Control period [s].
+        """
+        from safefilter.sim.localmap import local_heightmap  # pure numpy, no MuJoCo
+
+        try:
+            state = np.asarray(obs["state"], dtype=np.float64).reshape(-1)[:6]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"obs must hold a numeric 'state': {exc}") from exc
+        return cls(state=state, heightmap=local_heightmap(obs, resolution), last_command=last_command, dt=dt)

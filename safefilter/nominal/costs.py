@@ -6,7 +6,8 @@ the planner sums the terms of :data:`COST_TERMS` over the horizon. The paper's
 terms are
 
     control    λ1 ‖u_t‖
-    goal       λ2 C_goal(s_{t+1}),  C_goal = w_x |x − x_g| + w_y |y − y_g|      (eq. 7)
+    goal       λ2 C_goal(s_{t+1}),  C_goal = w_x |x − x_g| + w_y |y − y_g|      (eq. 7;
+               default here: its weighted Euclidean form, see "The L1 trap")
     stability  λ3 C_stab(s_{t+1}),  C_stab = w_r |roll| + w_p |pitch|           (eq. 8)
 
 Normalization
@@ -19,29 +20,53 @@ characteristic size that makes it dimensionless and ≈ 1 at its typical value:
   command bound by default — 1 when cruising straight at top speed;
 * goal:      C_goal / d_ref with d_ref = v_ref · T · dt by default, the distance
   one horizon covers at top speed — the goal distance in horizon lengths;
-* stability: C_stab / θ_ref with θ_ref = 10° (the tilt the public RobotiXX
-  planner starts to penalize) — the tilt in units of 10°.
+* stability: C_stab / θ_ref with θ_ref = 10° (the roll/pitch scale the public
+  RobotiXX planner uses in its cost) — the tilt in units of 10°.
 
 Why not λ1 ≫ λ2 ≫ λ3
 --------------------
 The paper states λ1 ≫ λ2 ≫ λ3 "to give more importance on minimizing the
 control action". Taken literally this makes the robot stand still. Driving
-straight at speed v for the whole horizon adds λ1 · T · v / v_ref of control
-cost and removes λ2 · (v dt / d_ref) · (1 + 2 + … + T) = λ2 · (T + 1)/2 · v / v_ref
-of goal cost (with d_ref = v_ref T dt). Both are linear in v, so the planner
-either drives at full speed or not at all, and it moves only if
+straight at the goal at speed v for the whole horizon adds λ1 · T · v / v_ref
+of control cost and removes λ2 · (v dt / d_ref) · (1 + 2 + … + T) =
+λ2 · (T + 1)/2 · v / v_ref of goal cost (with d_ref = v_ref T dt). Both are
+linear in v, so the planner either drives at full speed or not at all, and it
+moves only if
 
     λ2 / λ1  >  2T / (T + 1)          (≈ 1.8 for T = 10, independent of v_ref and dt).
 
-Any λ1 ≫ λ2 is below that break-even. The defaults keep the paper's terms and
-order of the *secondary* pair but put the goal above break-even with margin:
-λ1 : λ2 : λ3 = 1 : 4 : 1 (goal 2.2 × break-even). In these units a 10° tilt on
-one step costs as much as one step of full-speed driving, and a quarter of
-one horizon length of goal distance; so stability decides between paths of
-similar progress (tilting by 10° for a whole horizon costs about what
-losing 0.25 horizon lengths ≈ 0.25 m of progress costs), which is what
-λ2 ≫ λ3 asks for, while a path that stays on a 20°+ side slope is avoided if
-a detour of a few decimetres exists.
+Any λ1 ≫ λ2 is below that break-even. Just above it is not enough either: a
+command that heads at an angle φ away from the goal makes progress only at
+rate cos φ, so the planner refuses to leave the straight line by more than
+arccos(break-even · λ1/λ2) — 63° at λ2/λ1 = 4 — and on rocks, where every
+path tilts, the stability term tips the balance towards standing still in
+front of the first rock. The defaults are therefore
+
+    λ1 : λ2 : λ3 = 1 : 16 : 1
+
+i.e. the goal term 8.8 × above break-even (detours up to 84° off the goal
+bearing still pay), λ2 ≫ λ3 as in the paper, and λ1 the smallest: the control
+cost only removes pointless turning and speed. In these units a 10° tilt for
+one step costs as much as one step of full-speed driving. Measured with the
+kinodynamic model as the plant (9 generated testbeds, 3 each of low, medium and
+high, eval seeds 10000–10002; planner seed 0): 8 of 9 goals reached, mean |roll|
+0.046 rad (max 0.60); with λ2 = 8 only 5 of 9 (the rest stall in front of
+rocks); with λ3 = 0.5 all 9 but mean |roll| 0.081 rad; with λ3 = 0 all 9 by
+driving straight over everything, mean |roll| 0.136 rad, max 0.93 rad.
+
+The L1 trap (why the default goal norm is L2)
+---------------------------------------------
+Eq. 7's |x − x_g| + |y − y_g| is minimized along the axes, which a
+non-holonomic robot cannot exploit: once x ≈ x_g with the goal still to the
+side, every forward arc first increases |x − x_g| about as much as it
+decreases |y − y_g|, and the short horizon sees no way out — the planner
+stops there for good. A lateral detour of angle φ also pays |sin φ| extra,
+so L1 never accepts a detour steeper than 45°, and on testbeds it stalls in
+front of hazards more often (6 of 9 goals reached against 8 of 9 for L2 in the
+measurement above). The weighted Euclidean form √((w_x Δx)² + (w_y Δy)²) has
+the same weights, is equal to eq. 7 along the axes and charges a lateral offset
+δ only ≈ δ²/(2d) at distance d. ``CostWeights(goal_norm="l1")`` gives the
+paper's exact form.
 
 Terminal weight
 ---------------
@@ -104,12 +129,12 @@ class CostWeights:
     stability_scale : float
         θ_ref [rad] (default 10°).
     goal_norm : {"l1", "l2"}
-        ``"l1"``: w_x|Δx| + w_y|Δy| (the paper's eq. 7, default); ``"l2"``:
-        √((w_x Δx)² + (w_y Δy)²) (see "The L1 trap" in the module docstring).
+        ``"l2"`` (default): √((w_x Δx)² + (w_y Δy)²); ``"l1"``: w_x|Δx| + w_y|Δy|,
+        the paper's eq. 7 (see "The L1 trap" in the module docstring).
     """
 
     control: float = 1.0
-    goal: float = 4.0
+    goal: float = 16.0
     stability: float = 1.0
     w_x: float = 1.0
     w_y: float = 1.0
@@ -121,7 +146,7 @@ class CostWeights:
     control_scale: tuple[float, float] | None = None
     goal_scale: float | None = None
     stability_scale: float = math.radians(10.0)
-    goal_norm: str = "l1"
+    goal_norm: str = "l2"
 
     def __post_init__(self) -> None:
         if self.goal_norm not in GOAL_NORMS:
@@ -188,7 +213,9 @@ def control_cost(states: torch.Tensor, U: torch.Tensor, ctx: CostContext) -> tor
 
 
 def goal_cost(states: torch.Tensor, U: torch.Tensor, ctx: CostContext) -> torch.Tensor:
-    """λ2 (w_x|x − x_g| + w_y|y − y_g|)/d_ref at the states after each command, shape (K, T).
+    """λ2 ‖(w_x(x − x_g), w_y(y − y_g))‖/d_ref at the states after each command, shape (K, T).
+
+    The norm is ``weights.goal_norm`` (:data:`GOAL_NORMS`; ``"l1"`` is eq. 7).
 
     The terminal weight is added to the last step.
     """

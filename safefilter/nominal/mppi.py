@@ -6,9 +6,15 @@ One call of :meth:`GoalStabilityMPC.plan`
    goal: return the zero command, ``done=True``, and clear the plan.
 2. Warm start: the nominal sequence is the previous plan shifted by one step
    (its last command repeated); zeros at the start of an episode.
-3. Sample K sequences ``U_k = clip(nominal + ε_k, u_min, u_max)`` with
-   ε ~ N(0, diag(σ²)) i.i.d. per step, from the planner's own
-   ``torch.Generator``. Two rows are not random: row 0 is the nominal itself
+3. Sample K sequences ``U_k = clip(nominal + ε_k, u_min, u_max)`` from the
+   planner's own ``torch.Generator``; ε has standard deviation σ on each step
+   and is AR(1)-correlated in time, ε_t = β ε_{t−1} + √(1 − β²) σ n_t
+   (β = ``noise_correlation``, default 0.6; β = 0 gives the classic i.i.d.
+   noise). Correlated noise samples arcs — a turn held for several steps —
+   instead of jitter that averages out (flat ground, 10 goals 0.6–2.7 m away
+   in all directions × 3 seeds: 20 of 30 reached with β = 0.6, 18 with β = 0;
+   the 10 never reached lie beside or behind the robot, see Limits).
+   Two rows are not random: row 0 is the nominal itself
    and row 1 the brake sequence (all zeros), so the previous plan and stopping
    are always candidates (both count in K).
 4. Roll all K out through :func:`safefilter.dynamics.rollout` (no grad) and
@@ -20,12 +26,13 @@ One call of :meth:`GoalStabilityMPC.plan`
    margin) infinite cost; ``"penalty"`` adds ``barrier_penalty · (1 + violation)``
    instead (soft: the answer may violate).
 6. MPPI update over the samples with finite cost:
-   w_k ∝ exp(−(S_k − S_min) / (λ · (S_max − S_min))), plan = Σ w_k U_k.
-   The costs are range-normalized so the temperature λ (0.1, the public
-   RobotiXX value) is dimensionless: samples within 10 % of the cost range of
-   the best one carry weight ≥ e⁻¹, whatever the map, goal distance or weights.
-   The command is the plan's first row. Averaging clipped samples keeps it in
-   the box.
+   w_k ∝ exp(−(S_k − S_min) / λ), plan = Σ w_k U_k, with the temperature
+   λ = 0.1 (the public RobotiXX value) in the units of the normalized costs
+   of :mod:`safefilter.nominal.costs` (one step of full-speed driving costs
+   λ1 = 1). (Normalizing the costs by their range instead was tried and
+   rejected: a few far-off samples stretch the range, the weights flatten and
+   the plan decays to zero near the goal.) The command is the plan's first
+   row; averaging clipped samples keeps it in the box.
 7. Reject mode: the weighted mean of accepted first commands need not satisfy
    a non-convex barrier, so the returned command is checked again; if it
    fails, the lowest-cost accepted sample replaces the plan
@@ -47,12 +54,25 @@ observation is ``obs`` when :meth:`plan` gets one, else ``barrier_obs(state,
 heightfield)`` when the constructor got that callable, else the state (6,)
 float64 array.
 
+Limits
+------
+A 10-step horizon (1 m at cruise speed) on a robot that cannot turn in
+place: goals more than ≈ 60° off the heading within ≈ 2 m, behind the robot,
+or inside its turning circle (radius ≈ 0.7 m) are usually not reached — the
+planner stops where every 1-s manoeuvre first increases the goal cost (a
+local minimum of the horizon cost; reversing out would need a cost-to-go).
+The testbeds start the robot facing the goal. In front of a hazard that no
+sampled 1-s manoeuvre avoids, the stability cost can make standing still the
+cheapest plan (1 of 9 generated testbeds with the default weights).
+:class:`~safefilter.nominal.GoToGoalController` handles those geometric cases
+with explicit rules.
+
 Command bounds
 --------------
 Default box v ∈ [−0.8, 1.0] m/s, ω ∈ [−1.5, 1.5] rad/s: the V4W reverses at up
-to 0.8 m/s and drives up to 2.1 m/s, but 1.0 m/s is a sensible cruise limit for
-rock crawling (the public planner and the paper's traversal times are around
-it); |ω| ≤ 1.5 rad/s covers the steering limit at 1 m/s (tan(0.43)/0.312 ·
+to 0.8 m/s and drives up to 2.1 m/s, but 1.0 m/s is our cruise limit for
+rock crawling (the kinodynamic model has no inertia, slip or wheel lift, so
+fast plans on rocks are the least trustworthy ones); |ω| ≤ 1.5 rad/s covers the steering limit at 1 m/s (tan(0.43)/0.312 ·
 1 m/s = 1.47 rad/s). The kinodynamic model additionally limits ω to what the
 steering reaches at the commanded v (no turning in place).
 """
@@ -100,7 +120,9 @@ class GoalStabilityMPC:
     noise_sigma : (float, float)
         Standard deviation of the sampling noise on (v [m/s], ω [rad/s]).
     temperature : float
-        λ of the MPPI weights on range-normalized costs [-].
+        λ of the MPPI weights, in cost units [-].
+    noise_correlation : float
+        β ∈ [0, 1) of the AR(1) sampling noise (0: i.i.d. per step).
     u_min, u_max : (float, float)
         Command box (v [m/s], ω [rad/s]); see the module docstring.
     weights : CostWeights, optional
@@ -380,7 +402,9 @@ class GoalStabilityMPC:
         except BarrierError:
             raise
         except Exception as exc:
-            raise BarrierError(f"barrier {self._barrier_name()!r} raised in h_now: {type(exc).__name__}: {exc}") from exc
+            raise BarrierError(
+                f"barrier {self._barrier_name()!r} raised in h_now: {type(exc).__name__}: {exc}"
+            ) from exc
         if h.shape != ():
             raise BarrierError(f"barrier {self._barrier_name()!r}: h_now returned shape {h.shape}, expected a scalar")
         if not np.isfinite(h):

@@ -118,12 +118,20 @@ class ClosedFormSolver(Backend):
     def _solve(self, qp: QP) -> QPSolution:
         P = qp.P.tolist()
         q = qp.q.tolist()
-        A = qp.A.tolist()
-        b = qp.b.tolist()
         lb = qp.lb.tolist()
         ub = qp.ub.tolist()
+        res = self._search(P, q, qp.A.tolist(), qp.b.tolist(), lb, ub)
+        if isinstance(res, QPSolution):
+            return res
+        y, active, box_map, tried = res
+        if y is None:
+            return QPSolution(x=None, status=QPStatus.INFEASIBLE, iterations=tried)
+        return _assemble(y, active, box_map, P, q, lb, ub, len(q), qp.b.shape[0], tried)
+
+    def _search(self, P: list, q: list, A: list, b: list, lb: list, ub: list):
+        """Checks and the active-set search on plain lists: a failed :class:`QPSolution`
+        or ``(y, active, box_map, tried)`` (``y`` None when infeasible)."""
         n = len(q)
-        m = len(b)
         total = sum(q) + sum(b) + sum(map(sum, P)) + sum(map(sum, A))
         if total - total != 0.0:  # nan or inf somewhere
             return _error("non-finite QP data (P, q, A or b)")
@@ -138,10 +146,47 @@ class ClosedFormSolver(Backend):
             res = _enumerate(P, q, A, b, lb, ub, n, self.feas_tol, self.dual_tol, self.degen_tol)
         if res is _NOT_PD:
             return _error("P is not positive definite (closed_form needs a strictly convex QP)")
-        y, active, box_map, tried = res
+        return res
+
+    def solve_lists(
+        self, P: list, q: list, A: list, b: list, lb: list, ub: list
+    ) -> tuple[list | None, QPStatus, str]:
+        """:meth:`solve` on plain-Python data, without building numpy arrays (the filter's fast path).
+
+        Parameters
+        ----------
+        P : list of n lists of n floats
+        q : list of n floats
+        A : list of m lists of n floats
+            Rows ``A x ≥ b``.
+        b : list of m floats
+        lb, ub : lists of n floats (±inf allowed)
+
+        Returns
+        -------
+        x : list of n floats or None
+            The minimizer clipped into the box (the same numbers as ``solve(QP(...)).x``),
+            None unless the status is OPTIMAL.
+        status : QPStatus
+        message : str
+            Why a solve failed ("" otherwise).
+        """
+        n = len(q)
+        if not 1 <= n <= MAX_VARIABLES:
+            raise SolverError(f"closed_form solves QPs with 1..{MAX_VARIABLES} variables, got n={n}")
+        try:
+            res = self._search(P, q, A, b, lb, ub)
+        except (KeyboardInterrupt, SystemExit, GeneratorExit):
+            raise
+        except Exception as exc:  # noqa: BLE001 - as Backend.solve: a failure is a status
+            return None, QPStatus.SOLVER_ERROR, f"{type(exc).__name__}: {exc}"
+        if isinstance(res, QPSolution):
+            return None, res.status, res.info.get("message", "")
+        y = res[0]
         if y is None:
-            return QPSolution(x=None, status=QPStatus.INFEASIBLE, iterations=tried)
-        return _assemble(y, active, box_map, P, q, lb, ub, n, m, tried)
+            return None, QPStatus.INFEASIBLE, ""
+        x = [hi if v > hi else lo if v < lo else v for v, lo, hi in zip(y, lb, ub)]
+        return x, QPStatus.OPTIMAL, ""
 
 
 def _error(message: str) -> QPSolution:
