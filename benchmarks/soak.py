@@ -39,9 +39,9 @@ import torch
 from tqdm import tqdm
 
 from safefilter import FilterStatus, SafetyFilter
-from safefilter.barriers.observation import TerrainObservation, heightfield_of
+from safefilter.barriers.observation import TerrainObservation
 from safefilter.barriers.terrain import RollPitchBarrier
-from safefilter.dynamics import KinodynamicModel
+from safefilter.dynamics import HeightField, KinodynamicModel
 from safefilter.nominal.simple import GoToGoalController
 from safefilter.terrain import generate
 
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
 
     def new_episode(seed: int):
         bed = generate("medium", seed=seed)
-        hf = heightfield_of(bed.heightmap)  # the barrier's cached float64 view
+        hf = HeightField(bed.heightmap, dtype=torch.float64)  # the model's (the barrier keeps its own)
         x, y, yaw = (torch.tensor(v, dtype=torch.float64) for v in bed.start)
         state = model.pose_on_terrain(x, y, yaw, hf)
         return bed, hf, state

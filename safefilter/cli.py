@@ -47,6 +47,8 @@ def register_subcommand(
 #: family, in safefilter/commands/). Imported only when the parser is built.
 COMMAND_MODULES: tuple[str, ...] = (
     "safefilter.commands.demo",
+    "safefilter.commands.evaluate",
+    "safefilter.commands.collect",
 )
 
 

@@ -99,6 +99,7 @@ __all__ = [
 ]
 
 _OPTIMAL = QPStatus.OPTIMAL
+_INFEASIBLE = QPStatus.INFEASIBLE
 _ROW_TOL = 1e-6
 """Relative tolerance of the check that a backend's OPTIMAL point satisfies its own rows:
 ``a·x − b ≥ −_ROW_TOL·(1 + |b| + Σ|aⱼxⱼ|)``."""
@@ -423,6 +424,7 @@ class SafetyFilter:
         tol: float = 1e-6,
         slack_weight: float = 1e3,
         time_budget: float | None = None,
+        restart_at_backup: bool = True,
         solver_options: dict | None = None,
     ) -> None:
         self._barriers = self._check_barriers(barriers)
@@ -448,6 +450,10 @@ class SafetyFilter:
         self.slack_weight = self._positive("slack_weight", slack_weight)
         self.time_budget = None if time_budget is None else self._positive("time_budget", time_budget)
         self.backup = self._check_backup(backup)
+        self._backup_l = self.backup.tolist()
+        if not isinstance(restart_at_backup, bool):
+            raise ConfigError(f"restart_at_backup must be True or False, got {restart_at_backup!r}")
+        self.restart_at_backup = restart_at_backup
 
         self.solver_name = solver
         n_vars = n + 1 if on_infeasible == "slack" else n
@@ -789,6 +795,7 @@ class SafetyFilter:
         # every linearization of this call stays in the QP as a cut (see the module notes)
         A_l = [g.tolist() for g in grads]
         rhs = [r - v + _dot(a, lin_l) for a, v, r in zip(A_l, lin_values, thr)]
+        restarted = False
         while True:
             if budget is not None and perf_counter() - t_start > budget:
                 reason = f"time budget of {budget:g} s exhausted after {n_lin} linearization(s)"
@@ -798,6 +805,25 @@ class SafetyFilter:
             x_l, status, reason = self._solve_one(q_l, A_l, rhs)
             qp_s += perf_counter() - t
             if x_l is None:
+                if (
+                    status is _INFEASIBLE and self.restart_at_backup and not restarted
+                    and n_lin <= self.max_relinearizations and lin_l != self._backup_l
+                ):
+                    # the cuts exclude every command in the box; for an h_next that is not concave
+                    # in u they may also exclude safe ones: start again from the backup command
+                    restarted = True
+                    t = perf_counter()
+                    backup = self.backup
+                    lins = [checked_linearize(bar, obs, backup) for bar in barriers]
+                    n_lin += 1
+                    barrier_s += perf_counter() - t
+                    values = [v for v, _ in lins]
+                    if all(v - r >= ntol for v, r in zip(values, thr)):
+                        lin_l, lin_values = self._backup_l, values
+                        A_l = [g.tolist() for _, g in lins]
+                        rhs = [r - v + _dot(a, lin_l) for a, v, r in zip(A_l, lin_values, thr)]
+                        continue
+                    reason += "; the backup command violates the condition as well"
                 break
             x = np.array(x_l)
             if x_l == lin_l:  # the QP returned the linearization point: its values are known
@@ -1007,62 +1033,110 @@ class SafetyFilter:
         bp = (Thr[:, pending] - V[:, pending]).T + np.einsum("kmn,kn->km", Ap, Ubar[pending])
         A_last[pending] = Ap
         b_last[pending] = bp
-        iteration = 1
+        lin_pt = Ubar.copy()  # each row's latest linearization point
+        restarted = np.zeros(B, dtype=bool)
+        backup = self.backup
+        maxr = self.max_relinearizations
         while pending.size and not over_budget:
             t = perf_counter()
             X, st = self._solve_rows(self._solver, self._P, Q[pending], Ap, bp, self._lb, self._ub, batch=True)
             qp_s += perf_counter() - t
             solver_status[pending] = st
             good = ~np.isnan(X[:, 0])
+            restart = pending[:0]
             if not good.all():
                 bad = pending[~good]
-                policy_rows.append(bad)
-                policy_reasons += [f"QP returned {solver_status[r].value}" for r in bad.tolist()]
+                infeasible = np.array([s is _INFEASIBLE for s in solver_status[bad]], dtype=bool)
+                cand = (
+                    infeasible & ~restarted[bad] & (n_lin[bad] <= maxr) & (lin_pt[bad] != backup).any(axis=1)
+                    if self.restart_at_backup else np.zeros(bad.size, dtype=bool)
+                )
+                if cand.any():  # as in filter(): start again from the backup command
+                    rr = bad[cand]
+                    Ub = lin_pt.copy()
+                    Ub[rr] = backup
+                    t = perf_counter()
+                    Vb, Gb = self._lin_batch(obs, Ub, m, B, n)
+                    barrier_s += perf_counter() - t
+                    n_lin[rr] += 1
+                    restarted[rr] = True
+                    safe_b = (Vb[:, rr] - Thr[:, rr] >= -tol).all(axis=0)
+                    restart = rr[safe_b]
+                    lin_pt[restart] = backup
+                    Ar = np.ascontiguousarray(Gb[:, restart, :].transpose(1, 0, 2))
+                    br = (Thr[:, restart] - Vb[:, restart]).T + np.einsum("kmn,n->km", Ar, backup)
+                    A_last[restart] = Ar
+                    b_last[restart] = br
+                    unsafe_b = rr[~safe_b]
+                    policy_rows.append(unsafe_b)
+                    policy_reasons += [
+                        f"QP returned {solver_status[r].value}; the backup command violates the condition as well"
+                        for r in unsafe_b.tolist()
+                    ]
+                others = bad[~cand]
+                policy_rows.append(others)
+                policy_reasons += [f"QP returned {solver_status[r].value}" for r in others.tolist()]
                 Ap, bp, X = Ap[good], bp[good], X[good]
             rows = pending[good]
-            if rows.size == 0:
+            still = rows[:0]
+            if rows.size:
+                U[rows] = X
+                t = perf_counter()
+                Hx = np.array([checked_next_batch(bar, obs, U) for bar in barriers]).reshape(m, B)
+                barrier_s += perf_counter() - t
+                Hnext[:, rows] = Hx[:, rows]
+                verified = (Hx[:, rows] - Thr[:, rows] >= -tol).all(axis=0)
+                done = rows[verified]
+                status[done] = FilterStatus.PROJECTED
+                Ad, bd = Ap[verified], bp[verified]
+                tight = np.einsum("kmn,kn->km", Ad, X[verified]) - bd <= tol * (1.0 + np.abs(bd))
+                if done.size:
+                    active[:, done] = tight.reshape(done.size, -1, m).any(axis=1).T
+                still = rows[~verified]
+                Ap, bp = Ap[~verified], bp[~verified]
+            if still.size == 0 and restart.size == 0:
                 break
-            U[rows] = X
-            t = perf_counter()
-            Hx = np.array([checked_next_batch(bar, obs, U) for bar in barriers]).reshape(m, B)
-            barrier_s += perf_counter() - t
-            Hnext[:, rows] = Hx[:, rows]
-            verified = (Hx[:, rows] - Thr[:, rows] >= -tol).all(axis=0)
-            done = rows[verified]
-            status[done] = FilterStatus.PROJECTED
-            Ad, bd = Ap[verified], bp[verified]
-            tight = np.einsum("kmn,kn->km", Ad, X[verified]) - bd <= tol * (1.0 + np.abs(bd))
-            active[:, done] = tight.reshape(done.size, iteration, m).any(axis=1).T
-            still = rows[~verified]
-            if still.size == 0:
+            over_budget = self.time_budget is not None and perf_counter() - t_start > self.time_budget
+            if over_budget:
+                late = np.concatenate([still, restart])
+                policy_rows.append(late)
+                policy_reasons += [f"time budget of {self.time_budget:g} s exhausted"] * late.size
                 break
-            over_time = self.time_budget is not None and perf_counter() - t_start > self.time_budget
-            over_budget = over_time
-            if iteration > self.max_relinearizations or over_time:
-                policy_rows.append(still)
-                worst = (Hx[:, still] - Thr[:, still]).min(axis=0)
-                why = (
-                    f"time budget of {self.time_budget:g} s exhausted" if over_time
-                    else f"the true condition is still violated after {iteration} linearization(s)"
-                )
-                policy_reasons += [f"{why} (worst margin {w:.3g})" for w in worst.tolist()]
-                break
-            t = perf_counter()
-            Vn, Gn = self._lin_batch(obs, U, m, B, n)
-            barrier_s += perf_counter() - t
-            An = np.ascontiguousarray(Gn[:, still, :].transpose(1, 0, 2))
-            bn = (Thr[:, still] - Vn[:, still]).T + np.einsum("kmn,kn->km", An, U[still])
-            Ap = np.concatenate([Ap[~verified], An], axis=1)
-            bp = np.concatenate([bp[~verified], bn], axis=1)
-            A_last[still] = An
-            b_last[still] = bn
-            n_lin[still] += 1
-            pending = still
-            iteration += 1
+            if still.size:
+                exhausted = n_lin[still] > maxr
+                if exhausted.any():
+                    gone = still[exhausted]
+                    policy_rows.append(gone)
+                    worst = (Hx[:, gone] - Thr[:, gone]).min(axis=0)
+                    policy_reasons += [
+                        f"the true condition is still violated (worst margin {w:.3g}) after {k} linearization(s)"
+                        for w, k in zip(worst.tolist(), n_lin[gone].tolist())
+                    ]
+                    still, Ap, bp = still[~exhausted], Ap[~exhausted], bp[~exhausted]
+            if still.size:
+                t = perf_counter()
+                Vn, Gn = self._lin_batch(obs, U, m, B, n)
+                barrier_s += perf_counter() - t
+                An = np.ascontiguousarray(Gn[:, still, :].transpose(1, 0, 2))
+                bn = (Thr[:, still] - Vn[:, still]).T + np.einsum("kmn,kn->km", An, U[still])
+                Ap = np.concatenate([Ap, An], axis=1)
+                bp = np.concatenate([bp, bn], axis=1)
+                A_last[still] = An
+                b_last[still] = bn
+                n_lin[still] += 1
+                lin_pt[still] = U[still]
+            if restart.size:
+                # one cut set per call: the restarted rows' m cuts are repeated to the others' count
+                # (duplicate rows change neither the feasible set nor the solution)
+                reps = Ap.shape[1] // m if still.size else 1
+                Ar, br = np.tile(Ar, (1, reps, 1)), np.tile(br, (1, reps))
+                Ap = np.concatenate([Ap, Ar]) if still.size else Ar
+                bp = np.concatenate([bp, br]) if still.size else br
+            pending = np.concatenate([still, restart])
 
         message = ""
-        if policy_rows:
-            prow = np.concatenate(policy_rows)
+        prow = np.concatenate(policy_rows) if policy_rows else pending[:0]
+        if prow.size:
             ctx = InfeasibleContext(
                 u_nom=Unom[prow], A=A_last[prow], b=b_last[prow], rows=prow, batch_size=B,
                 reasons=policy_reasons,

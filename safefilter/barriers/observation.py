@@ -17,11 +17,10 @@ Conventions
 * ``dt`` — the control period [s]: a barrier's "next state" is ``dt`` ahead
   unless the barrier was built with its own ``dt``.
 
-The arrays are copied to float64 and made read-only. :meth:`heightfield` gives
-the torch view of the map for differentiable lookups; it is built once per map
-and dtype and cached on the (immutable) :class:`~safefilter.terrain.HeightMap`,
-so a closed loop that builds a new observation every step around the same map
-does not rebuild it. ``cache`` is scratch space for barriers (per observation).
+The arrays are copied to float64 and made read-only. ``cache`` is scratch space
+for barriers (per observation). Barriers turn the map into the torch view they
+predict on with a :class:`HeightFieldCache` of their own, so a closed loop that
+builds a new observation every step around the same map does not rebuild it.
 """
 
 from __future__ import annotations
@@ -37,7 +36,7 @@ from safefilter.dynamics.heightfield import HeightField
 from safefilter.errors import InputError
 from safefilter.terrain.heightmap import HeightMap
 
-__all__ = ["TerrainObservation", "heightfield_of"]
+__all__ = ["TerrainObservation", "HeightFieldCache"]
 
 
 def _frozen_vector(value: Any, n: int, what: str) -> np.ndarray:
@@ -55,18 +54,53 @@ def _frozen_vector(value: Any, n: int, what: str) -> np.ndarray:
     return a
 
 
-def heightfield_of(heightmap: HeightMap | HeightField, dtype: torch.dtype = torch.float64) -> HeightField:
-    """The :class:`HeightField` of a map, built once per (map, dtype) and cached on the map.
+class HeightFieldCache:
+    """The :class:`HeightField` of a map, built once and reused while the same map comes back.
 
-    A :class:`HeightField` is returned as it is. Unknown (NaN) cells are filled
-    with the lowest known height (the conservative default of
-    :mod:`safefilter.dynamics.heightfield`).
+    Holds the fields of the ``size`` most recently used maps (by identity; a
+    HeightMap never changes). The cache lives in the barrier, not on the map:
+    a HeightField refers to its map, so storing it on the map (e.g. with
+    :meth:`HeightMap.derived`) makes a reference cycle that only the cyclic
+    garbage collector frees — in a long run with a new map per episode the
+    resident memory then grew by ≈ 40 MiB per 1,000 steps
+    (``benchmarks/soak.py``) before a full collection came.
+
+    Parameters
+    ----------
+    dtype : torch.dtype
+        Dtype of the fields built here.
+    size : int
+        Maps kept (≥ 1).
+
+    Notes
+    -----
+    Unknown (NaN) cells are filled with the lowest known height (the
+    conservative default of :mod:`safefilter.dynamics.heightfield`). A
+    :class:`HeightField` passed in is returned as it is.
     """
-    if isinstance(heightmap, HeightField):
-        return heightmap
-    if not isinstance(heightmap, HeightMap):
-        raise InputError(f"expected a HeightMap or HeightField, got {type(heightmap).__name__}")
-    return heightmap.derived(("barrier-heightfield", dtype), lambda: HeightField(heightmap, dtype=dtype))
+
+    def __init__(self, dtype: torch.dtype = torch.float64, size: int = 2) -> None:
+        if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+            raise InputError(f"HeightFieldCache size must be a positive integer, got {size!r}")
+        self.dtype = dtype
+        self.size = size
+        self._entries: list[tuple[HeightMap, HeightField]] = []
+
+    def __call__(self, terrain: HeightMap | HeightField) -> HeightField:
+        if isinstance(terrain, HeightField):
+            return terrain
+        if not isinstance(terrain, HeightMap):
+            raise InputError(f"expected a HeightMap or HeightField, got {type(terrain).__name__}")
+        entries = self._entries
+        for i, (hm, hf) in enumerate(entries):
+            if hm is terrain:
+                if i:
+                    entries.insert(0, entries.pop(i))
+                return hf
+        hf = HeightField(terrain, dtype=self.dtype)
+        entries.insert(0, (terrain, hf))
+        del entries[self.size :]
+        return hf
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,10 +147,6 @@ class TerrainObservation:
         object.__setattr__(self, "state", state)
         object.__setattr__(self, "last_command", cmd)
         object.__setattr__(self, "dt", dt)
-
-    def heightfield(self, dtype: torch.dtype = torch.float64) -> HeightField:
-        """The torch view of :attr:`heightmap` (cached per map and dtype, see :func:`heightfield_of`)."""
-        return heightfield_of(self.heightmap, dtype)
 
     @classmethod
     def from_env(

@@ -32,8 +32,8 @@ analytic baseline and a test fixture, not a replacement for T-CBF.
 
 Unknown cells
 -------------
-Predictions use the map through :func:`~safefilter.barriers.observation.heightfield_of`,
-which fills unknown (NaN) cells with the **lowest known height**: a wheel over
+Predictions use the map through a :class:`~safefilter.barriers.observation.HeightFieldCache`,
+whose :class:`~safefilter.dynamics.HeightField` fills unknown (NaN) cells with the **lowest known height**: a wheel over
 unknown terrain drops into a hole at the lowest level, so the predicted tilt
 can only grow and the barrier is never more optimistic about unknown terrain
 than about the same terrain known to be level with its surroundings (tested).
@@ -54,7 +54,7 @@ import numpy as np
 import torch
 
 from safefilter.barriers.base import Barrier
-from safefilter.barriers.observation import TerrainObservation, heightfield_of
+from safefilter.barriers.observation import HeightFieldCache, TerrainObservation
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
 from safefilter.errors import ConfigError, InputError
@@ -143,6 +143,7 @@ class RollPitchBarrier(Barrier):
         self.pitch_max = _positive("pitch_max", name, pitch_max, math.pi / 2)
         self.dt = None if dt is None else _positive("dt", name, dt)
         self.sharpness = None if sharpness is None else _positive("sharpness", name, sharpness)
+        self._fields = HeightFieldCache(dtype)
 
     # -- observation --------------------------------------------------------------------
     def _state(self, obs: Any) -> np.ndarray:
@@ -167,7 +168,7 @@ class RollPitchBarrier(Barrier):
             terrain = obs.heightmap
         elif not isinstance(terrain, (HeightMap, HeightField)):
             terrain = terrain(obs)
-        return heightfield_of(terrain, self.dtype)
+        return self._fields(terrain)
 
     def _dt(self, obs: Any) -> float:
         return self.dt if self.dt is not None else obs.dt

@@ -11,6 +11,7 @@ from safefilter.nominal.base import Controller, PlanInfo, goal_distance
 from safefilter.nominal.costs import COST_TERMS, CostContext, CostWeights, total_cost
 from safefilter.nominal.mppi import ALL_REJECTED_POLICIES, BARRIER_MODES, GoalStabilityMPC
 from safefilter.nominal.simple import GoToGoalController
+from safefilter.nominal.wmvct import WMVCTPlanner
 
 __all__ = [
     "Controller",
@@ -24,4 +25,5 @@ __all__ = [
     "BARRIER_MODES",
     "ALL_REJECTED_POLICIES",
     "GoToGoalController",
+    "WMVCTPlanner",
 ]

@@ -13,7 +13,11 @@ Infinite bounds are clipped by OSQP to ``±OSQP_INFTY`` (1e30) and so mean "none
 
 Tolerances (defaults of this backend, tighter than OSQP's 1e-3): ``eps_abs = eps_rel
 = 1e-9``, ``polishing=True`` with ``polish_refine_iter=10``, ``eps_prim_inf =
-eps_dual_inf = 1e-9``, ``max_iter=20000``. With these the solution agrees with the
+eps_dual_inf = 1e-9``, ``max_iter=20000``, and ``adaptive_rho_interval=25``: OSQP's
+default (0) picks the interval from the measured setup time, so the iterates —
+and whether a tight tolerance is reached within ``max_iter`` — depended on the
+machine's load (a 2-variable QP seen at the iteration limit after 20,000
+iterations converged in 125 with a fixed interval). With these the solution agrees with the
 exact closed form to ~1e-9 on well-scaled 2-variable problems (the tests check
 1e-6). Any of them can be overridden by keyword (they are OSQP setting names).
 
@@ -52,6 +56,7 @@ DEFAULT_SETTINGS: dict = {
     "polishing": True,
     "polish_refine_iter": 10,
     "max_iter": 20000,
+    "adaptive_rho_interval": 25,
     "warm_starting": True,
 }
 

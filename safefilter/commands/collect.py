@@ -1,0 +1,64 @@
+"""``safefilter collect``: scripted drives in the MuJoCo world → a T-CBF transition dataset (.npz)."""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import shlex
+import sys
+from pathlib import Path
+
+from safefilter.cli import register_subcommand
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="dataset file to write (.npz)")
+    p.add_argument("--drives", type=int, required=True, help="number of drives")
+    p.add_argument("--seed", type=int, default=0, help="collection seed (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1; the result does not depend on it)")
+    p.add_argument("--difficulties", default="low,medium,high", help="comma-separated testbed difficulties")
+    p.add_argument("--testbeds", type=int, default=12, help="training testbeds per difficulty (default 12)")
+    p.add_argument("--max-steps", type=int, default=100, help="control steps per drive at most (default 100 = 10 s)")
+    p.add_argument("--hazard-share", type=float, default=0.6, help="share of drives aimed at hazards (default 0.6)")
+    p.add_argument("--safe-keep", type=float, default=1.0, help="share of safe samples kept (default 1: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from safefilter.data.collect import CollectConfig, collect
+    from safefilter.data.dataset import REASON_FLAGS
+
+    diffs = tuple(d.strip() for d in args.difficulties.split(",") if d.strip())
+    config = CollectConfig(
+        difficulties=diffs,
+        testbeds_per_difficulty=args.testbeds,
+        max_steps=args.max_steps,
+        hazard_share=args.hazard_share,
+        safe_keep=args.safe_keep,
+    )
+    command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["collect"] else None
+    result = collect(
+        args.drives,
+        seed=args.seed,
+        config=config,
+        workers=args.workers,
+        progress=not args.no_progress,
+        creation={"command": command} if command else None,
+    )
+    ds = result.dataset
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    path = ds.save(args.out)
+    ends = collections.Counter(d.end for d in result.drives)
+    kinds = collections.Counter(d.kind for d in result.drives)
+    print(f"{len(result.drives)} drives ({dict(kinds)}) in {result.seconds:.1f} s; ends: {dict(ends)}")
+    print(f"{len(ds)} samples: {ds.n_safe} safe, {ds.n_unsafe} unsafe; {int(ds.safe_transition.sum())} safe transitions")
+    for name, bit in REASON_FLAGS.items():
+        print(f"  unsafe by {name:<12} {int(((ds.unsafe_reason & bit) != 0).sum())}")
+    for code, name in enumerate(ds.metadata.difficulty_names):
+        m = ds.difficulty == code
+        print(f"  {name:<7} {int(m.sum()):>7} samples, {int(ds.label_unsafe[m].sum()):>6} unsafe")
+    print(f"wrote {path}")
+    return 0
+
+
+register_subcommand("collect", "drive scripted runs in the MuJoCo world and write a T-CBF dataset", _add_arguments, _run)

@@ -1,0 +1,157 @@
+"""``safefilter evaluate``: the benchmark of the T-CBF paper's Table I under MuJoCo physics.
+
+Every chosen planner drives every testbed (by default 10 low, 10 medium and 10
+high testbeds from the eval seed split, 60 s each); the episodes go to
+``DIR/episodes.jsonl`` as they finish (a rerun skips those already there), the
+table to ``DIR/results.md`` (also printed), aggregates to ``DIR/summary.json``
+and the plots to ``DIR/success_by_difficulty.png`` and ``DIR/trajectories/``.
+See :mod:`safefilter.eval.benchmark` for the planners and the record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from safefilter.cli import register_subcommand
+
+_QUICK = dict(testbeds=1, timeout=30.0)
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planners", default=None,
+                   help="comma-separated planners (wmvct, mppi, tcbf, tcbf_planner, rollpitch; default all, "
+                        "or mppi,tcbf,rollpitch with --quick)")
+    p.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output folder (default out/evaluate)")
+    p.add_argument("--testbeds", type=int, default=None, help="testbeds per difficulty (default 10; 1 with --quick)")
+    p.add_argument("--difficulties", default="low,medium,high", help="comma-separated (default low,medium,high)")
+    p.add_argument("--timeout", type=float, default=None, help="episode time limit [s] (default 60; 30 with --quick)")
+    p.add_argument("--workers", type=int, default=1, help="episodes in parallel over processes (default 1)")
+    p.add_argument("--quick", action="store_true",
+                   help="a small subset: 1 testbed per difficulty, 3 planners, 30 s timeout")
+    p.add_argument("--map", choices=("local", "full"), default="local",
+                   help="what planners and barriers read: the robot's local map (default) or the whole testbed")
+    p.add_argument("--terrain", type=Path, default=None,
+                   help="evaluate on your own DEM (.npz with 'heights' [m] and 'resolution' [m/cell], or GeoTIFF)")
+    p.add_argument("--scale", type=float, default=1.0, help="factor on the DEM's lengths (default 1)")
+    p.add_argument("--vertical-scale", type=float, default=None, help="factor on the DEM's heights (default --scale)")
+    p.add_argument("--resolution", type=float, default=0.02, help="physics cell size for the DEM [m] (default 0.02)")
+    p.add_argument("--pairs", type=int, default=3, help="start/goal pairs chosen on the DEM's safe ground (default 3)")
+    p.add_argument("--pair-seed", type=int, default=0, help="seed of the pair choice (default 0)")
+    p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "YAW"), default=None,
+                   help="start pose on the DEM [m, m, rad] (with --goal)")
+    p.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"), default=None, help="goal on the DEM [m]")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _command_line(args: argparse.Namespace, planners: list[str], n_tb: int, timeout: float) -> str:
+    """The equivalent command line of this run (for the report)."""
+    parts = ["safefilter", "evaluate", "--planners", ",".join(planners), "--timeout", f"{timeout:g}",
+             "--map", args.map, "--workers", str(args.workers), "--out", str(args.out)]
+    if args.terrain is not None:
+        parts += ["--terrain", str(args.terrain), "--scale", f"{args.scale:g}", "--resolution", f"{args.resolution:g}"]
+        if args.vertical_scale is not None:
+            parts += ["--vertical-scale", f"{args.vertical_scale:g}"]
+        if args.start is not None:
+            parts += ["--start", *(f"{v:g}" for v in args.start), "--goal", *(f"{v:g}" for v in args.goal)]
+        else:
+            parts += ["--pairs", str(args.pairs), "--pair-seed", str(args.pair_seed)]
+    else:
+        parts += ["--testbeds", str(n_tb), "--difficulties", args.difficulties]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def _fail(msg: str) -> int:
+    print(f"safefilter evaluate: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
+    from safefilter.eval import benchmark as bm
+    from safefilter.eval.report import write_report
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    explicit = args.planners is not None
+    if explicit:
+        planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    else:
+        planners = list(bm.QUICK_PLANNERS if args.quick else bm.PLANNER_ORDER)
+    unknown = [p for p in planners if p not in bm.PLANNERS]
+    if unknown or not planners:
+        return _fail(f"unknown planner(s) {unknown}; choose from {sorted(bm.PLANNERS)}")
+    if len(set(planners)) != len(planners):
+        return _fail(f"--planners lists a planner twice: {planners}")
+    n_tb = args.testbeds if args.testbeds is not None else (_QUICK["testbeds"] if args.quick else 10)
+    timeout = args.timeout if args.timeout is not None else (_QUICK["timeout"] if args.quick else 60.0)
+    if n_tb < 1:
+        return _fail(f"--testbeds must be >= 1, got {n_tb}")
+    if not timeout > 0:
+        return _fail(f"--timeout must be positive, got {timeout}")
+    if args.workers < 1:
+        return _fail(f"--workers must be >= 1, got {args.workers}")
+    if (args.start is None) != (args.goal is None):
+        return _fail("give both --start and --goal, or neither")
+    if args.start is not None and args.terrain is None:
+        return _fail("--start/--goal need --terrain (generated testbeds have their own)")
+
+    notes = []
+    unavailable = {p: why for p in planners if (why := bm.planner_available(p)) is not None}
+    if unavailable:
+        if explicit:
+            return _fail("; ".join(f"planner {p!r} cannot be built: {why}" for p, why in unavailable.items()))
+        for p, why in unavailable.items():
+            print(f"safefilter evaluate: skipping planner {p!r}: {why}", file=sys.stderr)
+            notes.append(f"skipped planner `{p}`: {why}")
+        planners = [p for p in planners if p not in unavailable]
+        if not planners:
+            return _fail("no planner can be built")
+
+    if args.terrain is not None:
+        from safefilter.eval.custom_terrain import dem_testbeds
+
+        testbeds = dem_testbeds(args.terrain, scale=args.scale, vertical_scale=args.vertical_scale,
+                                resolution=args.resolution, n_pairs=args.pairs, seed=args.pair_seed,
+                                start=args.start, goal=args.goal)
+    else:
+        diffs = [d.strip() for d in args.difficulties.split(",") if d.strip()]
+        testbeds = bm.generated_testbeds(n_tb, diffs)
+    specs = bm.episode_specs(testbeds, planners, timeout_s=timeout, map=args.map)
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    command = _command_line(args, planners, n_tb, timeout)
+    (out / "run.json").write_text(json.dumps({
+        "command": command, "planners": planners, "testbeds": [t.id for t in testbeds], "timeout_s": timeout,
+        "map": args.map, "workers": args.workers, "episodes": len(specs),
+    }, indent=1) + "\n", encoding="utf-8")
+    print(f"{len(specs)} episodes: {len(planners)} planners × {len(testbeds)} testbeds, timeout {timeout:g} s, "
+          f"{args.workers} worker(s); results in {out}")
+    run = bm.run_benchmark(specs, out / "episodes.jsonl", workers=args.workers, progress=not args.no_progress)
+    for label, err in run.errors.items():
+        notes.append(f"episode {label} raised (not recorded; a rerun retries it): {err}")
+
+    by_id = {t.id: t for t in testbeds}
+
+    def load_map(tb_id: str):
+        hm, _, _, hazards = bm.load_testbed(by_id[tb_id])
+        return hm, hazards
+
+    header = (f"# Benchmark results\n\n`{command}`\n\n{len(run.records)} episodes "
+              f"({run.ran} run now, {run.skipped} resumed from episodes.jsonl); timeout {timeout:g} s; "
+              f"map: {args.map}; wall time of this run {run.wall_s:.0f} s.")
+    paths = write_report(run.records, out, planners=planners, load_map=None if args.no_plots else load_map,
+                         header=header, notes=notes)
+    print(paths["markdown"].read_text(encoding="utf-8"))
+    print(f"wrote {', '.join(str(p) for p in paths.values())} ({time.perf_counter() - t0:.0f} s)")
+    return 1 if run.errors else 0
+
+
+register_subcommand("evaluate", "benchmark planners on testbeds (the T-CBF paper's Table I)", _arguments, _run)

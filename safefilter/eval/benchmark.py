@@ -1,0 +1,614 @@
+"""The benchmark: testbeds × planners → one episode record each, in parallel, resumable.
+
+Planners (:data:`PLANNERS`, name → :class:`PlannerSpec`)
+--------------------------------------------------------
+Each factory builds a fresh ``(controller, safety_filter)`` for one episode
+from a :class:`PlannerContext` (the episode seed, the control period):
+
+===============  ===============================================================================
+``wmvct``        :class:`~safefilter.nominal.WMVCTPlanner`: tree search over 11 steering angles,
+                 depth 5, roll/pitch cost above 10°, 0.4 m/s; no filter
+``mppi``         :class:`~safefilter.nominal.GoalStabilityMPC` (goal + stability cost, no
+                 barrier — the role TAL plays in the paper); no filter
+``tcbf``         ``mppi`` filtered by ``SafetyFilter([TCBFBarrier(load_default())])``
+``tcbf_planner`` ``GoalStabilityMPC(barrier=TCBFBarrier(load_default()), barrier_mode="reject")``:
+                 the T-CBF condition inside the planner (the paper's own form); no filter
+``rollpitch``    ``mppi`` filtered by analytic roll/pitch barriers on the kinodynamic model
+                 (:class:`~safefilter.barriers.terrain.RollPitchBarrier`) at the T-CBF label
+                 thresholds (:data:`safefilter.data.labels.LABEL_CRITERIA`: 30° roll, 34° pitch)
+===============  ===============================================================================
+
+Filters use the planner's command box (v ∈ [−0.8, 1.0] m/s, ω ∈ [−1.5, 1.5]
+rad/s), the closed-form QP and the ``"brake"`` infeasibility policy (the
+paper pauses the robot).
+
+Episodes
+--------
+An :class:`EpisodeSpec` names the planner, the testbed (:class:`TestbedSpec`:
+a generated testbed by difficulty and seed, or a pair on a user's DEM), the
+timeout and the maps planners and barriers read. :func:`run_episode_spec`
+runs it in a :class:`~safefilter.sim.TerrainEnv` through
+:func:`~safefilter.eval.episode.run_episode` and returns a plain JSON record.
+
+Seeds: every planner meets the same testbeds (same terrain, start and goal:
+the testbed seed fixes them); the episode seed — env reset, controller
+sampling, torch's global generator (inside a forked RNG state, so the caller's
+is untouched) — is :func:`episode_seed` (testbed seed, planner). The physics
+and the planners run on one thread, so a record is a function of its spec:
+everything but the wall-time fields (:data:`TIMING_KEYS`) repeats exactly.
+
+The record (one per episode)
+----------------------------
+``planner``, ``testbed``, ``difficulty``, ``seed`` (testbed seed),
+``episode_seed``, ``key`` (hash of the spec: what resuming matches on),
+``timeout_s``, ``start``, ``goal``, ``event``, ``success``, ``time_s``
+(simulated), ``steps``, ``mean_roll``, ``mean_pitch`` (mean |roll|, |pitch|
+over the episode [rad]), ``max_roll``, ``max_pitch``, ``rollover``,
+``immobilized``, ``timeout``, ``off_map`` (bools: how it ended),
+``filtered``, ``interventions`` (steps where the filter changed the
+command), ``plan_rejected_steps`` (steps where the planner's own barrier
+rejected every sample), ``path_length``, ``final_distance``, ``trajectory``
+([[x, y], …] per step [m]); timing: ``wall_s`` and ``step_ms``
+(``{"planner": [...], "filter": [...]}`` per step [ms]).
+
+Running many: :func:`run_benchmark`
+-----------------------------------
+Skips the specs whose ``key`` is already in the results file (JSON Lines), runs
+the rest in-process (``workers=1``) or over a spawn-context
+``ProcessPoolExecutor`` (torch set to one thread per worker), and appends each
+record to the file as soon as it finishes, so an interrupted run resumes where
+it stopped. An episode that raises is not recorded (a rerun retries it); the
+errors come back in :class:`BenchmarkRun`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import multiprocessing
+import os
+import time
+import zlib
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from safefilter.errors import ConfigError, FileFormatError, InputError, SafeFilterError
+
+__all__ = [
+    "PlannerContext",
+    "PlannerSpec",
+    "PLANNERS",
+    "PLANNER_ORDER",
+    "QUICK_PLANNERS",
+    "TIMING_KEYS",
+    "COMMAND_BOX",
+    "register_planner",
+    "build_planner",
+    "planner_available",
+    "TestbedSpec",
+    "EpisodeSpec",
+    "generated_testbeds",
+    "episode_specs",
+    "episode_seed",
+    "load_testbed",
+    "run_episode_spec",
+    "BenchmarkRun",
+    "run_benchmark",
+    "load_records",
+    "append_record",
+    "deterministic_view",
+]
+
+logger = logging.getLogger(__name__)
+
+COMMAND_BOX: tuple[tuple[float, float], tuple[float, float]] = ((-0.8, -1.5), (1.0, 1.5))
+"""(u_min, u_max) = ((v [m/s], ω [rad/s]), …): the MPPI planner's box, shared by the filters."""
+
+TIMING_KEYS: tuple[str, ...] = ("wall_s", "step_ms")
+"""Record keys holding wall-clock times: the only ones that differ between reruns of a spec."""
+
+
+# ---------------------------------------------------------------------- planners
+@dataclass(frozen=True)
+class PlannerContext:
+    """What a planner factory gets for one episode.
+
+    Attributes
+    ----------
+    seed : int
+        The episode seed (seed the controller's sampler with it).
+    dt : float
+        Control period [s].
+    """
+
+    seed: int
+    dt: float = 0.1
+
+
+PlannerFactory = Callable[[PlannerContext], tuple[Any, Any]]
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """A planner of the benchmark: a factory of ``(controller, safety_filter or None)``."""
+
+    name: str
+    description: str
+    factory: PlannerFactory
+
+
+PLANNERS: dict[str, PlannerSpec] = {}
+"""Registry: planner name → :class:`PlannerSpec` (see the module docstring)."""
+
+
+def register_planner(name: str, factory: PlannerFactory, description: str = "") -> None:
+    """Add (or replace) a planner: ``factory(PlannerContext) -> (controller, safety_filter or None)``."""
+    if not isinstance(name, str) or not name or "," in name or name.strip() != name:
+        raise ConfigError(f"planner name must be a non-empty string without commas or spaces, got {name!r}")
+    if not callable(factory):
+        raise ConfigError(f"planner {name!r}: factory must be callable")
+    PLANNERS[name] = PlannerSpec(name, description, factory)
+
+
+def _mppi(ctx: PlannerContext, **kwargs: Any) -> Any:
+    from safefilter.nominal.mppi import GoalStabilityMPC
+
+    lo, hi = COMMAND_BOX
+    return GoalStabilityMPC(dt=ctx.dt, u_min=lo, u_max=hi, seed=ctx.seed, **kwargs)
+
+
+def _filter(barriers: list) -> Any:
+    from safefilter.filter import SafetyFilter
+
+    lo, hi = COMMAND_BOX
+    return SafetyFilter(barriers, lo, hi, solver="closed_form", on_infeasible="brake")
+
+
+def _tcbf_barrier() -> Any:
+    """The T-CBF barrier with the shipped model (ConfigError / FileFormatError while either is missing)."""
+    try:
+        from safefilter.barriers.tcbf.barrier import TCBFBarrier
+    except ImportError as exc:
+        raise ConfigError(f"the T-CBF planners need safefilter.barriers.tcbf.barrier.TCBFBarrier: {exc}") from exc
+    from safefilter.barriers.tcbf.io import load_default
+
+    return TCBFBarrier(load_default())
+
+
+def _rollpitch_barrier() -> Any:
+    from safefilter.barriers.terrain import RollPitchBarrier
+    from safefilter.data.labels import LABEL_CRITERIA
+
+    return RollPitchBarrier(roll_max=LABEL_CRITERIA.roll_thresh, pitch_max=LABEL_CRITERIA.pitch_thresh)
+
+
+def _make_wmvct(ctx: PlannerContext) -> tuple[Any, Any]:
+    from safefilter.nominal.wmvct import WMVCTPlanner
+
+    return WMVCTPlanner(), None
+
+
+register_planner("wmvct", _make_wmvct, "WM-VCT-style tree search: 11 steering angles, depth 5, tilt cost above 10°")
+register_planner("mppi", lambda ctx: (_mppi(ctx), None), "MPPI, goal + stability cost, no barrier (TAL's role)")
+register_planner("tcbf", lambda ctx: (_mppi(ctx), _filter([_tcbf_barrier()])), "MPPI filtered by the T-CBF QP")
+register_planner(
+    "tcbf_planner",
+    lambda ctx: (_mppi(ctx, barrier=_tcbf_barrier(), barrier_mode="reject"), None),
+    "MPPI rejecting samples that violate the T-CBF condition (the paper's form)",
+)
+register_planner(
+    "rollpitch",
+    lambda ctx: (_mppi(ctx), _filter([_rollpitch_barrier()])),
+    "MPPI filtered by analytic roll/pitch barriers on the kinodynamic model",
+)
+
+PLANNER_ORDER: tuple[str, ...] = ("wmvct", "mppi", "tcbf", "tcbf_planner", "rollpitch")
+"""The paper's planners in table order."""
+
+QUICK_PLANNERS: tuple[str, ...] = ("mppi", "tcbf", "rollpitch")
+"""Planners of a ``--quick`` run."""
+
+
+def build_planner(name: str, ctx: PlannerContext) -> tuple[Any, Any]:
+    """``(controller, safety_filter or None)`` of a registered planner."""
+    try:
+        spec = PLANNERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown planner {name!r}; choose from {sorted(PLANNERS)}") from None
+    return spec.factory(ctx)
+
+
+def planner_available(name: str) -> str | None:
+    """``None`` when the planner can be built here, else why not (e.g. no shipped T-CBF model)."""
+    try:
+        build_planner(name, PlannerContext(seed=0))
+    except (ConfigError, FileFormatError) as exc:
+        return str(exc)
+    return None
+
+
+def episode_seed(testbed_seed: int, planner: str) -> int:
+    """The episode seed of (testbed seed, planner): 32 bits from a ``numpy.random.SeedSequence``."""
+    if isinstance(testbed_seed, bool) or not isinstance(testbed_seed, (int, np.integer)) or testbed_seed < 0:
+        raise ConfigError(f"testbed seed must be a non-negative integer, got {testbed_seed!r}")
+    ss = np.random.SeedSequence([int(testbed_seed), zlib.crc32(planner.encode("utf-8"))])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+# ---------------------------------------------------------------------- testbeds
+@dataclass(frozen=True)
+class TestbedSpec:
+    """One terrain with its start and goal.
+
+    Attributes
+    ----------
+    id : str
+        Unique name (``"medium-10003"``; ``"<dem stem>-<k>"`` for DEM pairs).
+    difficulty : str
+        ``"low"``/``"medium"``/``"high"`` for generated testbeds, ``"custom"`` for a DEM.
+    seed : int
+        Testbed seed (generated) or pair index (DEM).
+    terrain : dict
+        Where the map comes from: ``{"kind": "generated", "difficulty", "seed"}`` or
+        ``{"kind": "dem", "path", "scale", "vertical_scale", "resolution"}``
+        (see :data:`TERRAIN_SOURCES`).
+    start : (x, y, yaw) or None
+        [m, m, rad]; None: the generated testbed's own.
+    goal : (x, y) or None
+        [m]; None: the generated testbed's own.
+    """
+
+    __test__ = False
+
+    id: str
+    difficulty: str
+    seed: int
+    terrain: dict
+    start: tuple[float, float, float] | None = None
+    goal: tuple[float, float] | None = None
+
+
+def generated_testbeds(
+    n_per_difficulty: int = 10, difficulties: Sequence[str] = ("low", "medium", "high"), *, offset: int = 0
+) -> list[TestbedSpec]:
+    """``n`` testbeds per difficulty from the eval seed split (never used in training)."""
+    from safefilter.terrain.generate import testbed_seeds
+
+    out = []
+    for diff in difficulties:
+        for s in testbed_seeds(diff, n_per_difficulty, split="eval", offset=offset):
+            out.append(TestbedSpec(f"{diff}-{s}", diff, int(s), {"kind": "generated", "difficulty": diff, "seed": int(s)}))
+    return out
+
+
+def _load_generated(terrain: dict) -> tuple[Any, tuple, tuple, list]:
+    from safefilter.terrain.generate import generate
+
+    tb = generate(terrain["difficulty"], seed=int(terrain["seed"]))
+    return tb.heightmap, tuple(tb.start), tuple(tb.goal), list(tb.hazards)
+
+
+def _load_dem_source(terrain: dict) -> tuple[Any, None, None, list]:
+    from safefilter.eval.custom_terrain import load_terrain
+
+    return load_terrain(terrain["path"], scale=terrain["scale"], vertical_scale=terrain.get("vertical_scale"),
+                        resolution=terrain["resolution"]), None, None, []
+
+
+TERRAIN_SOURCES: dict[str, Callable[[dict], tuple[Any, Any, Any, list]]] = {
+    "generated": _load_generated,
+    "dem": _load_dem_source,
+}
+"""Registry: terrain kind → ``load(terrain dict) -> (HeightMap, start or None, goal or None, hazards)``."""
+
+
+def load_testbed(testbed: TestbedSpec) -> tuple[Any, tuple, tuple, list]:
+    """``(heightmap, start (x, y, yaw), goal (x, y), hazards)`` of a testbed."""
+    kind = testbed.terrain.get("kind")
+    if kind not in TERRAIN_SOURCES:
+        raise ConfigError(f"testbed {testbed.id!r}: unknown terrain kind {kind!r}; choose from {sorted(TERRAIN_SOURCES)}")
+    hm, start, goal, hazards = TERRAIN_SOURCES[kind](testbed.terrain)
+    start = testbed.start if testbed.start is not None else start
+    goal = testbed.goal if testbed.goal is not None else goal
+    if start is None or goal is None:
+        raise ConfigError(f"testbed {testbed.id!r} has no start or goal")
+    return hm, tuple(float(v) for v in start), tuple(float(v) for v in goal), hazards
+
+
+# ---------------------------------------------------------------------- episodes
+MAPS = ("local", "full")
+"""What planners and barriers read: the robot's local map (default) or the whole testbed (privileged)."""
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One (planner, testbed) episode.
+
+    Attributes
+    ----------
+    planner : str
+    testbed : TestbedSpec
+    timeout_s : float
+        Simulated time limit [s].
+    map : {"local", "full"}
+        The map the planner and the barriers read (see :data:`MAPS`).
+    """
+
+    planner: str
+    testbed: TestbedSpec
+    timeout_s: float = 60.0
+    map: str = "local"
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNERS:
+            raise ConfigError(f"unknown planner {self.planner!r}; choose from {sorted(PLANNERS)}")
+        if not (isinstance(self.timeout_s, (int, float)) and math.isfinite(self.timeout_s) and self.timeout_s > 0):
+            raise ConfigError(f"timeout_s must be a positive number of seconds, got {self.timeout_s!r}")
+        if self.map not in MAPS:
+            raise ConfigError(f"unknown map {self.map!r}; choose from {MAPS}")
+
+    @property
+    def seed(self) -> int:
+        """The episode seed (:func:`episode_seed`)."""
+        return episode_seed(self.testbed.seed, self.planner)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (what crosses to a worker process)."""
+        d = asdict(self)
+        d["timeout_s"] = float(self.timeout_s)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "EpisodeSpec":
+        tb = dict(d["testbed"])
+        for k in ("start", "goal"):
+            if tb.get(k) is not None:
+                tb[k] = tuple(float(v) for v in tb[k])
+        return cls(d["planner"], TestbedSpec(**tb), float(d["timeout_s"]), d.get("map", "local"))
+
+    @property
+    def key(self) -> str:
+        """Hash of everything that determines the episode (what resuming matches on)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha1(blob.encode("utf-8")).hexdigest()[:16]
+
+
+def episode_specs(
+    testbeds: Iterable[TestbedSpec], planners: Sequence[str], *, timeout_s: float = 60.0, map: str = "local"
+) -> list[EpisodeSpec]:
+    """Every planner on every testbed (testbed-major order)."""
+    return [EpisodeSpec(p, tb, timeout_s, map) for tb in testbeds for p in planners]
+
+
+def _ms(a: np.ndarray) -> list[float]:
+    return [round(float(x) * 1e3, 4) for x in np.asarray(a, dtype=np.float64)]
+
+
+def run_episode_spec(spec: EpisodeSpec | dict) -> dict[str, Any]:
+    """Run one episode and return its record (see the module docstring)."""
+    import torch
+
+    from safefilter.eval.episode import run_episode
+    from safefilter.sim.env import TerrainEnv
+
+    if isinstance(spec, dict):
+        spec = EpisodeSpec.from_dict(spec)
+    t0 = time.perf_counter()
+    hm, start, goal, _ = load_testbed(spec.testbed)
+    seed = spec.seed
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        env = TerrainEnv(heightmap=hm, start=start, goal=goal, timeout=spec.timeout_s)
+        try:
+            controller, safety_filter = build_planner(spec.planner, PlannerContext(seed=seed, dt=1.0 / env.control_rate))
+            res = run_episode(
+                env,
+                controller,
+                safety_filter,
+                seed=seed,
+                options={"heightmap": hm, "start": start, "goal": goal},
+                observe=spec.map,
+                planner_map="observed",
+                meta={"planner": spec.planner, "testbed": spec.testbed.id},
+            )
+        finally:
+            env.close()
+    event = res.event
+    plan_rej = np.asarray(res.plan_rejected) > 0
+    return {
+        "planner": spec.planner,
+        "testbed": spec.testbed.id,
+        "difficulty": spec.testbed.difficulty,
+        "seed": int(spec.testbed.seed),
+        "episode_seed": int(seed),
+        "key": spec.key,
+        "timeout_s": float(spec.timeout_s),
+        "map": spec.map,
+        "start": [float(v) for v in start],
+        "goal": [float(v) for v in goal],
+        "event": event,
+        "success": event == "goal",
+        "time_s": float(res.time_s),
+        "steps": int(res.n_steps),
+        "mean_roll": float(res.mean_abs_roll),
+        "mean_pitch": float(res.mean_abs_pitch),
+        "max_roll": float(res.max_abs_roll),
+        "max_pitch": float(res.max_abs_pitch),
+        "rollover": event == "rollover",
+        "immobilized": event == "immobilized",
+        "timeout": event == "timeout",
+        "off_map": event == "off_map",
+        "filtered": bool(safety_filter is not None),
+        "interventions": int(res.n_interventions),
+        "plan_rejected_steps": int(plan_rej.sum()),
+        "path_length": float(res.path_length),
+        "final_distance": float(res.final_distance),
+        "trajectory": [[round(float(x), 4), round(float(y), 4)] for x, y in res.states[:, :2]],
+        "wall_s": time.perf_counter() - t0,
+        "step_ms": {"planner": _ms(res.planner_s), "filter": _ms(res.filter_s) if safety_filter is not None else []},
+    }
+
+
+def deterministic_view(record: dict[str, Any]) -> dict[str, Any]:
+    """The record without its wall-time fields (:data:`TIMING_KEYS`): equal across reruns of a spec."""
+    return {k: v for k, v in record.items() if k not in TIMING_KEYS}
+
+
+# ---------------------------------------------------------------------- results file
+def load_records(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """Records of a JSON Lines results file ([] if it does not exist).
+
+    A truncated last line (a run killed while writing) is skipped with a warning;
+    any other malformed line raises :class:`FileFormatError`.
+    """
+    p = Path(path)
+    if not p.exists():
+        return []
+    if not p.is_file():
+        raise FileFormatError(f"results file {p} is not a file")
+    lines = p.read_text(encoding="utf-8").splitlines()
+    out = []
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            if not isinstance(rec, dict) or "key" not in rec:
+                raise ValueError("not an episode record (a JSON object with a 'key')")
+        except ValueError as exc:
+            if i == len(lines) - 1:
+                logger.warning("%s: ignoring a malformed last line (interrupted write?): %s", p, exc)
+                continue
+            raise FileFormatError(f"{p}, line {i + 1}: {exc}") from None
+        out.append(rec)
+    return out
+
+
+def append_record(path: str | os.PathLike, record: dict[str, Any]) -> None:
+    """Append one record as a JSON line and flush it to disk."""
+    p = Path(path)
+    needs_newline = p.exists() and p.stat().st_size > 0 and not p.read_bytes().endswith(b"\n")
+    with p.open("a", encoding="utf-8") as f:
+        if needs_newline:  # a truncated last line stays on its own line
+            f.write("\n")
+        f.write(json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+@dataclass
+class BenchmarkRun:
+    """What :func:`run_benchmark` did.
+
+    Attributes
+    ----------
+    records : list[dict]
+        Every record of the requested specs (resumed and new), in spec order.
+    ran, skipped : int
+        Episodes run now, and found in the results file.
+    errors : dict[str, str]
+        ``"<planner> on <testbed>"`` → error message, for episodes that raised (not recorded).
+    wall_s : float
+    """
+
+    records: list[dict[str, Any]]
+    ran: int
+    skipped: int
+    errors: dict[str, str] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:  # already set in this process
+        pass
+
+
+def run_benchmark(
+    specs: Sequence[EpisodeSpec],
+    results_path: str | os.PathLike,
+    *,
+    workers: int = 1,
+    progress: bool = True,
+    runner: Callable[[dict], dict] = run_episode_spec,
+) -> BenchmarkRun:
+    """Run the specs not yet in ``results_path``, appending each record as it finishes.
+
+    Parameters
+    ----------
+    specs : sequence of EpisodeSpec
+    results_path : path
+        JSON Lines file of records (created if missing).
+    workers : int
+        1: in this process; more: a spawn-context process pool of that size.
+    progress : bool
+        tqdm bar over the episodes to run.
+    runner : callable ``(spec dict) -> record``
+        The episode function (a module-level function when ``workers > 1``).
+    """
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ConfigError(f"workers must be a positive integer, got {workers!r}")
+    keys = [s.key for s in specs]
+    if len(set(keys)) != len(keys):
+        raise InputError("the episode specs contain duplicates")
+    t0 = time.perf_counter()
+    path = Path(results_path)
+    done = {r["key"]: r for r in load_records(path)}
+    todo = [s for s in specs if s.key not in done]
+    skipped = len(specs) - len(todo)
+    errors: dict[str, str] = {}
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc="episodes", unit="ep")
+
+    def finish(spec: EpisodeSpec, record: dict | None, error: BaseException | None) -> None:
+        label = f"{spec.planner} on {spec.testbed.id}"
+        if error is not None:
+            errors[label] = f"{type(error).__name__}: {error}"
+            logger.error("episode %s raised %s", label, errors[label])
+        else:
+            assert record is not None
+            append_record(path, record)
+            done[spec.key] = record
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{label}: {record['event'] if record else 'error'}", refresh=False)
+
+    try:
+        if workers == 1 or len(todo) <= 1:
+            for spec in todo:
+                try:
+                    finish(spec, runner(spec.to_dict()), None)
+                except SafeFilterError as exc:
+                    finish(spec, None, exc)
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init) as pool:
+                pending = {pool.submit(runner, s.to_dict()): s for s in todo}
+                while pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        spec = pending.pop(fut)
+                        exc = fut.exception()
+                        if exc is not None and not isinstance(exc, SafeFilterError):
+                            for other in pending:
+                                other.cancel()
+                            raise exc
+                        finish(spec, None if exc else fut.result(), exc)
+    finally:
+        if bar is not None:
+            bar.close()
+    records = [done[k] for k in keys if k in done]
+    return BenchmarkRun(records, len(todo) - len(errors), skipped, errors, time.perf_counter() - t0)

@@ -1,0 +1,301 @@
+"""The benchmark harness: planners, metrics, report, resuming, determinism, DEM pairs, the CLI."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+
+import numpy as np
+import pytest
+
+from safefilter.errors import ConfigError, FileFormatError, InputError
+from safefilter.eval import benchmark as bm
+from safefilter.eval.custom_terrain import choose_pairs, dem_testbeds, load_terrain
+from safefilter.eval.metrics import aggregate, mean_std
+from safefilter.eval.report import TABLE_COLUMNS, markdown_table
+from safefilter.terrain import HeightMap, analyze
+
+pytest.importorskip("mujoco")
+pytest.importorskip("gymnasium")
+
+
+# ---------------------------------------------------------------------- fixtures
+def _write_tiny_dem(path, *, seed: int = 0) -> None:
+    """2.0 m × 1.2 m of gentle bumps at 0.02 m (npz: heights [m], resolution [m/cell])."""
+    rng = np.random.default_rng(seed)
+    x = np.arange(101) * 0.02
+    y = np.arange(61) * 0.02
+    h = 0.01 * np.sin(3.0 * x)[:, None] * np.cos(2.0 * y)[None, :] + 0.002 * rng.standard_normal((101, 61))
+    np.savez(path, heights=h, resolution=np.float64(0.02))
+
+
+@pytest.fixture(scope="module")
+def tiny_testbeds(tmp_path_factory):
+    path = tmp_path_factory.mktemp("dem") / "tiny.npz"
+    _write_tiny_dem(path)
+    a = dem_testbeds(path, start=(0.5, 0.6, 0.0), goal=(1.5, 0.6))[0]
+    b = bm.TestbedSpec("tiny-1", "custom", 1, a.terrain, (0.5, 0.5, 0.2), (1.5, 0.7))
+    return [a, b]
+
+
+def _record(planner, difficulty, success, time_s, roll, pitch, steps, interventions=0, *, event=None,
+            filtered=False, planner_ms=(), filter_ms=(), testbed="t"):
+    event = event or ("goal" if success else "timeout")
+    return {
+        "planner": planner, "testbed": testbed, "difficulty": difficulty, "seed": 0, "success": success,
+        "time_s": time_s, "mean_roll": roll, "mean_pitch": pitch, "rollover": event == "rollover",
+        "immobilized": event == "immobilized", "timeout": event == "timeout", "off_map": event == "off_map",
+        "interventions": interventions, "steps": steps, "filtered": filtered, "event": event,
+        "step_ms": {"planner": list(planner_ms), "filter": list(filter_ms)},
+    }
+
+
+HAND_MADE = [
+    _record("A", "low", True, 10.0, 0.1, 0.05, 100, 10, filtered=True, planner_ms=(1, 2, 3), filter_ms=(0.5, 0.7)),
+    _record("A", "low", True, 14.0, 0.3, 0.15, 140, 4, filtered=True, planner_ms=(4,), filter_ms=(0.9,)),
+    _record("A", "low", False, 3.0, 0.5, 0.10, 30, 16, event="rollover", filtered=True, planner_ms=(5,)),
+    _record("A", "medium", False, 60.0, 0.2, 0.2, 600, 0, event="timeout", filtered=True, planner_ms=(6,)),
+    _record("B", "low", False, 20.0, 0.4, 0.3, 200, event="immobilized", planner_ms=(7, 9)),
+    _record("B", "medium", True, 30.0, 0.0, 0.1, 300, planner_ms=(8,)),
+]
+
+
+# ---------------------------------------------------------------------- metrics and table
+def test_metrics_on_hand_made_records_are_exact():
+    stats = aggregate(HAND_MADE, planners=["A", "B"])
+    assert list(stats) == [("A", "low"), ("A", "medium"), ("A", "overall"),
+                           ("B", "low"), ("B", "medium"), ("B", "overall")]
+    g = stats[("A", "low")]
+    assert (g.n, g.successes, g.rollovers, g.immobilized, g.timeouts, g.off_map) == (3, 2, 1, 0, 0, 0)
+    assert g.success_rate == pytest.approx(2 / 3)
+    assert (g.time_mean, g.time_std) == pytest.approx((12.0, 2.0))  # successes only: 10 and 14
+    assert g.roll_mean == pytest.approx(0.3) and g.roll_std == pytest.approx(math.sqrt(0.08 / 3))
+    assert g.pitch_mean == pytest.approx(0.1) and g.pitch_std == pytest.approx(math.sqrt(0.005 / 3))
+    assert (g.interventions, g.filtered_steps) == (30, 270)
+    assert g.intervention_rate == pytest.approx(1 / 9)
+    assert g.filter_ms == pytest.approx(0.7)  # median of 0.5, 0.7, 0.9
+    assert g.planner_ms == pytest.approx(3.0)  # median of 1, 2, 3, 4, 5
+
+    o = stats[("A", "overall")]
+    assert (o.n, o.successes, o.timeouts, o.rollovers) == (4, 2, 1, 1)
+    assert o.success_rate == 0.5
+    assert o.roll_mean == pytest.approx(0.275)
+    assert o.intervention_rate == pytest.approx(30 / 870)
+    assert o.planner_ms == pytest.approx(3.5)
+
+    b = stats[("B", "low")]
+    assert (b.successes, b.immobilized, b.time_mean, b.time_std) == (0, 1, None, None)
+    assert b.intervention_rate is None and b.filter_ms is None  # no filter ran
+    assert stats[("B", "overall")].planner_ms == pytest.approx(8.0)
+    assert stats[("B", "medium")].time_std == 0.0  # population std of one value
+
+
+def test_metrics_reject_incomplete_records_and_nan():
+    bad = dict(HAND_MADE[0])
+    del bad["mean_pitch"]
+    with pytest.raises(InputError, match="mean_pitch"):
+        aggregate([bad])
+    with pytest.raises(InputError):
+        mean_std([1.0, float("nan")])
+    assert mean_std([]) == (None, None)
+
+
+def test_markdown_table_rows_and_columns():
+    text = markdown_table(aggregate(HAND_MADE, planners=["A", "B"]))
+    lines = text.strip().splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert header == list(TABLE_COLUMNS)
+    assert "success" in header and "time [s]" in header and "interventions" in header
+    assert set(lines[1].replace("|", "")) == {"-"}
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert [(r[0], r[1]) for r in rows] == [("low", "A"), ("low", "B"), ("medium", "A"), ("medium", "B"),
+                                           ("overall", "A"), ("overall", "B")]
+    assert all(len(r) == len(header) for r in rows)
+    low_a = dict(zip(header, rows[0]))
+    assert low_a["success"] == "66.7 % (2/3)"
+    assert low_a["time [s]"] == "12.00 ± 2.00"
+    assert low_a["roll [rad]"] == f"0.300 ± {math.sqrt(0.08 / 3):.3f}"
+    assert low_a["rollover"] == "1" and low_a["interventions"] == "11.1 %"
+    low_b = dict(zip(header, rows[1]))
+    assert low_b["time [s]"] == "—" and low_b["interventions"] == "—" and low_b["immobilized"] == "1"
+
+
+# ---------------------------------------------------------------------- planners and seeds
+def test_planner_registry_builds_each_planner():
+    from safefilter.barriers.terrain import RollPitchBarrier
+    from safefilter.data.labels import LABEL_CRITERIA
+    from safefilter.filter import SafetyFilter
+    from safefilter.nominal import GoalStabilityMPC, WMVCTPlanner
+
+    assert set(bm.PLANNER_ORDER) <= set(bm.PLANNERS)
+    ctx = bm.PlannerContext(seed=3)
+    c, f = bm.build_planner("wmvct", ctx)
+    assert isinstance(c, WMVCTPlanner) and f is None
+    assert (c.n_steering, c.depth, c.tilt_threshold) == (11, 5, pytest.approx(math.radians(10)))
+    c, f = bm.build_planner("mppi", ctx)
+    assert isinstance(c, GoalStabilityMPC) and c.barrier is None and f is None
+    c, f = bm.build_planner("rollpitch", ctx)
+    assert isinstance(c, GoalStabilityMPC) and c.barrier is None and isinstance(f, SafetyFilter)
+    (barrier,) = f.barriers
+    assert isinstance(barrier, RollPitchBarrier)
+    assert (barrier.roll_max, barrier.pitch_max) == (LABEL_CRITERIA.roll_thresh, LABEL_CRITERIA.pitch_thresh)
+    for name in ("tcbf", "tcbf_planner"):
+        why = bm.planner_available(name)
+        if why is None:  # the shipped model and TCBFBarrier exist
+            c, f = bm.build_planner(name, ctx)
+            barrier = f.barriers[0] if name == "tcbf" else c.barrier
+            assert type(barrier).__name__ == "TCBFBarrier"
+            assert (f is None) == (name == "tcbf_planner")
+            if name == "tcbf_planner":
+                assert c.barrier_mode == "reject"
+        else:
+            assert "T-CBF" in why or "model" in why
+    with pytest.raises(ConfigError, match="unknown planner"):
+        bm.build_planner("nope", ctx)
+
+
+def test_episode_seed_depends_on_testbed_and_planner():
+    s = bm.episode_seed(10000, "mppi")
+    assert s == bm.episode_seed(10000, "mppi")
+    assert len({s, bm.episode_seed(10001, "mppi"), bm.episode_seed(10000, "tcbf")}) == 3
+    assert 0 <= s < 2**32
+    with pytest.raises(ConfigError):
+        bm.episode_seed(-1, "mppi")
+
+
+def test_generated_testbeds_come_from_the_eval_split():
+    from safefilter.terrain import EVAL_SEEDS
+
+    tbs = bm.generated_testbeds(10)
+    assert len(tbs) == 30
+    assert [t.difficulty for t in tbs] == ["low"] * 10 + ["medium"] * 10 + ["high"] * 10
+    assert all(t.seed in EVAL_SEEDS for t in tbs) and len({t.id for t in tbs}) == 30
+    specs = bm.episode_specs(tbs[:2], ["mppi", "wmvct"], timeout_s=60.0)
+    assert len({s.key for s in specs}) == 4
+    assert bm.EpisodeSpec.from_dict(specs[0].to_dict()) == specs[0]
+
+
+# ---------------------------------------------------------------------- episodes: resume, determinism
+def test_resume_runs_nothing_twice(tiny_testbeds, tmp_path):
+    specs = bm.episode_specs(tiny_testbeds, ["mppi"], timeout_s=0.5)
+    calls = []
+
+    def runner(d):
+        calls.append((d["planner"], d["testbed"]["id"]))
+        return bm.run_episode_spec(d)
+
+    path = tmp_path / "episodes.jsonl"
+    first = bm.run_benchmark(specs, path, runner=runner, progress=False)
+    assert (first.ran, first.skipped, len(calls)) == (2, 0, 2)
+    assert len(path.read_text().splitlines()) == 2
+    second = bm.run_benchmark(specs, path, runner=runner, progress=False)
+    assert (second.ran, second.skipped, len(calls)) == (0, 2, 2)
+    assert second.records == first.records
+    # one more planner: only its episodes run
+    more = bm.episode_specs(tiny_testbeds, ["mppi", "wmvct"], timeout_s=0.5)
+    third = bm.run_benchmark(more, path, runner=lambda d: {**bm.deterministic_view(first.records[0]),
+                                                           "key": bm.EpisodeSpec.from_dict(d).key,
+                                                           "planner": d["planner"]}, progress=False)
+    assert (third.ran, third.skipped) == (2, 2)
+    assert len(bm.load_records(path)) == 4
+
+
+def test_record_fields_and_determinism(tiny_testbeds):
+    spec = bm.EpisodeSpec("mppi", tiny_testbeds[0], timeout_s=0.5)
+    a = bm.run_episode_spec(spec)
+    b = bm.run_episode_spec(spec.to_dict())
+    for key in ("planner", "testbed", "difficulty", "seed", "success", "time_s", "mean_roll", "mean_pitch",
+                "rollover", "immobilized", "timeout", "interventions"):
+        assert key in a
+    assert a["planner"] == "mppi" and a["testbed"] == "tiny-0" and a["difficulty"] == "custom"
+    assert a["event"] == "timeout" and a["timeout"] and not a["success"] and a["steps"] == 5
+    assert a["time_s"] == pytest.approx(0.5)
+    assert len(a["trajectory"]) == 6 and len(a["step_ms"]["planner"]) == 5
+    assert a["trajectory"][-1][0] > a["trajectory"][0][0]  # it drove towards the goal
+    assert bm.deterministic_view(a) == bm.deterministic_view(b)
+    json.dumps(a, allow_nan=False)
+
+
+def test_process_pool_matches_in_process(tiny_testbeds, tmp_path):
+    specs = bm.episode_specs(tiny_testbeds, ["rollpitch"], timeout_s=0.3)
+    serial = bm.run_benchmark(specs, tmp_path / "a.jsonl", workers=1, progress=False)
+    pooled = bm.run_benchmark(specs, tmp_path / "b.jsonl", workers=2, progress=False)
+    assert pooled.ran == 2 and not pooled.errors
+    assert [bm.deterministic_view(r) for r in pooled.records] == [bm.deterministic_view(r) for r in serial.records]
+    assert all(r["filtered"] for r in pooled.records)
+
+
+def test_results_file_truncated_last_line_is_skipped(tmp_path, caplog):
+    path = tmp_path / "episodes.jsonl"
+    bm.append_record(path, {"key": "a", "x": 1})
+    with path.open("a") as f:
+        f.write('{"key": "b", "x"')  # killed mid-write
+    with caplog.at_level(logging.WARNING):
+        assert [r["key"] for r in bm.load_records(path)] == ["a"]
+    assert "malformed last line" in caplog.text
+    bm.append_record(path, {"key": "c"})  # starts on a new line
+    path.write_text(path.read_text() + '{"key": "d"}\n')
+    with pytest.raises(FileFormatError, match="line 2"):
+        bm.load_records(path)
+
+
+# ---------------------------------------------------------------------- custom terrain
+def test_choose_pairs_lands_on_connected_free_ground():
+    # 4 m × 2 m: flat except a wall of 0.3 m rocks across x ∈ [1.8, 2.2] with a gap at y ∈ [1.4, 1.9]
+    h = np.zeros((201, 101))
+    x = np.arange(201)[:, None] * 0.02
+    y = np.arange(101)[None, :] * 0.02
+    h[((x >= 1.8) & (x <= 2.2) & ~((y >= 1.4) & (y <= 1.9))).nonzero()] = 0.3
+    hm = HeightMap(h, 0.02)
+    pairs = choose_pairs(hm, 4, seed=1, min_distance=2.0)
+    assert pairs == choose_pairs(hm, 4, seed=1, min_distance=2.0)
+    an = analyze(hm)
+    for (sx, sy, yaw), (gx, gy) in pairs:
+        assert an.free[an.cell_of(sx, sy)] and an.free[an.cell_of(gx, gy)]
+        assert an.connected((sx, sy), (gx, gy))
+        assert math.hypot(gx - sx, gy - sy) >= 2.0
+        assert yaw == pytest.approx(math.atan2(gy - sy, gx - sx))
+        for px, py in ((sx, sy), (gx, gy)):
+            assert 0.4 <= px <= 3.6 and 0.4 <= py <= 1.6
+    from safefilter.errors import TerrainError
+
+    with pytest.raises(TerrainError):
+        choose_pairs(hm, 1, min_distance=10.0)
+
+
+def test_load_terrain_scales_and_fills(tmp_path):
+    h = np.zeros((50, 30))
+    h[10, 10] = np.nan
+    h[20:, :] = 2.0  # a 2 m step at 0.1 m cells …
+    np.savez(tmp_path / "dem.npz", heights=h, resolution=np.float64(0.1))
+    hm = load_terrain(tmp_path / "dem.npz", scale=0.1, resolution=0.02)  # … becomes 0.2 m at 0.01 m cells
+    assert hm.resolution == 0.02 and hm.known.all()
+    assert float(np.nanmax(hm.heights)) == pytest.approx(0.2) and float(np.nanmin(hm.heights)) == 0.0
+    assert hm.size == pytest.approx((0.49, 0.29), abs=0.02)
+
+
+# ---------------------------------------------------------------------- the CLI
+def test_cli_tiny_run_writes_table_json_and_plots(tmp_path):
+    from safefilter.cli import main
+
+    dem = tmp_path / "tiny.npz"
+    _write_tiny_dem(dem)
+    out = tmp_path / "out"
+    argv = ["evaluate", "--terrain", str(dem), "--start", "0.5", "0.6", "0", "--goal", "1.5", "0.6",
+            "--planners", "mppi", "--timeout", "0.5", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(records) == 1 and records[0]["planner"] == "mppi" and records[0]["testbed"] == "tiny-0"
+    table = (out / "results.md").read_text()
+    assert "| custom | mppi | 1 |" in table and "| overall | mppi | 1 |" in table
+    assert (out / "success_by_difficulty.png").stat().st_size > 0
+    assert (out / "trajectories" / "tiny-0.png").stat().st_size > 0
+    assert json.loads((out / "summary.json").read_text())[0]["planner"] == "mppi"
+    # resumed: nothing runs again
+    assert main(argv) == 0
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 1
+    assert "0 run now, 1 resumed" in (out / "results.md").read_text()
+    # bad input: unknown planner, --start without --terrain
+    assert main(["evaluate", "--planners", "nope", "--out", str(out)]) == 2
+    assert main(["evaluate", "--start", "0", "0", "0", "--goal", "1", "1", "--out", str(out)]) == 2
