@@ -29,6 +29,7 @@ import argparse
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from safefilter.eval.episode import run_episode
 from safefilter.filter import SafetyFilter
@@ -57,23 +58,29 @@ def make_barrier(kind: str):
 
 
 def _collect(make_filter, *, K: int, T: int, steps: int, seed: int, progress: bool) -> dict[str, np.ndarray]:
-    """Per-step times [s] of ``steps`` control steps over consecutive medium eval testbeds."""
+    """Per-step times [s] of ``steps`` control steps over consecutive medium eval testbeds.
+
+    The first step of every episode is left out (it builds the caches and warms torch up).
+    """
     parts: dict[str, list] = {p: [] for p in PARTS}
     episodes = 0
+    bar = tqdm(total=steps, desc="control steps", unit="step", disable=not progress, leave=False)
     for tb_seed in testbed_seeds("medium", 1000):
-        if len(parts["step"]) >= steps:
+        left = steps - len(parts["step"])
+        if left <= 0:
             break
         tb = generate("medium", seed=tb_seed)
         env = TerrainEnv(heightmap=tb.heightmap, start=tb.start, goal=tb.goal, timeout=30.0)
         planner = GoalStabilityMPC(samples=K, horizon=T, u_min=U_MIN, u_max=U_MAX)
-        r = run_episode(env, planner, make_filter(), seed=seed, max_steps=steps - len(parts["step"]),
-                        progress=progress)
+        r = run_episode(env, planner, make_filter(), seed=seed, max_steps=left + 1)
         episodes += 1
-        keep = slice(1, None)  # the first step builds caches and warms up torch
+        keep = slice(1, None)
         for name, a in (("observe", r.observe_s), ("planner", r.planner_s), ("filter", r.filter_s),
                         ("filter_barrier", r.filter_barrier_s), ("filter_qp", r.filter_qp_s), ("env", r.env_s)):
             parts[name].extend(a[keep])
         parts["step"].extend((r.observe_s + r.planner_s + r.filter_s + r.env_s)[keep])
+        bar.update(max(r.n_steps - 1, 0))
+    bar.close()
     out = {p: np.array(v) for p, v in parts.items()}
     out["episodes"] = np.array(episodes)
     return out

@@ -19,6 +19,10 @@ Sections, every number measured in this process (median and p99 over many calls)
    (linearize) and one forward (check), plus one forward for ``h_now``; the overhead
    is reported both against "linearize + check" (the target's count, ≤ 15 %) and
    against "h_now + linearize + check" (every network evaluation the call makes).
+   Also measured: a command that passes (the filter needs h_now and the value of
+   h_next(u_nom): two forwards, no backward — the lazy linearization), and the same
+   barrier with ``begin_linearize_with_now`` evaluating h_now and h_next(u0) as one
+   batch of 2 (against the same evaluations done by hand).
 5. **filter_batch() of 1024 commands** with the analytic barrier (1024 robots):
    µs per command of the QP part (``timings.qp_s``; target ≤ 2) and of the whole call.
 
@@ -41,6 +45,7 @@ from tqdm import tqdm
 
 from safefilter import FilterStatus, FunctionBarrier, SafetyFilter, UnicycleCircleBarrier
 from safefilter.barriers.analytic import go_to_goal, unicycle_step
+from safefilter.barriers.base import Barrier, LazyLinearization
 
 # the unicycle example's set-up (examples/unicycle_obstacle.py)
 OBSTACLE, RADIUS, DT = (2.0, 0.1), 0.5, 0.05
@@ -193,6 +198,7 @@ def bench_cnn(n_iter: int, seed: int) -> dict:
     gen = torch.Generator().manual_seed(seed)
     patch_now = torch.rand((1, 1, 100, 40), generator=gen) - 0.5
     patch_next = torch.rand((1, 1, 100, 40), generator=gen) - 0.5
+    patches = torch.cat([patch_now, patch_next])
     u_prev = torch.tensor([[0.5, 0.0]])
     u_nom = np.array([0.8, 0.3])
     gamma = 0.3
@@ -212,11 +218,41 @@ def bench_cnn(n_iter: int, seed: int) -> dict:
     def h_next(obs, u):
         return scale * net(obs["patch_next"], u.reshape(1, 2))[0] + offset
 
+    def h_next_pass(obs, u):  # the same network, shifted so that u_nom satisfies it by 0.01
+        return h_next(obs, u) + 2e-2
+
+    class JointCNN(Barrier):
+        """The same barrier with ``begin_linearize_with_now`` evaluating h_now and h_next(u0) as
+        one batch of 2 (what the hook is for on a GPU)."""
+
+        def h_now(self, obs):
+            return h_now(obs)
+
+        def h_next(self, obs, u):
+            return h_next(obs, u)
+
+        def begin_linearize_with_now(self, obs, u0):
+            u = self._command_tensor(u0).requires_grad_(True)
+            with torch.enable_grad():
+                h = net(patches, torch.cat([obs["u_prev"], u.reshape(1, 2)]))
+            hx = scale * h[1] + offset
+
+            def grad() -> np.ndarray:
+                return torch.autograd.grad(hx, u)[0].numpy().astype(np.float64)
+
+            return h[0].item(), LazyLinearization(hx.item(), grad_fn=grad)
+
     obs = dict(patch_now=patch_now, patch_next=patch_next, u_prev=u_prev)
     bar = FunctionBarrier(h_now=h_now, h_next=h_next, gamma=gamma, name="cnn", dtype=torch.float32)
     flt = SafetyFilter([bar], [-0.8, -2.0], [2.1, 2.0])
     res = flt.filter(u_nom, obs)
     x = res.u
+    bar_pass = FunctionBarrier(h_now=h_now, h_next=h_next_pass, gamma=gamma, name="cnn", dtype=torch.float32)
+    flt_pass = SafetyFilter([bar_pass], [-0.8, -2.0], [2.1, 2.0])
+    status_pass = flt_pass.filter(u_nom, obs).status.value
+    flt_joint = SafetyFilter([JointCNN(name="cnn", gamma=gamma, dtype=torch.float32)], [-0.8, -2.0], [2.1, 2.0])
+    joint = flt_joint.filter(u_nom, obs)
+    joint_diff = float(np.abs(joint.u - x).max())
 
     u32, x32 = u_nom.astype(np.float32), x.astype(np.float32)
 
@@ -241,12 +277,30 @@ def bench_cnn(n_iter: int, seed: int) -> dict:
             h_now(obs).item()
         needed(i)
 
+    def pass_evals(i: int) -> None:
+        """What a passing command needs: h_now and h_next(u_nom), two forwards."""
+        with torch.no_grad():
+            h_now(obs).item()
+            h_next_pass(obs, torch.from_numpy(u32)).item()
+
+    def joint_evals(i: int) -> None:
+        """One batch-2 forward + backward (h_now and h_next(u_nom)), then the check forward."""
+        u = torch.from_numpy(u32.copy()).requires_grad_(True)
+        h = net(patches, torch.cat([u_prev, u.reshape(1, 2)]))
+        (g,) = torch.autograd.grad(scale * h[1] + offset, u)
+        h.tolist(), g.numpy()
+        fwd(i)
+
     t = time_interleaved(
-        dict(filter=lambda i: flt.filter(u_nom, obs), fwd=fwd, fwd_bwd=fwd_bwd, needed=needed, all_evals=all_evals),
+        dict(
+            filter=lambda i: flt.filter(u_nom, obs), fwd=fwd, fwd_bwd=fwd_bwd, needed=needed, all_evals=all_evals,
+            filter_pass=lambda i: flt_pass.filter(u_nom, obs), pass_evals=pass_evals,
+            filter_joint=lambda i: flt_joint.filter(u_nom, obs), joint_evals=joint_evals,
+        ),
         n_iter,
     )
-    return dict(n_params=n_params, status=res.status.value, n_lin=res.n_linearizations,
-                **{k: stats(v) for k, v in t.items()})
+    return dict(n_params=n_params, status=res.status.value, n_lin=res.n_linearizations, status_pass=status_pass,
+                joint_status=joint.status.value, joint_diff=joint_diff, **{k: stats(v) for k, v in t.items()})
 
 
 # ------------------------------------------------------------------------------ 5. batch
@@ -327,7 +381,15 @@ def main(argv: list[str] | None = None) -> None:
     print(f"   + h_now fwd (all evals):    {c['all_evals'][0]:8.2f} / {c['all_evals'][1]:8.2f}")
     print(f"   filter():                   {c['filter'][0]:8.2f} / {c['filter'][1]:8.2f}")
     print(f"   overhead vs needed:         {over_needed:8.1%}   target ≤ 15 % (h_now's forward counted as overhead)")
-    print(f"   overhead vs all evals:      {over_all:8.1%}   (h_now's forward counted as a needed evaluation)\n")
+    print(f"   overhead vs all evals:      {over_all:8.1%}   (h_now's forward counted as a needed evaluation)")
+    print(f"   passing command ({c['status_pass']}): filter {c['filter_pass'][0]:8.2f} / {c['filter_pass'][1]:8.2f}; "
+          f"h_now + h_next forwards {c['pass_evals'][0]:8.2f} / {c['pass_evals'][1]:8.2f}; "
+          f"overhead {c['filter_pass'][0] / c['pass_evals'][0] - 1:.1%}")
+    print(f"   h_now batched with h_next(u0) (begin_linearize_with_now, batch of 2; {c['joint_status']}, "
+          f"max |Δu| {c['joint_diff']:.1e}):")
+    print(f"     filter():                 {c['filter_joint'][0]:8.2f} / {c['filter_joint'][1]:8.2f}")
+    print(f"     B=2 fwd+bwd + fwd:        {c['joint_evals'][0]:8.2f} / {c['joint_evals'][1]:8.2f}   "
+          f"(vs {c['all_evals'][0]:.2f} unbatched: {c['joint_evals'][0] / c['all_evals'][0]:.2f}×)\n")
     b = results["batch"]
     print(f"5. filter_batch(), 1024 robots, analytic barrier ({b['share_projected']:.0%} PROJECTED), per command")
     print(f"   QP part (solve_batch):      {b['qp'][0]:8.3f} / {b['qp'][1]:8.3f}   target ≤ 2")

@@ -28,7 +28,6 @@ import numpy as np
 import torch
 
 from safefilter import SafetyFilter, SolverNotFoundError
-from safefilter.barriers.tcbf import load_default
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
 from safefilter.eval.episode import run_episode
 from safefilter.nominal import GoToGoalController
@@ -45,7 +44,10 @@ class SideBySide:
     """Looks like one SafetyFilter to :func:`run_episode`; runs several on every command.
 
     The reference filter's result is returned (it drives the robot); every
-    filter's command, status and timings are kept in :attr:`log`.
+    filter's command, status and timings are kept in :attr:`log`. The order
+    rotates from step to step: the first filter to see an observation also
+    pays for the barrier's per-observation preparation (cached in the
+    observation), so each backend pays it equally often.
     """
 
     def __init__(self, filters: dict[str, SafetyFilter], reference: str) -> None:
@@ -53,6 +55,7 @@ class SideBySide:
         self.reference = reference
         self.barriers = filters[reference].barriers
         self.log: dict[str, list[tuple[np.ndarray, str, float, float]]] = {name: [] for name in filters}
+        self._turn = 0
 
     def reset(self) -> None:
         for f in self.filters.values():
@@ -60,8 +63,11 @@ class SideBySide:
 
     def filter(self, u_nom: Any, obs: Any):
         out = None
-        for name, f in self.filters.items():
-            res = f.filter(u_nom, obs)
+        names = list(self.filters)
+        k = self._turn % len(names)
+        self._turn += 1
+        for name in names[k:] + names[:k]:
+            res = self.filters[name].filter(u_nom, obs)
             self.log[name].append((res.u.copy(), res.status.value, res.timings.qp_s, res.timings.total_s))
             if name == self.reference:
                 out = res
@@ -77,7 +83,7 @@ def main(argv: list[str] | None = None, *, steps: int | None = 120) -> dict[str,
     args = p.parse_args(argv)
     torch.set_num_threads(1)
 
-    barrier = TCBFBarrier(load_default())
+    barrier = TCBFBarrier.from_file()
     filters = {}
     for name in [REFERENCE] + [s for s in available_solvers() if s != REFERENCE]:
         try:

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
 import torch
 
 from safefilter import SafetyFilter
-from safefilter.barriers.tcbf import load_default
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
 from safefilter.eval.episode import EpisodeResult, run_episode
 from safefilter.nominal import GoToGoalController
@@ -47,14 +47,14 @@ def main(argv: list[str] | None = None, *, steps: int | None = None) -> dict[str
     testbed = generate(args.difficulty, seed=args.seed)
     env = TerrainEnv(heightmap=testbed.heightmap, start=testbed.start, goal=testbed.goal, timeout=args.timeout)
     controller = GoToGoalController(u_min=U_MIN, u_max=U_MAX)
-    barrier = TCBFBarrier(load_default())  # the model shipped in safefilter/models/
+    barrier = TCBFBarrier.from_file()  # the model shipped in safefilter/models/, its training γ
     safety_filter = SafetyFilter([barrier], U_MIN, U_MAX)
 
     runs = {
         "unfiltered": run_episode(env, controller, seed=0, max_steps=args.steps),
         "filtered": run_episode(env, controller, safety_filter, seed=0, max_steps=args.steps),
     }
-    print(f"GoToGoalController on the {args.difficulty} testbed {args.seed}, start {testbed.start[:2]} -> goal {testbed.goal}")
+    print(f"GoToGoalController on the {args.difficulty} testbed {args.seed}, start {tuple(round(v, 2) for v in testbed.start[:2])} -> goal {tuple(round(v, 2) for v in testbed.goal)}")
     for label, r in runs.items():
         print(
             f"{label:>10}: {r.event or 'stopped'} after {r.time_s:.1f} s, {r.path_length:.2f} m driven, "
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None, *, steps: int | None = None) -> dict[str
         )
     r = runs["filtered"]
     h = r.h_now[barrier.name]
-    print(f"T-CBF h along the filtered drive: min {h.min():.3f}, median {float(sorted(h)[len(h) // 2]):.3f}")
+    print(f"T-CBF h along the filtered drive: min {h.min():.3f}, median {np.median(h):.3f}")
     return runs
 
 

@@ -21,7 +21,6 @@ import numpy as np
 import torch
 
 from safefilter import SafetyFilter
-from safefilter.barriers.tcbf import load_default
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
 from safefilter.sim import TerrainEnv
 from safefilter.sim.wrappers import SafetyFilterWrapper
@@ -50,7 +49,7 @@ def main(argv: list[str] | None = None, *, steps: int = 150) -> dict:
 
     env = SafetyFilterWrapper(
         TerrainEnv(args.difficulty),
-        SafetyFilter([TCBFBarrier(load_default())], U_MIN, U_MAX),
+        SafetyFilter([TCBFBarrier.from_file()], U_MIN, U_MAX),
     )
     policy = random_policy(np.random.default_rng(args.seed))
     obs, info = env.reset(seed=args.seed)

@@ -16,6 +16,7 @@ from safefilter.errors import (
 )
 from safefilter.barriers import Barrier, FunctionBarrier, Linearization, UnicycleCircleBarrier, check_barrier
 from safefilter.filter import BatchFilterResult, FilterResult, FilterStatus, SafetyFilter
+from safefilter.eval.episode import EpisodeResult, run_episode  # MuJoCo-free: the env is imported by the caller
 
 __version__ = "0.1.0"
 
@@ -40,4 +41,6 @@ __all__ = [
     "Linearization",
     "UnicycleCircleBarrier",
     "check_barrier",
+    "run_episode",
+    "EpisodeResult",
 ]

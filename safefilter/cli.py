@@ -49,6 +49,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "safefilter.commands.demo",
     "safefilter.commands.evaluate",
     "safefilter.commands.collect",
+    "safefilter.commands.train",
 )
 
 

@@ -12,10 +12,15 @@ and the actuator box ``u_min ≤ u ≤ u_max``. Steps of :meth:`SafetyFilter.fil
 1. ``u_nom`` is checked (finite, numeric, shape (n,)) and clipped into the box,
    giving ``ū`` (``FilterResult.clipped`` says whether clipping changed it).
    Barriers are only ever evaluated at commands inside the box.
-2. ``h_now`` of every barrier; linearize every barrier at ``u0 = ū`` (or, with
-   ``linearize_at="last"``, at the previously returned command).
+2. ``h_now`` of every barrier and the value of ``h_next(ū)`` (with
+   ``linearize_at="last"``: at ū without gradient; the linearization is then
+   made at the previously returned command). The value comes from a *lazy*
+   linearization (:meth:`Barrier.begin_linearize`): the autograd forward pass
+   keeps its graph and the backward pass runs only if a QP is needed, so a
+   command that passes costs one forward per barrier, not forward + backward.
 3. If ``ū`` satisfies every true (nonlinear) condition within ``tol``, return it:
-   status ``PASSED``, no QP solved (``ū = u_nom`` unless clipped). With a
+   status ``PASSED``, no QP solved, no gradient computed (``n_linearizations``
+   is 0; ``ū = u_nom`` unless clipped). With a
    diagonal metric the clip is the exact projection of ``u_nom`` onto the box,
    so this is the QP's answer; with a full weight matrix it is not, and a
    clipped ``u_nom`` always goes to the QP.
@@ -34,12 +39,34 @@ and the actuator box ``u_min ≤ u ≤ u_max``. Steps of :meth:`SafetyFilter.fil
    convex in ``u`` the first linearization under-approximates the safe set and
    its solution verifies at once. (Each re-linearization adds m rows, so an
    OSQP/Clarabel backend sees a new shape and sets up anew for that solve.)
+   When the QP returned the linearization point itself, its known values are
+   used instead of evaluating the barriers again.
+   **Restart at the backup** (``restart_at_backup=True``, default): where
+   ``h_next`` is not concave (terrain barriers, networks), a linearization far
+   from the safe set can exclude *every* command of the box although safe ones
+   exist — e.g. a barrier that saturates, whose gradient at ``u_nom`` is nearly
+   zero. When the QP is INFEASIBLE, the filter linearizes once at the backup
+   command and, if the backup satisfies the true condition, starts the cuts
+   again from there (this counts as a linearization). Seen on generated rock
+   testbeds with :class:`~safefilter.barriers.terrain.RollPitchBarrier`.
 5. A solver status other than OPTIMAL, an unusable solution (NaN, wrong shape,
-   outside the box), a loop that did not converge, or an exhausted
-   ``time_budget`` hands over to the infeasibility policy
-   (:data:`INFEASIBILITY_POLICIES`): ``"brake"`` (the backup command — the paper
-   pauses the robot), ``"slack"`` (minimum-violation QP), ``"hold"`` (the last
-   returned command) or ``"raise"`` (:class:`InfeasibleError`).
+   outside the box, or violating its own rows by more than ``_ROW_TOL``), a
+   backend that raises or returns something else than a ``QPSolution``, a loop
+   that did not converge, or an exhausted ``time_budget`` hands over to the
+   infeasibility policy (:data:`INFEASIBILITY_POLICIES`): ``"brake"`` (the
+   backup command — the paper pauses the robot —), ``"slack"`` (minimum-violation
+   QP), ``"hold"`` (the last returned command) or ``"raise"``
+   (:class:`InfeasibleError`). ``FilterResult.message`` says why and what the
+   policy did; ``solver_status`` is the last status a QP solve returned
+   (SOLVER_ERROR for a backend that raised; None when no QP was solved).
+
+Time budget: ``time_budget`` [s] is soft. The elapsed time is checked after
+the first linearization (before the first QP) and before every
+re-linearization; once it is exceeded the policy decides, and no further
+barrier call is made (``h_next`` and ``margin`` of the returned command are
+NaN, the message says so). A barrier call or a solve in progress is not
+interrupted, and a command that already passed (verified) is returned whatever
+the time.
 
 The returned command always lies in the box and is never NaN; ``FilterResult``
 reports ``h_next`` and the margin at the command actually returned, whatever
@@ -144,16 +171,18 @@ class FilterResult:
     h_now : dict[str, float]
         ``h_now`` per barrier name.
     h_next : dict[str, float]
-        ``h_next`` at the returned ``u`` per barrier.
+        ``h_next`` at the returned ``u`` per barrier (NaN when the time budget
+        ran out before it could be evaluated).
     margin : dict[str, float]
-        ``h_next − (1 − γ) h_now`` per barrier (≥ −tol means satisfied).
+        ``h_next − (1 − γ) h_now`` per barrier (≥ −tol means satisfied; NaN as ``h_next``).
     active : dict[str, bool]
         Whether the barrier's row is active (tight) in the QP that produced ``u``
         (all False for PASSED and fallbacks without a QP).
     slack : float
         Slack of the relaxed QP (0 unless RELAXED).
     n_linearizations : int
-        Linearizations computed in this call.
+        Linearizations (gradients) used in this call: 0 for PASSED, ≥ 1 once a
+        QP was built (the restart at the backup counts as one).
     solver_status : QPStatus or None
         Status of the last QP solved (None when none was solved).
     timings : FilterTimings
@@ -395,8 +424,12 @@ class SafetyFilter:
     slack_weight : float
         Weight ρ of ``½ρs²`` in the slack QP (> 0).
     time_budget : float, optional
-        [s] If set, no re-linearization starts after this much time in the call;
-        the policy decides instead (a soft budget: a solve is not interrupted).
+        [s] Soft per-call budget: once exceeded (checked before the first QP and
+        before every re-linearization) the policy decides and no further barrier
+        call is made (see the module notes).
+    restart_at_backup : bool
+        When a QP is infeasible, linearize once at the backup command and, if it
+        is safe, start again from there (see the module notes).
     solver_options : dict, optional
         Keyword arguments of the backend factory.
 

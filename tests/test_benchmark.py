@@ -226,6 +226,43 @@ def test_process_pool_matches_in_process(tiny_testbeds, tmp_path):
     assert all(r["filtered"] for r in pooled.records)
 
 
+@pytest.fixture(scope="module")
+def untrained_tcbf(tmp_path_factory):
+    """A saved T-CBF network with random weights: exercises the wiring, says nothing about safety."""
+    import torch
+
+    from safefilter.barriers.tcbf import TCBF, save_model
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        net = TCBF()
+    prefix = tmp_path_factory.mktemp("model") / "tcbf_random"
+    save_model(net, prefix, provenance={"train_config": {"loss": {"gamma": 0.25}}})
+    return str(prefix) + ".json"
+
+
+def test_tcbf_planners_run_end_to_end_with_a_given_model(tiny_testbeds, untrained_tcbf):
+    from safefilter.filter import SafetyFilter
+
+    ctx = bm.PlannerContext(seed=1, tcbf_model=untrained_tcbf)
+    c, f = bm.build_planner("tcbf", ctx)
+    assert isinstance(f, SafetyFilter) and type(f.barriers[0]).__name__ == "TCBFBarrier"
+    assert f.barriers[0].gamma == 0.25  # γ from the model's training config
+    c, f = bm.build_planner("tcbf_planner", ctx)
+    assert f is None and c.barrier_mode == "reject" and c.barrier.gamma == 0.25
+
+    specs = bm.episode_specs(tiny_testbeds[:1], ["tcbf", "tcbf_planner", "mppi"], timeout_s=0.2,
+                             tcbf_model=untrained_tcbf)
+    assert [s.tcbf_model is not None for s in specs] == [True, True, False]
+    for spec in specs[:2]:
+        rec = bm.run_episode_spec(spec)
+        assert rec["steps"] == 2 and rec["tcbf_model"] == spec.tcbf_model
+        assert rec["filtered"] == (spec.planner == "tcbf")
+        assert len(rec["step_ms"]["filter"]) == (2 if spec.planner == "tcbf" else 0)
+    other = bm.episode_specs(tiny_testbeds[:1], ["tcbf"], timeout_s=0.2)[0]
+    assert other.key != specs[0].key  # another model is another episode
+
+
 def test_results_file_truncated_last_line_is_skipped(tmp_path, caplog):
     path = tmp_path / "episodes.jsonl"
     bm.append_record(path, {"key": "a", "x": 1})

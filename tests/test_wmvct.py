@@ -15,6 +15,15 @@ from safefilter.robot import V4W
 from safefilter.terrain import HeightMap
 
 RES = 0.02
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """The tree is one big batch: on a shared 2-core machine two torch threads are ~10× slower than one."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 SLOPE = math.radians(25.0)
 
 
@@ -73,20 +82,20 @@ def test_drives_to_a_goal_on_flat_ground_with_the_model_as_plant():
     hf = HeightField(hm, dtype=torch.float64)
     model = KinodynamicModel()
     p = WMVCTPlanner()
-    goal = np.array([2.2, 0.5])
+    goal = np.array([1.6, 0.35])
     s = model.pose_on_terrain(torch.tensor(0.4), torch.tensor(0.0), torch.tensor(0.0), hf)
     reached = None
-    for k in range(120):
+    for k in range(80):
         u = p.act(s.numpy(), hm, goal)
         if p.last_info.done:
             reached = k
             break
         assert u[0] == pytest.approx(0.4)
         s = model.step(s, torch.as_tensor(u), hf, 0.1)
-    assert reached is not None, f"not at the goal after 120 steps: {s.numpy()[:2]}"
+    assert reached is not None, f"not at the goal after 80 steps: {s.numpy()[:2]}"
     assert math.hypot(*(s.numpy()[:2] - goal)) <= 0.1
-    # 1.86 m straight-line distance at 0.4 m/s is 47 steps; the turn adds a few
-    assert 40 <= reached <= 70
+    # 1.25 m straight-line distance, less the 0.1 m tolerance, at 0.04 m per step is 29 steps; the arc adds a few
+    assert 29 <= reached <= 45
 
 
 def test_done_within_tolerance_and_config_errors():

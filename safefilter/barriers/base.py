@@ -567,7 +567,9 @@ def check_barrier(
     """Exercise a barrier and check its pieces agree with each other.
 
     Checks that ``h_now`` is a finite scalar; ``evaluate_next`` and
-    ``linearize`` give finite values of the right shape; the linearization's
+    ``linearize`` give finite values of the right shape; the lazy linearization
+    (``begin_linearize_with_now``, what the filter calls) agrees with ``h_now``
+    and ``linearize``; the linearization's
     value equals ``evaluate_next`` and its gradient equals central finite
     differences of ``evaluate_next`` (step ``eps``); and the batch methods
     equal row-by-row single calls on ``batch_size`` commands near ``u``.
@@ -605,6 +607,17 @@ def check_barrier(
     if not math.isclose(lin_value, value, rel_tol=rtol, abs_tol=atol):
         raise BarrierError(
             f"barrier {barrier.name!r}: linearize value {lin_value} != evaluate_next {value}"
+        )
+    now, lazy = checked_begin_linearize_with_now(barrier, obs, u)
+    lazy_grad = checked_gradient(barrier, lazy, u.shape)
+    if not (
+        math.isclose(lazy.value, value, rel_tol=rtol, abs_tol=atol)
+        and math.isclose(now, checked_h_now(barrier, obs), rel_tol=rtol, abs_tol=atol)
+        and np.allclose(lazy_grad, grad, rtol=rtol, atol=atol)
+    ):
+        raise BarrierError(
+            f"barrier {barrier.name!r}: begin_linearize_with_now (h_now {now}, value {lazy.value}, gradient "
+            f"{lazy_grad}) differs from h_now / linearize (value {lin_value}, gradient {grad})"
         )
     fd = np.empty(n)
     for k in range(n):

@@ -12,8 +12,9 @@ twice through :func:`~safefilter.eval.episode.run_episode`:
 
 * **without filter**: the planner's commands go straight to the robot;
 * **with filter**: every command goes through
-  ``SafetyFilter([TCBFBarrier(load_default())], ...)``, the T-CBF model
-  shipped with the package.
+  ``SafetyFilter([TCBFBarrier.from_file()], ...)``: the T-CBF model shipped
+  with the package (:func:`~safefilter.barriers.tcbf.load_default`), with the
+  γ it was trained with.
 
 It prints a side-by-side table (reached the goal, time, mean and max |roll|
 and |pitch|, the unsafe event, filter interventions) and writes
@@ -157,6 +158,7 @@ def _terrain(args: argparse.Namespace) -> int:
 
     from safefilter.barriers.tcbf import load_default
     from safefilter.barriers.tcbf.barrier import TCBFBarrier
+    from safefilter.errors import FileFormatError
     from safefilter.eval.episode import run_episode
     from safefilter.filter import SafetyFilter
     from safefilter.nominal import GoalStabilityMPC
@@ -176,7 +178,11 @@ def _terrain(args: argparse.Namespace) -> int:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small batches: one thread is fastest and leaves the other cores alone
     try:
-        model = load_default()  # FileFormatError (a SafeFilterError) when no model is shipped
+        try:
+            barrier = TCBFBarrier.from_file()  # the shipped model, with the γ it was trained with
+        except FileFormatError:
+            load_default()  # says that no model is shipped, when that is why
+            raise
         testbed = generate(DEMO_DIFFICULTY, seed=args.seed)
         env = TerrainEnv(heightmap=testbed.heightmap, start=testbed.start, goal=testbed.goal, timeout=args.timeout)
         split = seed_split(args.seed) or "no"
@@ -184,8 +190,8 @@ def _terrain(args: argparse.Namespace) -> int:
               f"{testbed.heightmap.size[0]:.1f} m × {testbed.heightmap.size[1]:.1f} m, "
               f"start {tuple(round(v, 2) for v in testbed.start[:2])} → goal {tuple(round(v, 2) for v in testbed.goal)}")
         print(f"planner: GoalStabilityMPC (goal + stability cost, K = {args.samples}, T = 10, local map); "
-              f"filter: SafetyFilter([TCBFBarrier(load_default())], solver={args.solver!r})")
-        flt = SafetyFilter([TCBFBarrier(model)], U_MIN, U_MAX, solver=args.solver)
+              f"filter: SafetyFilter([TCBFBarrier(shipped model, gamma={barrier.gamma:g})], solver={args.solver!r})")
+        flt = SafetyFilter([barrier], U_MIN, U_MAX, solver=args.solver)
         runs = {}
         for label, safety_filter in (("without filter", None), ("with T-CBF filter", flt)):
             planner = GoalStabilityMPC(samples=args.samples, u_min=U_MIN, u_max=U_MAX)

@@ -45,6 +45,8 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "YAW"), default=None,
                    help="start pose on the DEM [m, m, rad] (with --goal)")
     p.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"), default=None, help="goal on the DEM [m]")
+    p.add_argument("--tcbf-model", type=Path, default=None,
+                   help="a saved T-CBF model for tcbf and tcbf_planner (default: the one shipped with the package)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -53,6 +55,8 @@ def _command_line(args: argparse.Namespace, planners: list[str], n_tb: int, time
     """The equivalent command line of this run (for the report)."""
     parts = ["safefilter", "evaluate", "--planners", ",".join(planners), "--timeout", f"{timeout:g}",
              "--map", args.map, "--workers", str(args.workers), "--out", str(args.out)]
+    if args.tcbf_model is not None:
+        parts += ["--tcbf-model", str(args.tcbf_model)]
     if args.terrain is not None:
         parts += ["--terrain", str(args.terrain), "--scale", f"{args.scale:g}", "--resolution", f"{args.resolution:g}"]
         if args.vertical_scale is not None:
@@ -103,7 +107,8 @@ def _run(args: argparse.Namespace) -> int:
         return _fail("--start/--goal need --terrain (generated testbeds have their own)")
 
     notes = []
-    unavailable = {p: why for p in planners if (why := bm.planner_available(p)) is not None}
+    tcbf_model = None if args.tcbf_model is None else str(args.tcbf_model)
+    unavailable = {p: why for p in planners if (why := bm.planner_available(p, tcbf_model=tcbf_model)) is not None}
     if unavailable:
         if explicit:
             return _fail("; ".join(f"planner {p!r} cannot be built: {why}" for p, why in unavailable.items()))
@@ -123,7 +128,7 @@ def _run(args: argparse.Namespace) -> int:
     else:
         diffs = [d.strip() for d in args.difficulties.split(",") if d.strip()]
         testbeds = bm.generated_testbeds(n_tb, diffs)
-    specs = bm.episode_specs(testbeds, planners, timeout_s=timeout, map=args.map)
+    specs = bm.episode_specs(testbeds, planners, timeout_s=timeout, map=args.map, tcbf_model=tcbf_model)
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)

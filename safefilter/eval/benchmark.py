@@ -10,13 +10,18 @@ from a :class:`PlannerContext` (the episode seed, the control period):
                  depth 5, roll/pitch cost above 10°, 0.4 m/s; no filter
 ``mppi``         :class:`~safefilter.nominal.GoalStabilityMPC` (goal + stability cost, no
                  barrier — the role TAL plays in the paper); no filter
-``tcbf``         ``mppi`` filtered by ``SafetyFilter([TCBFBarrier(load_default())])``
-``tcbf_planner`` ``GoalStabilityMPC(barrier=TCBFBarrier(load_default()), barrier_mode="reject")``:
+``tcbf``         ``mppi`` filtered by ``SafetyFilter([TCBFBarrier(model)])``
+``tcbf_planner`` ``GoalStabilityMPC(barrier=TCBFBarrier(model), barrier_mode="reject")``:
                  the T-CBF condition inside the planner (the paper's own form); no filter
 ``rollpitch``    ``mppi`` filtered by analytic roll/pitch barriers on the kinodynamic model
                  (:class:`~safefilter.barriers.terrain.RollPitchBarrier`) at the T-CBF label
                  thresholds (:data:`safefilter.data.labels.LABEL_CRITERIA`: 30° roll, 34° pitch)
 ===============  ===============================================================================
+
+The T-CBF ``model`` is the shipped one (:func:`~safefilter.barriers.tcbf.load_default`)
+unless :attr:`PlannerContext.tcbf_model` names a saved model; either way the
+barrier is :meth:`TCBFBarrier.from_file`, which takes γ from the model's
+training config (the γ its CBF loss term was trained for).
 
 Filters use the planner's command box (v ∈ [−0.8, 1.0] m/s, ω ∈ [−1.5, 1.5]
 rad/s), the closed-form QP and the ``"brake"`` infeasibility policy (the
@@ -41,7 +46,7 @@ The record (one per episode)
 ----------------------------
 ``planner``, ``testbed``, ``difficulty``, ``seed`` (testbed seed),
 ``episode_seed``, ``key`` (hash of the spec: what resuming matches on),
-``timeout_s``, ``start``, ``goal``, ``event``, ``success``, ``time_s``
+``timeout_s``, ``map``, ``tcbf_model``, ``start``, ``goal``, ``event``, ``success``, ``time_s``
 (simulated), ``steps``, ``mean_roll``, ``mean_pitch`` (mean |roll|, |pitch|
 over the episode [rad]), ``max_roll``, ``max_pitch``, ``rollover``,
 ``immobilized``, ``timeout``, ``off_map`` (bools: how it ended),
@@ -86,6 +91,9 @@ __all__ = [
     "PLANNERS",
     "PLANNER_ORDER",
     "QUICK_PLANNERS",
+    "TCBF_PLANNERS",
+    "TERRAIN_SOURCES",
+    "MAPS",
     "TIMING_KEYS",
     "COMMAND_BOX",
     "register_planner",
@@ -125,10 +133,14 @@ class PlannerContext:
         The episode seed (seed the controller's sampler with it).
     dt : float
         Control period [s].
+    tcbf_model : str, optional
+        Path of a saved T-CBF model (:func:`~safefilter.barriers.tcbf.save_model`);
+        None: the model shipped with the package.
     """
 
     seed: int
     dt: float = 0.1
+    tcbf_model: str | None = None
 
 
 PlannerFactory = Callable[[PlannerContext], tuple[Any, Any]]
@@ -170,15 +182,19 @@ def _filter(barriers: list) -> Any:
     return SafetyFilter(barriers, lo, hi, solver="closed_form", on_infeasible="brake")
 
 
-def _tcbf_barrier() -> Any:
-    """The T-CBF barrier with the shipped model (ConfigError / FileFormatError while either is missing)."""
+def _tcbf_barrier(ctx: PlannerContext) -> Any:
+    """The T-CBF barrier of ``ctx.tcbf_model`` or the shipped model (FileFormatError when it is missing)."""
     try:
         from safefilter.barriers.tcbf.barrier import TCBFBarrier
     except ImportError as exc:
         raise ConfigError(f"the T-CBF planners need safefilter.barriers.tcbf.barrier.TCBFBarrier: {exc}") from exc
-    from safefilter.barriers.tcbf.io import load_default
+    from safefilter.barriers.tcbf.io import default_model_path, load_default
 
-    return TCBFBarrier(load_default())
+    if ctx.tcbf_model is None:
+        if not default_model_path().is_file():
+            load_default()  # raises the FileFormatError that says how to get a model
+        return TCBFBarrier.from_file(default_model_path())
+    return TCBFBarrier.from_file(ctx.tcbf_model)
 
 
 def _rollpitch_barrier() -> Any:
@@ -196,10 +212,10 @@ def _make_wmvct(ctx: PlannerContext) -> tuple[Any, Any]:
 
 register_planner("wmvct", _make_wmvct, "WM-VCT-style tree search: 11 steering angles, depth 5, tilt cost above 10°")
 register_planner("mppi", lambda ctx: (_mppi(ctx), None), "MPPI, goal + stability cost, no barrier (TAL's role)")
-register_planner("tcbf", lambda ctx: (_mppi(ctx), _filter([_tcbf_barrier()])), "MPPI filtered by the T-CBF QP")
+register_planner("tcbf", lambda ctx: (_mppi(ctx), _filter([_tcbf_barrier(ctx)])), "MPPI filtered by the T-CBF QP")
 register_planner(
     "tcbf_planner",
-    lambda ctx: (_mppi(ctx, barrier=_tcbf_barrier(), barrier_mode="reject"), None),
+    lambda ctx: (_mppi(ctx, barrier=_tcbf_barrier(ctx), barrier_mode="reject"), None),
     "MPPI rejecting samples that violate the T-CBF condition (the paper's form)",
 )
 register_planner(
@@ -214,6 +230,9 @@ PLANNER_ORDER: tuple[str, ...] = ("wmvct", "mppi", "tcbf", "tcbf_planner", "roll
 QUICK_PLANNERS: tuple[str, ...] = ("mppi", "tcbf", "rollpitch")
 """Planners of a ``--quick`` run."""
 
+TCBF_PLANNERS: frozenset[str] = frozenset({"tcbf", "tcbf_planner"})
+"""Planners that read :attr:`PlannerContext.tcbf_model`."""
+
 
 def build_planner(name: str, ctx: PlannerContext) -> tuple[Any, Any]:
     """``(controller, safety_filter or None)`` of a registered planner."""
@@ -224,10 +243,10 @@ def build_planner(name: str, ctx: PlannerContext) -> tuple[Any, Any]:
     return spec.factory(ctx)
 
 
-def planner_available(name: str) -> str | None:
+def planner_available(name: str, *, tcbf_model: str | None = None) -> str | None:
     """``None`` when the planner can be built here, else why not (e.g. no shipped T-CBF model)."""
     try:
-        build_planner(name, PlannerContext(seed=0))
+        build_planner(name, PlannerContext(seed=0, tcbf_model=tcbf_model))
     except (ConfigError, FileFormatError) as exc:
         return str(exc)
     return None
@@ -283,7 +302,8 @@ def generated_testbeds(
     out = []
     for diff in difficulties:
         for s in testbed_seeds(diff, n_per_difficulty, split="eval", offset=offset):
-            out.append(TestbedSpec(f"{diff}-{s}", diff, int(s), {"kind": "generated", "difficulty": diff, "seed": int(s)}))
+            terrain = {"kind": "generated", "difficulty": diff, "seed": int(s)}
+            out.append(TestbedSpec(f"{diff}-{s}", diff, int(s), terrain))
     return out
 
 
@@ -312,7 +332,9 @@ def load_testbed(testbed: TestbedSpec) -> tuple[Any, tuple, tuple, list]:
     """``(heightmap, start (x, y, yaw), goal (x, y), hazards)`` of a testbed."""
     kind = testbed.terrain.get("kind")
     if kind not in TERRAIN_SOURCES:
-        raise ConfigError(f"testbed {testbed.id!r}: unknown terrain kind {kind!r}; choose from {sorted(TERRAIN_SOURCES)}")
+        raise ConfigError(
+            f"testbed {testbed.id!r}: unknown terrain kind {kind!r}; choose from {sorted(TERRAIN_SOURCES)}"
+        )
     hm, start, goal, hazards = TERRAIN_SOURCES[kind](testbed.terrain)
     start = testbed.start if testbed.start is not None else start
     goal = testbed.goal if testbed.goal is not None else goal
@@ -338,12 +360,15 @@ class EpisodeSpec:
         Simulated time limit [s].
     map : {"local", "full"}
         The map the planner and the barriers read (see :data:`MAPS`).
+    tcbf_model : str, optional
+        Saved T-CBF model for the T-CBF planners (None: the shipped one).
     """
 
     planner: str
     testbed: TestbedSpec
     timeout_s: float = 60.0
     map: str = "local"
+    tcbf_model: str | None = None
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -370,7 +395,7 @@ class EpisodeSpec:
         for k in ("start", "goal"):
             if tb.get(k) is not None:
                 tb[k] = tuple(float(v) for v in tb[k])
-        return cls(d["planner"], TestbedSpec(**tb), float(d["timeout_s"]), d.get("map", "local"))
+        return cls(d["planner"], TestbedSpec(**tb), float(d["timeout_s"]), d.get("map", "local"), d.get("tcbf_model"))
 
     @property
     def key(self) -> str:
@@ -380,10 +405,17 @@ class EpisodeSpec:
 
 
 def episode_specs(
-    testbeds: Iterable[TestbedSpec], planners: Sequence[str], *, timeout_s: float = 60.0, map: str = "local"
+    testbeds: Iterable[TestbedSpec],
+    planners: Sequence[str],
+    *,
+    timeout_s: float = 60.0,
+    map: str = "local",
+    tcbf_model: str | os.PathLike | None = None,
 ) -> list[EpisodeSpec]:
-    """Every planner on every testbed (testbed-major order)."""
-    return [EpisodeSpec(p, tb, timeout_s, map) for tb in testbeds for p in planners]
+    """Every planner on every testbed (testbed-major order); ``tcbf_model`` only enters the T-CBF planners' specs."""
+    model = None if tcbf_model is None else str(Path(tcbf_model).resolve())
+    return [EpisodeSpec(p, tb, timeout_s, map, model if p in TCBF_PLANNERS else None)
+            for tb in testbeds for p in planners]
 
 
 def _ms(a: np.ndarray) -> list[float]:
@@ -406,7 +438,8 @@ def run_episode_spec(spec: EpisodeSpec | dict) -> dict[str, Any]:
         torch.manual_seed(seed)
         env = TerrainEnv(heightmap=hm, start=start, goal=goal, timeout=spec.timeout_s)
         try:
-            controller, safety_filter = build_planner(spec.planner, PlannerContext(seed=seed, dt=1.0 / env.control_rate))
+            ctx = PlannerContext(seed=seed, dt=1.0 / env.control_rate, tcbf_model=spec.tcbf_model)
+            controller, safety_filter = build_planner(spec.planner, ctx)
             res = run_episode(
                 env,
                 controller,
@@ -430,6 +463,7 @@ def run_episode_spec(spec: EpisodeSpec | dict) -> dict[str, Any]:
         "key": spec.key,
         "timeout_s": float(spec.timeout_s),
         "map": spec.map,
+        "tcbf_model": spec.tcbf_model,
         "start": [float(v) for v in start],
         "goal": [float(v) for v in goal],
         "event": event,

@@ -158,11 +158,11 @@ class TCBFBarrier(Barrier):
             maps = (MapTensor(hm, dtype=dtype), HeightField(hm, dtype=dtype))
             obs.cache[shared] = maps
         map_tensor, hf = maps
-        state = torch.from_numpy(obs.state).to(dtype)
+        state = torch.tensor(obs.state, dtype=dtype)
         with torch.no_grad():
             stay = self.dynamics.next_pose(state[None], torch.zeros(1, 2, dtype=dtype), hf, obs.dt)
             z_stay = stay.reshape(-1, 6)[0, 2]
-            u_last = torch.from_numpy(obs.last_command).to(dtype)[None]
+            u_last = torch.tensor(obs.last_command, dtype=dtype)[None]
             patch = extract_patches_torch(
                 map_tensor, state[[0, 1, 5]][None], self.patch_spec, z_ref=state[2:3], nan_unknown=True
             ).heights

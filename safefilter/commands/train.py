@@ -1,0 +1,159 @@
+"""``safefilter train``: train T-CBF (and the learned forward dynamics) on a collected dataset.
+
+Steps: load the dataset; balance it 50/50 safe/unsafe (:func:`~safefilter.data.balance`);
+hold out ``--holdout`` of it by testbed (:func:`~safefilter.data.split_by_testbed`);
+train T-CBF with Adam on the three-term loss; write ``<out>/<name>.safetensors``,
+``<name>.json`` (config + provenance) and ``<name>.metrics.json`` (held-out metrics).
+With ``--dynamics-epochs`` > 0 it also trains the learned forward dynamics on the
+*unbalanced* samples of the same training testbeds and writes ``<out>/<dynamics-name>.*``
+with its held-out one-step errors next to the analytic model's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from safefilter.cli import register_subcommand
+
+
+def _floats(text: str, n: int, name: str) -> tuple[float, ...]:
+    parts = [p for p in text.split(",") if p.strip()]
+    if len(parts) != n:
+        raise argparse.ArgumentTypeError(f"{name} needs {n} comma-separated numbers, got {text!r}")
+    return tuple(float(p) for p in parts)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", type=Path, required=True, help="dataset file written by `safefilter collect`")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--epochs", type=int, default=150, help="T-CBF epochs (default 150)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the balance, the split and the training (default 0)")
+    p.add_argument("--holdout", type=float, default=0.2, help="share held out by testbed (default 0.2)")
+    p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
+    p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
+    p.add_argument("--c", default="1,1,1", help="loss weights c1,c2,c3 (default 1,1,1)")
+    p.add_argument("--eps", default="0.1,0.1,0.01", help="loss margins eps1,eps2,eps3 (default 0.1,0.1,0.01)")
+    p.add_argument("--gamma", type=float, default=0.1, help="CBF decay rate (default 0.1)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--dynamics-epochs", type=int, default=0, help="epochs of the learned dynamics (0: skip)")
+    p.add_argument("--dynamics-name", default="dynamics", help="file name of the learned dynamics (default dynamics)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _run(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from safefilter import __version__
+    from safefilter.barriers.tcbf import LossConfig, TrainConfig, evaluate_tcbf, save_model, train_tcbf
+    from safefilter.data.dataset import TransitionDataset, balance, split_by_testbed
+
+    try:
+        c = _floats(args.c, 3, "--c")
+        eps = _floats(args.eps, 3, "--eps")
+    except argparse.ArgumentTypeError as exc:
+        print(f"safefilter train: {exc}", file=sys.stderr)
+        return 2
+    command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else None
+    t0 = time.perf_counter()
+    full = TransitionDataset.load(args.data)
+    balanced = balance(full, seed=args.seed)
+    train_ds, val_ds = split_by_testbed(balanced, args.holdout, seed=args.seed)
+    held = sorted(set(val_ds.testbed_id.tolist()))
+    print(f"{args.data}: {len(full)} samples ({full.n_unsafe} unsafe); balanced {len(balanced)}; "
+          f"train {len(train_ds)} ({train_ds.n_unsafe} unsafe), held out {len(val_ds)} ({val_ds.n_unsafe} unsafe) "
+          f"on {len(held)} of {len(np.unique(full.testbed_id))} testbeds")
+    config = TrainConfig(
+        epochs=args.epochs,
+        lr=args.lr,
+        batch_size=args.batch_size,
+        seed=args.seed,
+        loss=LossConfig(c=c, eps=eps, gamma=args.gamma),
+        num_threads=args.threads,
+    )
+    result = train_tcbf(train_ds, val_ds, config, progress=not args.no_progress)
+    held_full = full.subset(np.isin(full.testbed_id, held))
+    unbalanced = evaluate_tcbf(result.model, held_full, gamma=args.gamma)
+    seconds = time.perf_counter() - t0
+    split = {
+        "seed": args.seed,
+        "holdout": args.holdout,
+        "held_out_testbeds": held,
+        "n_full": len(full),
+        "n_balanced": len(balanced),
+        "n_train": len(train_ds),
+        "n_held_out": len(val_ds),
+    }
+    metrics = {
+        "held_out": result.metrics.to_dict() if result.metrics is not None else None,
+        "train": result.train_metrics.to_dict(),
+        "held_out_unbalanced": unbalanced.to_dict(),
+        "split": split,
+        "targets": {"false_safe_rate_max": 0.05, "accuracy_min": 0.90, "cbf_satisfied_min": 0.95},
+    }
+    provenance = {
+        "command": command,
+        "data": str(args.data),
+        "data_sha256": _sha256(args.data),
+        "data_seeds": full.metadata.seeds,
+        "data_creation": {k: v for k, v in full.metadata.creation.items() if k != "config"},
+        "labels": full.metadata.criteria,
+        "patch": {"shape": list(full.metadata.patch_shape), "resolution": full.metadata.patch_resolution,
+                  **full.metadata.patch_extra},
+        "control_dt": full.metadata.control_dt,
+        "train_config": config.to_dict(),
+        "split": split,
+        "train_seconds": seconds,
+        "library": f"safefilter {__version__}",
+        "torch": torch.__version__,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    files = save_model(result.model, args.out / args.name, metrics=metrics, provenance=provenance)
+    m = result.metrics
+    print(f"T-CBF ({result.model.num_parameters} parameters) trained in {seconds:.0f} s")
+    if m is not None:
+        print(f"held out (balanced, {m.n} samples): accuracy {m.accuracy:.3f}, safe {m.accuracy_safe:.3f}, "
+              f"unsafe {m.accuracy_unsafe:.3f}, false-safe {m.false_safe_rate:.3f}, "
+              f"CBF condition {m.cbf_satisfied:.3f} of {m.n_safe_transitions} safe transitions")
+    u = unbalanced
+    print(f"held out (all samples of those testbeds, {u.n}): accuracy {u.accuracy:.3f}, "
+          f"false-safe {u.false_safe_rate:.3f}, CBF condition {u.cbf_satisfied:.3f}")
+    print(f"wrote {files.weights}, {files.config}, {files.metrics}")
+
+    if args.dynamics_epochs > 0:
+        from safefilter.dynamics.learned import DynamicsTrainConfig, save_learned_dynamics, train_learned_dynamics
+
+        dyn_train = full.subset(~np.isin(full.testbed_id, held))
+        dcfg = DynamicsTrainConfig(epochs=args.dynamics_epochs, seed=args.seed, num_threads=args.threads)
+        dres = train_learned_dynamics(dyn_train, held_full, dcfg, progress=not args.no_progress)
+        dprov = {**provenance, "train_config": dcfg.to_dict(), "train_seconds": dres.seconds,
+                 "split": {**split, "n_train": len(dyn_train), "n_held_out": len(held_full), "balanced": False}}
+        dmetrics = {"held_out": dres.metrics.to_dict() if dres.metrics else None, "train": dres.train_metrics.to_dict()}
+        w, j = save_learned_dynamics(dres.model, args.out / args.dynamics_name, metrics=dmetrics, provenance=dprov)
+        dm = dres.metrics
+        if dm is not None:
+            print(f"learned dynamics, held out ({dm.n} transitions), RMSE learned / analytic: "
+                  f"position {dm.position_rmse * 1e3:.1f} / {dm.analytic_position_rmse * 1e3:.1f} mm, "
+                  f"roll {dm.roll_rmse:.4f} / {dm.analytic_roll_rmse:.4f} rad, "
+                  f"pitch {dm.pitch_rmse:.4f} / {dm.analytic_pitch_rmse:.4f} rad")
+        print(f"wrote {w}, {j}")
+    print(json.dumps({"seconds": round(time.perf_counter() - t0, 1)}))
+    return 0
+
+
+register_subcommand("train", "train T-CBF (and the learned dynamics) on a collected dataset", _add_arguments, _run)

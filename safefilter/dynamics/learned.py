@@ -1,0 +1,734 @@
+"""A learned forward kinodynamic model (the role TAL plays in the T-CBF paper).
+
+``LearnedKinodynamicModel`` predicts where one control period of a command
+takes the robot on rocky terrain — trained on the same logged drives as
+T-CBF — with the interface of the analytic
+:class:`~safefilter.dynamics.KinodynamicModel`
+(``step(state, u, terrain, dt)``, ``next_pose``), so either can drive the
+barrier or a planner.
+
+What it predicts
+----------------
+From the elevation patch at the current pose (100 × 40 cells, heights
+relative to the robot's z, NaN = unknown: the T-CBF patch), the current roll
+and pitch and the command u = (v, ω) it predicts
+
+    (Δx_b, Δy_b, Δψ, roll', pitch', Δz)
+
+— the displacement in the body frame of the current pose [m], the yaw change
+[rad], the next roll and pitch [rad] and the change of z [m].
+
+Residual on the analytic model
+------------------------------
+With ``residual=True`` (default) the network predicts a *correction* to the
+analytic model evaluated on the same patch: the Ackermann arc of
+:class:`KinodynamicModel` (speed and steering limits, slope projection) and
+the plane through the four wheel contacts, looked up in the patch itself
+(it covers the wheels at the next pose: it spans −0.26 … +0.54 m along the
+heading and ±0.16 m across). The network thus learns what the geometry
+misses — wheel slip on steep faces, the servo's lag, the chassis resting on
+rocks, suspension articulation — and starts from the geometric answer. The
+patch's unknown cells are filled with its lowest known height for the
+geometric part (as :class:`~safefilter.dynamics.HeightField` does with a map).
+
+Network
+-------
+A small CNN over (normalized heights, validity mask) like T-CBF's (stride-2
+convolutions), an MLP over [CNN features, roll, pitch, v, ω, the analytic
+prediction], six outputs scaled by the per-output standard deviations of
+the training targets (stored with the model). Default: 4 → 8 → 16 channels,
+32 features, two hidden layers of 64: ≈ 22 k parameters.
+
+Limits
+------
+One control period only: ``dt`` must equal the training period
+(``config.dt``; a different ``dt`` is an :class:`InputError`). The state has
+no velocity, so the model cannot know the speed the robot actually has
+(inertia); it learns the average response to a command.
+
+Files
+-----
+``<name>.safetensors`` (weights; config JSON in the header) and
+``<name>.json`` (format ``safefilter.dynamics``, schema version, config,
+sha256 of the weights, tensors, metrics, provenance), written by
+:func:`save_learned_dynamics`, read by :func:`load_learned_dynamics`
+(never a pickle; any mismatch is a :class:`FileFormatError`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field, fields
+from datetime import datetime, timezone
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import safetensors
+import safetensors.torch
+import torch
+from torch import nn
+
+from safefilter.dynamics.heightfield import HeightField
+from safefilter.dynamics.kinodynamic import KinodynamicModel, _check_dt, _wrap_angle
+from safefilter.errors import ConfigError, FileFormatError, InputError
+from safefilter.terrain.heightmap import HeightMap
+from safefilter.terrain.patches import MapTensor, PatchSpec, extract_patches_torch
+
+__all__ = [
+    "LearnedDynamicsConfig",
+    "ForwardDynamicsNet",
+    "LearnedKinodynamicModel",
+    "DynamicsTrainConfig",
+    "DynamicsMetrics",
+    "DynamicsTrainResult",
+    "OUTPUT_NAMES",
+    "dynamics_targets",
+    "analytic_on_patch",
+    "train_learned_dynamics",
+    "evaluate_dynamics",
+    "save_learned_dynamics",
+    "load_learned_dynamics",
+    "DYNAMICS_FORMAT",
+    "DYNAMICS_SCHEMA_VERSION",
+    "DEFAULT_DYNAMICS_NAME",
+    "default_dynamics_path",
+    "load_default_dynamics",
+]
+
+OUTPUT_NAMES = ("dx_body", "dy_body", "dyaw", "roll_next", "pitch_next", "dz")
+"""The six predicted quantities, in order (metres and radians)."""
+
+DYNAMICS_FORMAT = "safefilter.dynamics"
+DYNAMICS_SCHEMA_VERSION = 1
+DEFAULT_DYNAMICS_NAME = "dynamics_default"
+
+
+def _ints(value: Any, name: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(v) for v in value)
+    except TypeError as exc:
+        raise ConfigError(f"LearnedDynamicsConfig.{name} must be a sequence of integers, got {value!r}") from exc
+    if any(v < 1 for v in out):
+        raise ConfigError(f"LearnedDynamicsConfig.{name} must hold positive integers, got {value!r}")
+    return out
+
+
+@dataclass(frozen=True)
+class LearnedDynamicsConfig:
+    """Architecture and conventions of a :class:`LearnedKinodynamicModel`.
+
+    Attributes
+    ----------
+    rows, cols, resolution, forward_offset
+        The patch (:class:`~safefilter.terrain.PatchSpec` fields) [cells, m].
+    dt : float
+        The control period it predicts [s].
+    height_clip : float
+        Relative heights are clipped to ±height_clip [m] and divided by it.
+    conv_channels, conv_kernels, conv_strides : tuple of int
+    feature_dim : int
+    hidden : tuple of int
+        Hidden widths of the MLP.
+    residual : bool
+        Predict a correction to the analytic model on the patch (module docstring).
+    output_scale : tuple of 6 floats
+        Per-output scale of the network's outputs [m or rad] (set from the training targets).
+    v_scale, omega_scale : float
+        Command scales [m/s], [rad/s].
+    """
+
+    rows: int = 100
+    cols: int = 40
+    resolution: float = 0.008
+    forward_offset: float = 0.14
+    dt: float = 0.1
+    height_clip: float = 0.5
+    conv_channels: tuple[int, ...] = (4, 8, 16)
+    conv_kernels: tuple[int, ...] = (2, 3, 3)
+    conv_strides: tuple[int, ...] = (2, 2, 2)
+    feature_dim: int = 32
+    hidden: tuple[int, ...] = (64, 64)
+    residual: bool = True
+    output_scale: tuple[float, ...] = (0.05, 0.01, 0.05, 0.05, 0.05, 0.01)
+    v_scale: float = 1.0
+    omega_scale: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("conv_channels", "conv_kernels", "conv_strides", "hidden"):
+            object.__setattr__(self, name, _ints(getattr(self, name), name))
+        n = len(self.conv_channels)
+        if n == 0 or len(self.conv_kernels) != n or len(self.conv_strides) != n:
+            raise ConfigError("LearnedDynamicsConfig conv_channels, conv_kernels, conv_strides must be equally long")
+        scale = tuple(float(v) for v in self.output_scale)
+        if len(scale) != 6 or not all(math.isfinite(v) and v > 0 for v in scale):
+            raise ConfigError(f"LearnedDynamicsConfig.output_scale must be 6 positive numbers, got {self.output_scale!r}")
+        object.__setattr__(self, "output_scale", scale)
+        for name in ("dt", "height_clip", "resolution", "v_scale", "omega_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"LearnedDynamicsConfig.{name} must be positive, got {v!r}")
+        self.patch_spec()  # validates rows, cols, forward_offset
+
+    def patch_spec(self) -> PatchSpec:
+        """The patch geometry."""
+        return PatchSpec(rows=int(self.rows), cols=int(self.cols), resolution=float(self.resolution),
+                         forward_offset=float(self.forward_offset))
+
+    def conv_output_size(self) -> tuple[int, int]:
+        h, w = self.rows, self.cols
+        for k, s in zip(self.conv_kernels, self.conv_strides):
+            p = (k - 1) // 2
+            h, w = (h + 2 * p - k) // s + 1, (w + 2 * p - k) // s + 1
+        return h, w
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> LearnedDynamicsConfig:
+        if not isinstance(data, dict):
+            raise ConfigError("a LearnedDynamicsConfig must be a JSON object")
+        extra = sorted(set(data) - {f.name for f in fields(cls)})
+        if extra:
+            raise ConfigError(f"unknown LearnedDynamicsConfig fields: {extra}")
+        return cls(**data)
+
+
+# ---------------------------------------------------------------------- geometry on the patch
+def _fill_unknown(patch: torch.Tensor, fallback: float) -> torch.Tensor:
+    """NaN cells → the lowest known height of their patch (``fallback`` for a patch with none)."""
+    known = patch == patch
+    big = torch.finfo(patch.dtype).max
+    low = torch.where(known, patch, torch.full_like(patch, big)).amin(dim=(-2, -1), keepdim=True)
+    low = torch.where(low >= big, torch.full_like(low, fallback), low)
+    return torch.where(known, patch, low.expand_as(patch))
+
+
+def _patch_lookup(filled: torch.Tensor, spec: PatchSpec, s: torch.Tensor, l: torch.Tensor) -> torch.Tensor:
+    """Bilinear height of patch ``filled`` (B, R, C) at body-frame points s (along), l (left), each (B, P).
+
+    Points outside the patch are clamped to its border (zero gradient there).
+    """
+    B, R, C = filled.shape
+    res = spec.resolution
+    r = ((s - float(spec.along()[0])) / res).clamp(0.0, R - 1.0)
+    c = ((l - float(spec.across()[0])) / res).clamp(0.0, C - 1.0)
+    r0 = torch.clamp(torch.floor(r.detach()), max=R - 2.0)
+    c0 = torch.clamp(torch.floor(c.detach()), max=C - 2.0)
+    fr, fc = r - r0, c - c0
+    base = (torch.arange(B, device=filled.device) * (R * C))[:, None] + r0.long() * C + c0.long()
+    flat = filled.reshape(-1)
+    h00 = flat[base]
+    h10 = flat[base + C]
+    h01 = flat[base + 1]
+    h11 = flat[base + C + 1]
+    return h00 + fr * (h10 - h00) + fc * (h01 - h00) + fr * fc * (h11 - h10 - h01 + h00)
+
+
+def analytic_on_patch(
+    kin: KinodynamicModel, patch: torch.Tensor, pitch: torch.Tensor, u: torch.Tensor, dt: float, spec: PatchSpec
+) -> torch.Tensor:
+    """The analytic model's one-step prediction in the body frame, from a patch instead of a map.
+
+    Parameters
+    ----------
+    kin : KinodynamicModel
+    patch : Tensor (B, R, C)
+        Heights relative to the robot's z [m]; NaN = unknown (filled with the patch's lowest known height).
+    pitch : Tensor (B,)
+        Current pitch [rad] (for the slope projection).
+    u : Tensor (B, 2)
+        Commands (v, ω).
+    dt : float
+    spec : PatchSpec
+
+    Returns
+    -------
+    Tensor (B, 6)
+        (Δx_b, Δy_b, Δψ, roll', pitch', Δz) as :data:`OUTPUT_NAMES`; differentiable in u.
+    """
+    v, w = kin.limit_command(u).unbind(-1)
+    s = v * torch.cos(pitch) if kin.slope_projection else v
+    dpsi = w * dt
+    chord = s * dt * torch.sinc(dpsi * (0.5 / math.pi))
+    dx, dy = chord * torch.cos(0.5 * dpsi), chord * torch.sin(0.5 * dpsi)
+    cx, cy = kin.contact_points(dx, dy, dpsi)  # (B, 4): FL, FR, RL, RR in the body frame of t
+    filled = _fill_unknown(patch, -kin.ride_height)
+    zc = _patch_lookup(filled, spec, cx, cy)
+    L, W = kin.robot.wheelbase, kin.robot.track
+    front, rear = 0.5 * (zc[:, 0] + zc[:, 1]), 0.5 * (zc[:, 2] + zc[:, 3])
+    left, right = 0.5 * (zc[:, 0] + zc[:, 2]), 0.5 * (zc[:, 1] + zc[:, 3])
+    pitch_n = torch.atan(-(front - rear) / L)
+    roll_n = torch.atan((left - right) / W * torch.cos(pitch_n))
+    dz = zc.mean(dim=-1) + kin.ride_height
+    return torch.stack([dx, dy, dpsi, roll_n, pitch_n, dz], dim=-1)
+
+
+def dynamics_targets(state_t: np.ndarray, state_next: np.ndarray) -> np.ndarray:
+    """The six targets (:data:`OUTPUT_NAMES`) of transitions state_t → state_next, each (N, 6)."""
+    s0 = np.asarray(state_t, dtype=np.float64)
+    s1 = np.asarray(state_next, dtype=np.float64)
+    d = s1[:, :2] - s0[:, :2]
+    c, s = np.cos(s0[:, 5]), np.sin(s0[:, 5])
+    dyaw = (s1[:, 5] - s0[:, 5] + np.pi) % (2 * np.pi) - np.pi
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dyaw, s1[:, 3], s1[:, 4],
+                     s1[:, 2] - s0[:, 2]], axis=1)
+
+
+# ---------------------------------------------------------------------- network
+class ForwardDynamicsNet(nn.Module):
+    """CNN over the patch + MLP over [features, roll, pitch, v, ω, analytic prediction] → 6 outputs."""
+
+    def __init__(self, config: LearnedDynamicsConfig) -> None:
+        super().__init__()
+        self.config = config
+        layers: list[nn.Module] = []
+        c_in = 2
+        for c_out, k, s in zip(config.conv_channels, config.conv_kernels, config.conv_strides):
+            layers += [nn.Conv2d(c_in, c_out, k, stride=s, padding=(k - 1) // 2), nn.SiLU()]
+            c_in = c_out
+        self.cnn = nn.Sequential(*layers)
+        oh, ow = config.conv_output_size()
+        self.features = nn.Sequential(nn.Linear(c_in * oh * ow, config.feature_dim), nn.SiLU())
+        sizes = [config.feature_dim + 4 + 6, *config.hidden, 6]
+        mlp: list[nn.Module] = []
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            mlp.append(nn.Linear(a, b))
+            if i < len(sizes) - 2:
+                mlp.append(nn.SiLU())
+        self.mlp = nn.Sequential(*mlp)
+        with torch.no_grad():  # start at the analytic answer (residual) / at zero
+            self.mlp[-1].weight.mul_(0.1)
+            self.mlp[-1].bias.zero_()
+        self.register_buffer("output_scale", torch.tensor(config.output_scale, dtype=torch.float32), persistent=False)
+        self.register_buffer(
+            "input_scale", torch.tensor([1.0, 1.0, config.v_scale, config.omega_scale], dtype=torch.float32),
+            persistent=False,
+        )
+
+    def forward(self, patch: torch.Tensor, roll_pitch: torch.Tensor, u: torch.Tensor, baseline: torch.Tensor):
+        """Outputs (B, 6) in the units of :data:`OUTPUT_NAMES` (corrections when residual)."""
+        cfg = self.config
+        dtype = self.mlp[-1].weight.dtype
+        patch = patch.to(dtype)
+        mask = patch == patch
+        heights = torch.nan_to_num(patch, nan=0.0).clamp(-cfg.height_clip, cfg.height_clip) / cfg.height_clip
+        x = self.cnn(torch.stack([heights, mask.to(dtype)], dim=1))
+        feats = self.features(x.flatten(1))
+        scale = self.output_scale.to(dtype)
+        inputs = torch.cat([roll_pitch.to(dtype), u.to(dtype)], dim=-1) / self.input_scale.to(dtype)
+        z = torch.cat([feats, inputs, baseline.to(dtype) / scale], dim=-1)
+        return self.mlp(z) * scale
+
+
+class LearnedKinodynamicModel:
+    """The learned one-step model with :class:`KinodynamicModel`'s interface.
+
+    Parameters
+    ----------
+    net : ForwardDynamicsNet
+        Trained network (frozen in place: eval mode, ``requires_grad_(False)``).
+    kinematics : KinodynamicModel, optional
+        The analytic model of the residual (and the command limits).
+    """
+
+    def __init__(self, net: ForwardDynamicsNet, kinematics: KinodynamicModel | None = None) -> None:
+        if not isinstance(net, ForwardDynamicsNet):
+            raise ConfigError(f"net must be a ForwardDynamicsNet, got {type(net).__name__}")
+        self.net = net.eval().requires_grad_(False)
+        self.config = net.config
+        self.kinematics = KinodynamicModel() if kinematics is None else kinematics
+        self.patch_spec = self.config.patch_spec()
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.net.mlp[-1].weight.dtype
+
+    def _map(self, terrain: Any, dtype: torch.dtype) -> MapTensor:
+        if isinstance(terrain, MapTensor):
+            return terrain
+        if isinstance(terrain, HeightField):
+            terrain = terrain.heightmap
+        if not isinstance(terrain, HeightMap):
+            raise InputError(f"terrain must be a HeightMap, HeightField or MapTensor, got {type(terrain).__name__}")
+        return terrain.derived(("learned_dynamics_map", dtype), lambda: MapTensor(terrain, dtype=dtype))
+
+    def predict(self, patch: torch.Tensor, roll_pitch: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """(Δx_b, Δy_b, Δψ, roll', pitch', Δz) (B, 6) from patches (B, R, C), (roll, pitch) (B, 2), u (B, 2)."""
+        base = analytic_on_patch(self.kinematics, patch, roll_pitch[:, 1], u, self.config.dt, self.patch_spec)
+        if not self.config.residual:
+            base_in = torch.zeros_like(base)
+            return self.net(patch, roll_pitch, u, base_in)
+        return base + self.net(patch, roll_pitch, u, base)
+
+    def step(self, state: torch.Tensor, u: torch.Tensor, terrain: Any, dt: float) -> torch.Tensor:
+        """State (..., 6) after command ``u`` (..., 2) for one period ``dt`` (must equal ``config.dt``).
+
+        ``terrain`` is the robot's elevation map (HeightMap, HeightField or MapTensor; NaN =
+        unknown). ``state`` and ``u`` broadcast; differentiable in u (and state).
+        """
+        if not isinstance(state, torch.Tensor) or not isinstance(u, torch.Tensor):
+            raise InputError("state and u must be torch tensors (use next_pose for array-likes)")
+        if state.ndim < 1 or state.shape[-1] != 6 or u.ndim < 1 or u.shape[-1] != 2:
+            raise InputError(f"state must be (..., 6) and u (..., 2), got {tuple(state.shape)}, {tuple(u.shape)}")
+        _check_dt(dt)
+        if abs(float(dt) - self.config.dt) > 1e-9:
+            raise InputError(f"this learned model predicts steps of {self.config.dt:g} s, got dt = {dt!r}")
+        dtype = self.dtype
+        state, u = state.to(dtype), u.to(dtype)
+        if not (bool(torch.isfinite(state).all()) and bool(torch.isfinite(u).all())):
+            raise InputError("state and u must be finite")
+        try:
+            batch = torch.broadcast_shapes(state.shape[:-1], u.shape[:-1])
+        except RuntimeError as exc:
+            raise InputError(f"state {tuple(state.shape)} and u {tuple(u.shape)} do not broadcast") from exc
+        mt = self._map(terrain, dtype)
+        n = math.prod(batch)
+        S = state.expand(*batch, 6).reshape(n, 6)
+        U = u.expand(*batch, 2).reshape(n, 2)
+        # one state shared by many commands (the barrier's and the planner's case): one patch
+        src = state.reshape(-1, 6) if math.prod(state.shape[:-1]) == 1 else S
+        patches = extract_patches_torch(mt, src[:, [0, 1, 5]], self.patch_spec, z_ref=src[:, 2], nan_unknown=True).heights
+        if patches.shape[0] != n:
+            patches = patches.expand(n, *patches.shape[1:])
+        d = self.predict(patches, S[:, 3:5], U)
+        yaw = S[:, 5]
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        x = S[:, 0] + c * d[:, 0] - s * d[:, 1]
+        y = S[:, 1] + s * d[:, 0] + c * d[:, 1]
+        out = torch.stack([x, y, S[:, 2] + d[:, 5], d[:, 3], d[:, 4], _wrap_angle(yaw + d[:, 2])], dim=-1)
+        return out.reshape(*batch, 6)
+
+    def next_pose(self, state: Any, u: Any, terrain: Any, dt: float) -> torch.Tensor:
+        """:meth:`step` that also takes array-likes (like :meth:`KinodynamicModel.next_pose`)."""
+        dtype = self.dtype
+        try:
+            st = state if isinstance(state, torch.Tensor) else torch.as_tensor(np.asarray(state, dtype=np.float64))
+            ut = u if isinstance(u, torch.Tensor) else torch.as_tensor(np.asarray(u, dtype=np.float64))
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"state and u must be numeric arrays: {exc}") from exc
+        return self.step(st.to(dtype), ut.to(dtype), terrain, dt)
+
+
+# ---------------------------------------------------------------------- training
+@dataclass(frozen=True)
+class DynamicsTrainConfig:
+    """Training of the learned model.
+
+    Attributes
+    ----------
+    epochs, batch_size : int
+    lr, weight_decay : float
+    seed : int
+    model : LearnedDynamicsConfig
+        Architecture (``output_scale`` is replaced by the training targets' standard deviations).
+    num_threads : int or None
+    """
+
+    epochs: int = 40
+    batch_size: int = 128
+    lr: float = 2e-3
+    weight_decay: float = 1e-5
+    seed: int = 0
+    model: LearnedDynamicsConfig = field(default_factory=LearnedDynamicsConfig)
+    num_threads: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {k: v for k, v in asdict(self).items() if k != "model"}
+        out["model"] = self.model.to_dict()
+        return out
+
+
+@dataclass(frozen=True)
+class DynamicsMetrics:
+    """One-step errors on a dataset (RMSE), learned model vs the analytic model on the same patch.
+
+    Attributes
+    ----------
+    n : int
+    position_rmse, roll_rmse, pitch_rmse, yaw_rmse, z_rmse : float
+        The learned model [m, rad, rad, rad, m].
+    analytic_position_rmse, analytic_roll_rmse, analytic_pitch_rmse, analytic_yaw_rmse, analytic_z_rmse : float
+        The analytic :class:`KinodynamicModel` (evaluated on the patch).
+    """
+
+    n: int
+    position_rmse: float
+    roll_rmse: float
+    pitch_rmse: float
+    yaw_rmse: float
+    z_rmse: float
+    analytic_position_rmse: float
+    analytic_roll_rmse: float
+    analytic_pitch_rmse: float
+    analytic_yaw_rmse: float
+    analytic_z_rmse: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class DynamicsTrainResult:
+    model: LearnedKinodynamicModel
+    config: DynamicsTrainConfig
+    history: list[dict[str, float]]
+    metrics: DynamicsMetrics | None
+    train_metrics: DynamicsMetrics
+    seconds: float
+
+
+def _tensors(ds: Any, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+    patch = torch.tensor(np.asarray(ds.patch_t), dtype=dtype)
+    rp = torch.tensor(np.asarray(ds.state_t)[:, 3:5], dtype=dtype)
+    u = torch.tensor(np.asarray(ds.u_next), dtype=dtype)
+    y = torch.tensor(dynamics_targets(ds.state_t, ds.state_next), dtype=dtype)
+    return patch, rp, u, y
+
+
+def _rmse(pred: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
+    e = (pred - y).double()
+    e[:, 2] = torch.remainder(e[:, 2] + math.pi, 2 * math.pi) - math.pi
+    f = lambda v: float(torch.sqrt(torch.mean(v * v))) if v.numel() else math.nan  # noqa: E731
+    return {
+        "position": float(torch.sqrt(torch.mean(e[:, 0] ** 2 + e[:, 1] ** 2))) if len(e) else math.nan,
+        "roll": f(e[:, 3]), "pitch": f(e[:, 4]), "yaw": f(e[:, 2]), "z": f(e[:, 5]),
+    }
+
+
+@torch.no_grad()
+def evaluate_dynamics(model: LearnedKinodynamicModel, dataset: Any, *, batch_size: int = 512) -> DynamicsMetrics:
+    """One-step RMSE of ``model`` and of the analytic model on ``dataset`` (a TransitionDataset)."""
+    patch, rp, u, y = _tensors(dataset, model.dtype)
+    preds, bases = [], []
+    for i in range(0, len(y), batch_size):
+        sl = slice(i, i + batch_size)
+        preds.append(model.predict(patch[sl], rp[sl], u[sl]))
+        bases.append(analytic_on_patch(model.kinematics, patch[sl], rp[sl, 1], u[sl], model.config.dt, model.patch_spec))
+    cat = lambda xs: torch.cat(xs) if xs else torch.zeros(0, 6, dtype=model.dtype)  # noqa: E731
+    m, a = _rmse(cat(preds), y), _rmse(cat(bases), y)
+    return DynamicsMetrics(
+        n=len(y), position_rmse=m["position"], roll_rmse=m["roll"], pitch_rmse=m["pitch"], yaw_rmse=m["yaw"],
+        z_rmse=m["z"], analytic_position_rmse=a["position"], analytic_roll_rmse=a["roll"],
+        analytic_pitch_rmse=a["pitch"], analytic_yaw_rmse=a["yaw"], analytic_z_rmse=a["z"],
+    )
+
+
+def train_learned_dynamics(
+    train_ds: Any, val_ds: Any | None, config: DynamicsTrainConfig | None = None, *, progress: bool = True
+) -> DynamicsTrainResult:
+    """Train a :class:`LearnedKinodynamicModel` on logged transitions (MSE of the scaled outputs, Adam).
+
+    The command of a transition is ``u_next`` (the one executed from t to t+1) and the
+    input patch ``patch_t``; everything random is drawn from ``config.seed`` inside
+    :func:`torch.random.fork_rng`.
+    """
+    from tqdm.auto import tqdm
+
+    config = DynamicsTrainConfig() if config is None else config
+    if not isinstance(config, DynamicsTrainConfig):
+        raise ConfigError(f"config must be a DynamicsTrainConfig, got {type(config).__name__}")
+    if len(train_ds) == 0:
+        raise InputError("train_ds is empty")
+    spec = config.model.patch_spec()
+    if tuple(train_ds.metadata.patch_shape) != spec.shape:
+        raise InputError(f"the dataset has patches of {train_ds.metadata.patch_shape}, the model takes {spec.shape}")
+    if abs(float(train_ds.metadata.control_dt) - config.model.dt) > 1e-9:
+        raise InputError(f"the dataset's control_dt {train_ds.metadata.control_dt} differs from the model's dt")
+    threads = torch.get_num_threads()
+    if config.num_threads is not None:
+        torch.set_num_threads(config.num_threads)
+    t0 = time.perf_counter()
+    try:
+        patch, rp, u, y = _tensors(train_ds, torch.float32)
+        kin = KinodynamicModel()
+        with torch.no_grad():
+            base = torch.cat([analytic_on_patch(kin, patch[i:i + 1024], rp[i:i + 1024, 1], u[i:i + 1024],
+                                                config.model.dt, spec) for i in range(0, len(y), 1024)])
+        resid = (y - base) if config.model.residual else y
+        e = resid.clone()
+        e[:, 2] = torch.remainder(e[:, 2] + math.pi, 2 * math.pi) - math.pi
+        scale = tuple(max(float(v), 1e-4) for v in e.std(dim=0))
+        model_cfg = LearnedDynamicsConfig(**{**config.model.to_dict(), "output_scale": scale})
+        history: list[dict[str, float]] = []
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            gen = torch.Generator().manual_seed(config.seed)
+            net = ForwardDynamicsNet(model_cfg)
+            opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.epochs)
+            sc = net.output_scale
+            n = len(y)
+            bar = tqdm(range(config.epochs), desc="train dynamics", unit="epoch", disable=not progress)
+            for _ in bar:
+                net.train()
+                perm = torch.randperm(n, generator=gen)
+                total = 0.0
+                for i in range(0, n, config.batch_size):
+                    idx = perm[i:i + config.batch_size]
+                    p, r, c, b, t = patch[idx], rp[idx], u[idx], base[idx], resid[idx]
+                    pred = net(p, r, c, b if model_cfg.residual else torch.zeros_like(b))
+                    err = (pred - t) / sc
+                    err = torch.cat([err[:, :2], ((torch.remainder(pred[:, 2:3] - t[:, 2:3] + math.pi, 2 * math.pi)
+                                                   - math.pi) / sc[2]), err[:, 3:]], dim=1)
+                    loss = (err * err).mean()
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    total += float(loss.detach()) * len(idx)
+                sched.step()
+                history.append({"train_loss": total / n})
+                bar.set_postfix(loss=f"{total / n:.4f}")
+            bar.close()
+        model = LearnedKinodynamicModel(net, kin)
+        train_metrics = evaluate_dynamics(model, train_ds)
+        metrics = evaluate_dynamics(model, val_ds) if val_ds is not None and len(val_ds) else None
+    finally:
+        torch.set_num_threads(threads)
+    return DynamicsTrainResult(model, config, history, metrics, train_metrics, time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------- files
+def _write_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_path(path: str | os.PathLike) -> Path:
+    p = Path(path)
+    if p.suffix == ".safetensors":
+        return p.with_suffix(".json")
+    if p.suffix == ".json":
+        return p
+    return p.with_name(p.name + ".json")
+
+
+def save_learned_dynamics(
+    model: LearnedKinodynamicModel,
+    prefix: str | os.PathLike,
+    *,
+    metrics: Any = None,
+    provenance: dict[str, Any] | None = None,
+) -> tuple[Path, Path]:
+    """Write ``<prefix>.safetensors`` and ``<prefix>.json`` (metrics inside the JSON); returns both paths."""
+    if not isinstance(model, LearnedKinodynamicModel):
+        raise InputError(f"model must be a LearnedKinodynamicModel, got {type(model).__name__}")
+    p = Path(prefix)
+    if p.suffix in (".json", ".safetensors"):
+        p = p.with_suffix("")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().contiguous().float() for k, v in model.net.state_dict().items()}
+    cfg_json = json.dumps(model.config.to_dict(), sort_keys=True)
+    blob = safetensors.torch.save(
+        state, metadata={"format": DYNAMICS_FORMAT, "schema_version": str(DYNAMICS_SCHEMA_VERSION), "config": cfg_json}
+    )
+    if hasattr(metrics, "to_dict"):
+        metrics = metrics.to_dict()
+    try:
+        extra = json.loads(json.dumps({"metrics": metrics, "provenance": provenance}, allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"metrics and provenance must be JSON-serializable with finite numbers: {exc}") from exc
+    weights = p.with_name(p.name + ".safetensors")
+    doc = {
+        "format": DYNAMICS_FORMAT,
+        "schema_version": DYNAMICS_SCHEMA_VERSION,
+        "config": model.config.to_dict(),
+        "weights_file": weights.name,
+        "weights_sha256": hashlib.sha256(blob).hexdigest(),
+        "tensors": {k: {"shape": list(v.shape), "dtype": "float32"} for k, v in state.items()},
+        "num_parameters": sum(v.numel() for v in state.values()),
+        "outputs": list(OUTPUT_NAMES),
+        "metrics": extra["metrics"],
+        "provenance": extra["provenance"],
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    _write_atomic(weights, blob)
+    json_path = p.with_name(p.name + ".json")
+    _write_atomic(json_path, (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
+    return weights, json_path
+
+
+def load_learned_dynamics(path: str | os.PathLike) -> LearnedKinodynamicModel:
+    """Load a model written by :func:`save_learned_dynamics` (``.json``, ``.safetensors`` or the prefix).
+
+    Raises
+    ------
+    FileFormatError
+        Missing or corrupted files, wrong format or schema version, sha256 or config
+        mismatch, missing / extra tensors, wrong shapes, non-finite weights.
+    """
+    jpath = _json_path(path)
+    try:
+        doc = json.loads(jpath.read_bytes().decode("utf-8"))
+    except FileNotFoundError as exc:
+        raise FileFormatError(f"dynamics model file {jpath} does not exist") from exc
+    except (OSError, UnicodeError, ValueError) as exc:
+        raise FileFormatError(f"dynamics model file {jpath} cannot be read as JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format") != DYNAMICS_FORMAT:
+        raise FileFormatError(f"{jpath} is not a learned dynamics model file (format {DYNAMICS_FORMAT!r})")
+    if doc.get("schema_version") != DYNAMICS_SCHEMA_VERSION:
+        raise FileFormatError(f"{jpath}: schema version {doc.get('schema_version')!r} is not {DYNAMICS_SCHEMA_VERSION}")
+    try:
+        config = LearnedDynamicsConfig.from_dict(doc["config"])
+        wname = doc["weights_file"]
+        sha = doc["weights_sha256"]
+    except (KeyError, TypeError, ConfigError) as exc:
+        raise FileFormatError(f"{jpath}: invalid model description: {exc}") from exc
+    if not isinstance(wname, str) or Path(wname).name != wname:
+        raise FileFormatError(f"{jpath}: 'weights_file' must be a plain file name, got {wname!r}")
+    wpath = jpath.parent / wname
+    try:
+        blob = wpath.read_bytes()
+    except OSError as exc:
+        raise FileFormatError(f"cannot read weights file {wpath}: {exc}") from exc
+    if hashlib.sha256(blob).hexdigest() != sha:
+        raise FileFormatError(f"weights file {wpath} does not match the sha256 in {jpath} (corrupted or replaced)")
+    try:
+        n = int.from_bytes(blob[:8], "little")
+        meta = json.loads(blob[8:8 + n].decode("utf-8")).get("__metadata__") or {}
+        state = safetensors.torch.load(blob)
+    except Exception as exc:  # the safetensors parser's errors are all format errors
+        raise FileFormatError(f"weights file {wpath} cannot be parsed: {type(exc).__name__}: {exc}") from exc
+    if meta.get("format") != DYNAMICS_FORMAT or meta.get("config") != json.dumps(config.to_dict(), sort_keys=True):
+        raise FileFormatError(f"weights file {wpath} does not belong to the config in {jpath}")
+    net = ForwardDynamicsNet(config)
+    expected = net.state_dict()
+    if set(state) != set(expected):
+        raise FileFormatError(
+            f"{wpath}: tensors {sorted(set(expected) ^ set(state))} are missing or unknown for this architecture"
+        )
+    for name, ref in expected.items():
+        t = state[name]
+        if t.shape != ref.shape or t.dtype != torch.float32:
+            raise FileFormatError(f"{wpath}: tensor {name!r} is {tuple(t.shape)} {t.dtype}, expected {tuple(ref.shape)}")
+        if not bool(torch.isfinite(t).all()):
+            raise FileFormatError(f"{wpath}: tensor {name!r} has non-finite values")
+    net.load_state_dict(state, strict=True)
+    return LearnedKinodynamicModel(net)
+
+
+def default_dynamics_path() -> Path:
+    """``safefilter/models/dynamics_default.json`` (shipped with the package)."""
+    return Path(str(resources.files("safefilter"))) / "models" / f"{DEFAULT_DYNAMICS_NAME}.json"
+
+
+def load_default_dynamics() -> LearnedKinodynamicModel:
+    """The learned dynamics model shipped with the package (FileFormatError if absent or invalid)."""
+    path = default_dynamics_path()
+    if not path.is_file():
+        raise FileFormatError(f"no default learned dynamics model is shipped in this installation (expected {path})")
+    return load_learned_dynamics(path)

@@ -1,0 +1,94 @@
+"""Every example in examples/ runs to the end (with small settings) and does what it says.
+
+(``unicycle_obstacle.py`` has its own test file, tests/test_examples_unicycle.py.)
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import inspect
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("gymnasium")
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+TOL = 1e-6  # the filter's default margin tolerance
+
+
+def load(name: str):
+    path = EXAMPLES / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"example_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_example_has_main_and_a_main_guard():
+    scripts = sorted(p for p in EXAMPLES.glob("*.py"))
+    names = {p.stem for p in scripts}
+    assert {"filter_handwritten_controller", "gymnasium_wrapper", "compare_qp_backends"} <= names
+    for p in scripts:
+        text = p.read_text()
+        assert "def main(" in text and 'if __name__ == "__main__":' in text, p.name
+
+
+def test_filter_handwritten_controller(capsys):
+    ex = load("filter_handwritten_controller")
+    runs = ex.main([], steps=40)
+    free, safe = runs["unfiltered"], runs["filtered"]
+    assert 1 <= free.n_steps <= 40 and 1 <= safe.n_steps <= 40
+    assert free.n_interventions == 0 and not free.filtered and safe.filtered
+    # the filter's verified statuses keep the barrier condition at the command it returned
+    ok = np.isin(safe.status, ["passed", "projected"])
+    assert (safe.margin["tcbf"][ok] >= -TOL).all()
+    # a passed command is the nominal (inside the shared box), an intervention is not
+    passed = np.array(safe.status) == "passed"
+    np.testing.assert_array_equal(safe.command[passed], safe.nominal[passed])
+    assert (np.abs(safe.command[safe.intervened] - safe.nominal[safe.intervened]).max(axis=1) > 0).all()
+    assert "GoToGoalController" in capsys.readouterr().out
+
+
+def test_gymnasium_wrapper(capsys):
+    ex = load("gymnasium_wrapper")
+    out = ex.main([], steps=25)
+    assert 1 <= out["steps"] <= 25 and len(out["summaries"]) == out["steps"]
+    assert out["changed"] == sum(s["intervened"] for s in out["summaries"])
+    lo, hi = np.array(ex.U_MIN), np.array(ex.U_MAX)
+    for s in out["summaries"]:
+        assert (s["command"] >= lo - 1e-12).all() and (s["command"] <= hi + 1e-12).all()
+        if s["status"] in ("passed", "projected"):
+            assert s["min_margin"] >= -TOL
+        if s["status"] == "passed":
+            np.testing.assert_array_equal(s["command"], np.clip(s["nominal"], lo, hi))
+    assert "the filter changed" in capsys.readouterr().out
+
+
+def test_compare_qp_backends(capsys):
+    from safefilter.qp import available_solvers
+
+    ex = load("compare_qp_backends")
+    rows = ex.main([], steps=30)
+    assert set(rows) == set(available_solvers()) | {"closed_form"}
+    assert rows["closed_form"]["max_abs_diff"] == 0.0
+    for name, row in rows.items():
+        # every backend solves the same problems: the same commands up to solver accuracy
+        assert row["max_abs_diff"] < 1e-3, (name, row)
+        assert row["qp_steps"] == rows["closed_form"]["qp_steps"], name
+    assert "max |du| vs closed_form" in capsys.readouterr().out
+
+
+def _accepts_argv(fn) -> bool:
+    params = list(inspect.signature(fn).parameters.values())
+    return bool(params) and params[0].name in ("argv", "args")
+
+
+@pytest.mark.skipif(not (EXAMPLES / "train_tcbf.py").exists(), reason="examples/train_tcbf.py not written yet")
+def test_train_tcbf_example_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # whatever it writes lands in a temporary folder
+    ex = load("train_tcbf")
+    result = ex.main([]) if _accepts_argv(ex.main) else ex.main()
+    assert result is not None
