@@ -269,6 +269,25 @@ def test_reject_mode_never_returns_a_violating_command(flat):
     assert max(info.n_rejected for info in infos) > 0
 
 
+def test_reject_mode_on_the_best_samples_only(flat):
+    class Sizes(SpeedLimit):
+        def __init__(self, v_max):
+            super().__init__(v_max)
+            self.sizes = []
+
+        def h_next(self, obs, u):
+            self.sizes.append(u.shape[0])
+            return super().h_next(obs, u)
+
+    barrier = Sizes(0.5)
+    ctrl = GoalStabilityMPC(seed=0, barrier=barrier, barrier_samples=16)
+    cmds, _, infos, _ = _drive(ctrl, flat, (2.5, 0.0), steps=12)
+    # 16 best + warm start + brake per plan, then one single command for the returned plan
+    assert barrier.sizes and max(barrier.sizes) <= 18 and min(barrier.sizes) == 1
+    assert cmds[:, 0].max() <= 0.5 and cmds[:, 0].max() > 0.3
+    assert min(info.n_rejected for info in infos) >= 800 - 18
+
+
 def test_reject_mode_with_library_function_barrier(flat):
     b = FunctionBarrier(h_now=lambda obs: 1.0, h_next=lambda obs, u: 0.7 - u[..., 0] - 0.2 * u[..., 1].abs(),
                         gamma=0.5, name="fb")

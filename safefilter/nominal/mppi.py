@@ -139,6 +139,13 @@ class GoalStabilityMPC:
     on_all_rejected : {"safest", "brake"}
     barrier_obs : callable ``(state ndarray (6,), HeightField) -> obs``, optional
         Builds the barrier's observation when :meth:`plan` gets no ``obs``.
+    barrier_samples : int, optional
+        Evaluate the barrier only on this many samples: the lowest-cost ones, plus
+        the warm start (row 0) and the brake sequence (row 1); every other sample
+        counts as rejected. ``None`` (default) evaluates all ``samples`` — the exact
+        form. A learned barrier costs a network pass per sample (T-CBF: ≈ 1.5 ms
+        per command on one core), so 800 samples would take over a second a step;
+        the best few dozen by cost are where the weighted average lands anyway.
     cost_terms : dict, optional
         Name → cost term (default :data:`safefilter.nominal.costs.COST_TERMS`).
     dtype : torch.dtype
@@ -166,6 +173,7 @@ class GoalStabilityMPC:
         barrier_penalty: float = 1e3,
         on_all_rejected: str = "safest",
         barrier_obs: Callable[[np.ndarray, HeightField], Any] | None = None,
+        barrier_samples: int | None = None,
         cost_terms: dict[str, CostTerm] | None = None,
         dtype: torch.dtype = torch.float32,
         seed: int | None = None,
@@ -210,6 +218,7 @@ class GoalStabilityMPC:
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
             raise ConfigError(f"dtype must be a floating torch dtype, got {dtype!r}")
         self.barrier = barrier
+        self.barrier_samples = None if barrier_samples is None else _check_int(barrier_samples, "barrier_samples", 1)
         self.barrier_mode = barrier_mode
         self.on_all_rejected = on_all_rejected
         self.barrier_obs = barrier_obs
@@ -308,7 +317,14 @@ class GoalStabilityMPC:
             if obs is None:
                 obs = self.barrier_obs(s, hf) if self.barrier_obs is not None else s.copy()
             h_now = self._h_now(obs)
-            margins = self._h_next(obs, U[:, 0].to(torch.float64).numpy()) - (1.0 - self._gamma) * h_now
+            first = U[:, 0].to(torch.float64).numpy()
+            if self.barrier_samples is None or self.barrier_samples + 2 >= K:
+                margins = self._h_next(obs, first) - (1.0 - self._gamma) * h_now
+            else:  # only the best samples by cost (and rows 0, 1) are checked; the rest count as rejected
+                order = torch.argsort(cost)[: self.barrier_samples].numpy()
+                idx = np.unique(np.concatenate([order, [0, 1]]))
+                margins = np.full(K, -np.inf)
+                margins[idx] = self._h_next(obs, first[idx]) - (1.0 - self._gamma) * h_now
             violation = ~(margins >= 0.0)  # NaN counts as a violation
             if self.barrier_mode == "reject":
                 cost = torch.where(torch.from_numpy(violation), math.inf, cost)
