@@ -12,7 +12,8 @@ from a :class:`PlannerContext` (the episode seed, the control period):
                  barrier — the role TAL plays in the paper); no filter
 ``tcbf``         ``mppi`` filtered by ``SafetyFilter([TCBFBarrier(model)])``
 ``tcbf_planner`` ``GoalStabilityMPC(barrier=TCBFBarrier(model), barrier_mode="reject")``:
-                 the T-CBF condition inside the planner (the paper's own form); no filter
+                 the T-CBF condition inside the planner (the paper's own form), checked on
+                 the best :data:`TCBF_PLANNER_SAMPLES` samples by cost; no filter
 ``rollpitch``    ``mppi`` filtered by analytic roll/pitch barriers on the kinodynamic model
                  (:class:`~safefilter.barriers.terrain.RollPitchBarrier`) at the T-CBF label
                  thresholds (:data:`safefilter.data.labels.LABEL_CRITERIA`: 30° roll, 34° pitch)
@@ -182,6 +183,12 @@ def _filter(barriers: list) -> Any:
     return SafetyFilter(barriers, lo, hi, solver="closed_form", on_infeasible="brake")
 
 
+TCBF_PLANNER_SAMPLES = 48
+"""``tcbf_planner`` checks the T-CBF condition on the 48 lowest-cost of MPPI's 800
+samples (plus the warm start and the brake sequence) and rejects the rest: a
+network pass on all 800 first commands takes over a second a step on one core."""
+
+
 def _tcbf_barrier(ctx: PlannerContext) -> Any:
     """The T-CBF barrier of ``ctx.tcbf_model`` or the shipped model (FileFormatError when it is missing)."""
     try:
@@ -215,7 +222,10 @@ register_planner("mppi", lambda ctx: (_mppi(ctx), None), "MPPI, goal + stability
 register_planner("tcbf", lambda ctx: (_mppi(ctx), _filter([_tcbf_barrier(ctx)])), "MPPI filtered by the T-CBF QP")
 register_planner(
     "tcbf_planner",
-    lambda ctx: (_mppi(ctx, barrier=_tcbf_barrier(ctx), barrier_mode="reject"), None),
+    lambda ctx: (
+        _mppi(ctx, barrier=_tcbf_barrier(ctx), barrier_mode="reject", barrier_samples=TCBF_PLANNER_SAMPLES),
+        None,
+    ),
     "MPPI rejecting samples that violate the T-CBF condition (the paper's form)",
 )
 register_planner(
