@@ -50,6 +50,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "safefilter.commands.evaluate",
     "safefilter.commands.collect",
     "safefilter.commands.train",
+    "safefilter.commands.safe_region",
 )
 
 

@@ -473,15 +473,18 @@ def test_batch_with_the_general_solver_survives_faults(backend):
 
 
 # ============================================================================ time budget
-def sleepy(seconds: float, *, where: str) -> FunctionBarrier:
-    """The wall barrier (u0 ≤ 0.5), sleeping ``seconds`` in h_now or in h_next."""
+def sleepy(seconds: float, *, where: str, calls: dict | None = None) -> FunctionBarrier:
+    """The wall barrier (u0 ≤ 0.5), sleeping ``seconds`` in h_now or in h_next; counts its calls."""
+    calls = {} if calls is None else calls
 
     def h_now(o):
+        calls["h_now"] = calls.get("h_now", 0) + 1
         if where == "h_now":
             time.sleep(seconds)
         return 0.0
 
     def h_next(o, u):
+        calls["h_next"] = calls.get("h_next", 0) + 1
         if where == "h_next":
             time.sleep(seconds)
         return 0.5 - u[..., 0] + 0.0 * u[..., 1]
@@ -491,19 +494,19 @@ def sleepy(seconds: float, *, where: str) -> FunctionBarrier:
 
 @pytest.mark.parametrize("where", ["h_now", "h_next"])
 def test_time_budget_falls_back_without_more_barrier_calls(where):
-    flt = SafetyFilter([sleepy(0.03, where=where)], *BOX, time_budget=0.01, backup=[0.0, 0.1])
-    t = time.perf_counter()
+    calls: dict = {}
+    flt = SafetyFilter([sleepy(0.03, where=where, calls=calls)], *BOX, time_budget=0.01, backup=[0.0, 0.1])
     res = flt.filter(np.array([1.2, 0.7]), None)
-    elapsed = time.perf_counter() - t
     assert res.status is FilterStatus.FALLBACK_BRAKE and res.u.tolist() == [0.0, 0.1]
     assert "time budget of 0.01 s exhausted after 1 linearization" in res.message
     assert "not evaluated (time budget)" in res.message and math.isnan(res.h_next["sleepy"])
     assert res.solver_status is None  # no QP was solved
-    # one sleep only: h_now (or the first h_next); no QP, no check, no evaluation of the backup
-    assert elapsed < 0.055
+    # h_now and the first h_next only: no check of a QP answer, no evaluation of the backup
+    assert calls == {"h_now": 1, "h_next": 1}
     batch = flt.filter_batch(np.array([[1.2, 0.7], [0.1, 0.0]]), None)
     assert batch.status.tolist() == [FilterStatus.FALLBACK_BRAKE, FilterStatus.PASSED]
     assert "time budget" in batch.message and math.isnan(batch.h_next["sleepy"][0])
+    assert calls == {"h_now": 2, "h_next": 2}
 
 
 def test_time_budget_keeps_a_verified_command_and_a_generous_budget_changes_nothing():

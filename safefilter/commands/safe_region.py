@@ -148,8 +148,7 @@ def plot_safe_region(region: SafeRegion, path, *, arc_seconds: float = 1.0, titl
     crop = hm.heights[i0:i1, j0:j1]
     ext = (hm.origin[0] + (i0 - 0.5) * res, hm.origin[0] + (i1 - 0.5) * res,
            hm.origin[1] + (j0 - 0.5) * res, hm.origin[1] + (j1 - 0.5) * res)
-    cmap = colormaps["terrain"].copy()
-    cmap.set_bad("0.7")
+    cmap = colormaps["terrain"].with_extremes(bad="0.7")
     im = ax.imshow(np.ma.masked_invalid(crop.T), origin="lower", extent=ext, cmap=cmap, interpolation="nearest")
     fig.colorbar(im, ax=ax, label="elevation [m] (grey: unknown)", shrink=0.85)
     kin = KinodynamicModel()

@@ -38,6 +38,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
+    p.add_argument("--weight-decay", type=float, default=1e-5, help="Adam L2 coefficient (default 1e-5)")
     p.add_argument("--c", default="1,1,1", help="loss weights c1,c2,c3 (default 1,1,1)")
     p.add_argument("--eps", default="0.1,0.1,0.01", help="loss margins eps1,eps2,eps3 (default 0.1,0.1,0.01)")
     p.add_argument("--gamma", type=float, default=0.1, help="CBF decay rate (default 0.1)")
@@ -82,6 +83,7 @@ def _run(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         lr=args.lr,
         batch_size=args.batch_size,
+        weight_decay=args.weight_decay,
         seed=args.seed,
         loss=LossConfig(c=c, eps=eps, gamma=args.gamma),
         num_threads=args.threads,

@@ -1,8 +1,12 @@
 """T-CBF: the learned traversability barrier — network, loss, training and model files.
 
-The :class:`TCBFBarrier` that plugs the network into the filter lives here too
-once written; this package has no dependency on the simulator.
+:class:`TCBFBarrier` plugs the network into the filter (a
+:class:`~safefilter.barriers.base.Barrier` over
+:class:`~safefilter.barriers.observation.TerrainObservation` s); this package has no
+dependency on the simulator.
 """
+
+from safefilter.barriers.tcbf.barrier import TCBFBarrier
 
 from safefilter.barriers.tcbf.io import (
     DEFAULT_MODEL_NAME,
@@ -27,6 +31,7 @@ from safefilter.barriers.tcbf.train import (
 )
 
 __all__ = [
+    "TCBFBarrier",
     "TCBF",
     "TCBFConfig",
     "LossConfig",
