@@ -156,12 +156,6 @@ def _fuzz(blob: bytes, path: pathlib.Path, load, check, *, n: int, seed: int) ->
     return errors, leaks
 
 
-DEM_LEAKS = (
-    "safefilter/terrain/dem.py lets non-library exceptions out of corrupted files "
-    "(tokenize.TokenError from a broken .npy header, NotImplementedError from a zip version field, "
-    "TypeError from a TIFF tag of the wrong type, MemoryError from a TIFF that claims huge "
-    "dimensions); owner: the terrain engineer"
-)
 
 
 def test_fuzzed_dem_npz_gives_file_format_error_or_the_same_map(tmp_path):
@@ -185,7 +179,6 @@ def _npz(path: pathlib.Path, heights_npy: bytes) -> None:
         zf.writestr("resolution.npy", _npy(0.1))
 
 
-@pytest.mark.xfail(strict=True, reason=DEM_LEAKS)
 def test_dem_npz_with_a_broken_npy_header(tmp_path):
     header = b"{'descr': '<f8', 'fortran_order': False, 'shape': (3, 3), "  # never closed
     header += b" " * (64 - 10 - len(header) - 1) + b"\n"
@@ -194,7 +187,6 @@ def test_dem_npz_with_a_broken_npy_header(tmp_path):
         load_dem(tmp_path / "hdr.npz")
 
 
-@pytest.mark.xfail(strict=True, reason=DEM_LEAKS)
 def test_dem_npz_with_an_unsupported_zip_version(tmp_path):
     path = tmp_path / "ver.npz"
     _npz(path, _npy(np.zeros((3, 3))))
@@ -214,7 +206,6 @@ def _tif(path: pathlib.Path, h: np.ndarray) -> bytes:
     return path.read_bytes()
 
 
-@pytest.mark.xfail(strict=True, reason=DEM_LEAKS)
 def test_geotiff_claiming_huge_dimensions(tmp_path):
     blob = bytearray(_tif(tmp_path / "t.tif", np.zeros((4, 4))))
     with tifffile.TiffFile(io.BytesIO(bytes(blob))) as tf:
@@ -228,7 +219,6 @@ def test_geotiff_claiming_huge_dimensions(tmp_path):
         load_dem(path)
 
 
-@pytest.mark.xfail(strict=True, reason=DEM_LEAKS)
 def test_geotiff_with_a_tag_of_the_wrong_type(tmp_path):
     blob = bytearray(_tif(tmp_path / "t.tif", np.random.default_rng(0).uniform(0.0, 0.6, (30, 20))))
     blob[12:14] = struct.pack("<H", 5)  # the first tag (ImageWidth) becomes a RATIONAL
@@ -239,7 +229,6 @@ def test_geotiff_with_a_tag_of_the_wrong_type(tmp_path):
         load_dem(path, resolution=0.05)
 
 
-@pytest.mark.xfail(strict=True, reason=DEM_LEAKS + "; with this seed: TypeError ('<' between tuple and int)")
 def test_fuzzed_geotiff_gives_a_library_error_or_a_map(tmp_path):
     """TIFF has no checksum: a flipped pixel byte loads as another (finite or NaN) height, which
     no reader can detect; every other corruption must be a library error."""

@@ -120,10 +120,29 @@ def test_batched_h_next_matches_single_calls_and_caches_the_map():
         rows = torch.stack([barrier.h_next(obs, U[i]) for i in range(4)])
     assert batch.shape == (4,) and barrier.h_next(obs, U.reshape(2, 2, 2)).shape == (2, 2)
     torch.testing.assert_close(batch, rows, atol=1e-5, rtol=1e-5)
-    cached = [v for v in obs.cache.values() if isinstance(v, tuple)]
+    cached = [v for k, v in obs.cache.items() if k[0] == "safefilter.map"]
     assert len(cached) == 1 and isinstance(cached[0][0], MapTensor)
     barrier.h_next(obs, U)
-    assert [v for v in obs.cache.values() if isinstance(v, tuple)][0][0] is cached[0][0]
+    assert [v for k, v in obs.cache.items() if k[0] == "safefilter.map"][0][0] is cached[0][0]
+
+
+def test_the_map_crop_changes_no_value():
+    model = random_model()
+    full, cropped = TCBFBarrier(model, crop=False), TCBFBarrier(model)
+    rng = np.random.default_rng(0)
+    h = np.cumsum(rng.normal(0, 0.004, (360, 360)), axis=0)  # a large rough map, 2.9 m a side
+    h[rng.random(h.shape) < 0.2] = np.nan
+    h[:, 200:] = np.nan
+    h[100, 100] = -0.5  # the lowest known cell lies outside the crop: the fill must still use it
+    hm = HeightMap(h, 0.008)
+    U = torch.tensor([[2.1, 0.0], [1.5, 2.0], [-0.8, -0.5], [0.0, 0.0]])
+    for pose in ((1.4, 1.5, 0.5), (0.3, 0.3, 2.5)):
+        obs = TerrainObservation(state=np.array([*pose[:2], 0.05, 0.0, 0.0, pose[2]]), heightmap=hm, dt=0.1)
+        with torch.no_grad():
+            torch.testing.assert_close(cropped.h_next(obs, U), full.h_next(obs, U), atol=1e-5, rtol=1e-5)
+        assert cropped.h_now(obs) == pytest.approx(full.h_now(obs), abs=1e-5)
+    crop_map = [v for k, v in obs.cache.items() if k[0] == "safefilter.map" and k[2] is not None][0][0]
+    assert crop_map.shape[0] < hm.shape[0]
 
 
 def test_construction_errors_and_observation_type():

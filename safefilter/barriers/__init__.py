@@ -4,17 +4,26 @@
   ``linearize`` (autograd by default), ``evaluate_next``, ``linearize_batch``.
 * :class:`FunctionBarrier` — a barrier from two callables.
 * :class:`UnicycleCircleBarrier` — an analytic distance barrier with its own gradient.
+* :class:`RollPitchBarrier` — analytic roll/pitch limits at the pose the kinodynamic model predicts.
+* :class:`TerrainObservation` — what terrain barriers read (state, elevation map, last command, dt).
 * :func:`check_barrier` — a checker for plug-ins.
+
+The learned T-CBF lives in :mod:`safefilter.barriers.tcbf`.
 """
 
 from safefilter.barriers.analytic import UnicycleCircleBarrier
 from safefilter.barriers.base import Barrier, Linearization, check_barrier
 from safefilter.barriers.function import FunctionBarrier
+from safefilter.barriers.observation import HeightFieldCache, TerrainObservation
+from safefilter.barriers.terrain import RollPitchBarrier
 
 __all__ = [
     "Barrier",
     "Linearization",
     "FunctionBarrier",
     "UnicycleCircleBarrier",
+    "RollPitchBarrier",
+    "TerrainObservation",
+    "HeightFieldCache",
     "check_barrier",
 ]

@@ -212,8 +212,10 @@ def _read_npz(p: Path) -> dict:
                 out["nodata"] = z["nodata"]
     except FileFormatError:
         raise
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
-        raise FileFormatError(f"{p}: not a readable .npz DEM ({e})") from e
+    except MemoryError as e:
+        raise FileFormatError(f"{p}: not a readable .npz DEM (an array claims more memory than there is)") from e
+    except Exception as e:  # numpy's header parser and zipfile raise many kinds on corrupted bytes
+        raise FileFormatError(f"{p}: not a readable .npz DEM ({type(e).__name__}: {e})") from e
     h = out["heights"]
     if h.ndim != 2 or h.dtype.kind not in "iuf":
         raise FileFormatError(f"{p}: 'heights' must be a 2-D numeric array, got dtype {h.dtype} and shape {h.shape}")
@@ -233,6 +235,10 @@ def _read_npz(p: Path) -> dict:
         out["nodata"] = float(nd)
     out["layout"] = "xy"
     return out
+
+
+MAX_DEM_CELLS = 200_000_000
+"""Largest DEM (cells) :func:`load_dem` reads; a bigger claim means a corrupted header."""
 
 
 def _geokeys(tag_value) -> dict[int, int]:
@@ -258,6 +264,12 @@ def _read_geotiff(p: Path, resolution) -> dict:
     try:
         with tifffile.TiffFile(p) as tf:
             page = tf.pages[0]
+            cells = int(np.prod(page.shape, dtype=np.float64))
+            if cells > MAX_DEM_CELLS:
+                raise FileFormatError(
+                    f"{p}: the GeoTIFF claims {page.shape} cells ({cells:.3g}), more than the "
+                    f"{MAX_DEM_CELLS:.0e} a DEM may have; the file is corrupted or not a DEM"
+                )
             data = page.asarray()
             tags = page.tags
             scale = tags.get("ModelPixelScaleTag")
@@ -266,8 +278,12 @@ def _read_geotiff(p: Path, resolution) -> dict:
             geokeys = _geokeys(gk.value) if gk is not None else {}
             nd = tags.get("GDAL_NODATA")
             nodata = nd.value if nd is not None else None
-    except (tifffile.TiffFileError, OSError, ValueError, IndexError, KeyError) as e:
-        raise FileFormatError(f"{p}: not a readable GeoTIFF ({e})") from e
+    except FileFormatError:
+        raise
+    except MemoryError as e:
+        raise FileFormatError(f"{p}: not a readable GeoTIFF (it claims more memory than there is)") from e
+    except Exception as e:  # tifffile raises many kinds (TypeError, struct.error, ...) on corrupted tags
+        raise FileFormatError(f"{p}: not a readable GeoTIFF ({type(e).__name__}: {e})") from e
     data = np.asarray(data)
     if data.ndim == 3 and 1 in (data.shape[0], data.shape[-1]):  # one band stored as (1, H, W) or (H, W, 1)
         data = data.reshape(data.shape[1:] if data.shape[0] == 1 else data.shape[:2])

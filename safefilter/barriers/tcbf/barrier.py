@@ -26,8 +26,13 @@ fills with the lowest known height, for both terms alike).
 
 Work per observation
 --------------------
-The torch copy of the map (:class:`~safefilter.terrain.MapTensor`), the
-:class:`~safefilter.dynamics.HeightField`, the state tensor, ẑ(0) and
+Only the part of the map one control period can reach is converted to
+torch: a square around the robot of half-side ``v_reach · dt`` (the largest
+speed the dynamics model lets through, 2.1 m/s for the V4W) plus the patch's
+reach from the robot's centre (0.56 m) and 0.1 m. Unknown cells are filled
+with the lowest known height of the *whole* map, so the crop changes no
+value. The torch copy of that crop (:class:`~safefilter.terrain.MapTensor`),
+its :class:`~safefilter.dynamics.HeightField`, the state tensor, ẑ(0) and
 ``h_now`` are computed once and cached in ``obs.cache``; every ``h_next``
 call then costs one batched dynamics step, one batched patch extraction and
 one network pass (forward, plus backward in ``linearize``). The network is
@@ -47,6 +52,7 @@ network off its training distribution.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from typing import Any
@@ -60,6 +66,8 @@ from safefilter.barriers.tcbf.network import TCBF
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
 from safefilter.errors import ConfigError, InputError
+from safefilter.robot import V4W
+from safefilter.terrain.heightmap import HeightMap
 from safefilter.terrain.patches import MapTensor, PatchSpec, extract_patches_torch
 
 __all__ = ["TCBFBarrier"]
@@ -75,6 +83,25 @@ class _Prepared:
     z: torch.Tensor  # () measured z
     z_stay: torch.Tensor  # () the dynamics model's z for u = 0
     h_now: float
+
+
+def _reachable(hm: HeightMap, x: float, y: float, half: float | None) -> tuple[HeightMap, float | None]:
+    """The square of half-side ``half`` [m] around (x, y) cut from ``hm`` (all of it for None), and the
+    lowest known height of the whole map (the fill value that keeps the crop's lookups identical)."""
+    known = hm.known
+    fill = float(np.min(hm.heights[known])) if known.any() else None
+    if half is None:
+        return hm, fill
+    nx, ny = hm.shape
+    res = hm.resolution
+    i0 = min(max(int(math.floor((x - half - hm.origin[0]) / res)), 0), nx - 2)
+    j0 = min(max(int(math.floor((y - half - hm.origin[1]) / res)), 0), ny - 2)
+    i1 = max(min(int(math.ceil((x + half - hm.origin[0]) / res)) + 1, nx), i0 + 2)
+    j1 = max(min(int(math.ceil((y + half - hm.origin[1]) / res)) + 1, ny), j0 + 2)
+    if (i0, j0, i1, j1) == (0, 0, nx, ny):
+        return hm, fill
+    crop = HeightMap(hm.heights[i0:i1, j0:j1], res, (hm.origin[0] + i0 * res, hm.origin[1] + j0 * res))
+    return crop, fill
 
 
 class TCBFBarrier(Barrier):
@@ -93,6 +120,12 @@ class TCBFBarrier(Barrier):
     gamma : float
         Decay rate γ ∈ (0, 1] (use the training value; see the module docstring).
     name : str
+    v_reach : float or None
+        Largest |v| [m/s] the dynamics model executes, which sizes the map crop (default:
+        the robot's speed range of ``model_dynamics``, else the V4W's); ``None`` with
+        ``crop=False`` uses the whole map.
+    crop : bool
+        Convert only the reachable part of the map (module docstring).
 
     Raises
     ------
@@ -108,6 +141,8 @@ class TCBFBarrier(Barrier):
         patch_spec: PatchSpec = PatchSpec(),
         gamma: float = 0.1,
         name: str = "tcbf",
+        v_reach: float | None = None,
+        crop: bool = True,
     ) -> None:
         if not isinstance(model, TCBF):
             raise ConfigError(f"model must be a TCBF network, got {type(model).__name__}")
@@ -125,6 +160,16 @@ class TCBFBarrier(Barrier):
         self.model = model.eval().requires_grad_(False)
         self.dynamics = dynamics
         self.patch_spec = patch_spec
+        if v_reach is None:
+            robot = getattr(dynamics, "robot", None) or getattr(getattr(dynamics, "kinematics", None), "robot", None)
+            robot = V4W if robot is None else robot
+            v_reach = max(abs(robot.v_min), abs(robot.v_max))
+        if not (isinstance(v_reach, (int, float)) and math.isfinite(v_reach) and v_reach >= 0):
+            raise ConfigError(f"v_reach must be a non-negative speed [m/s], got {v_reach!r}")
+        self.v_reach = float(v_reach)
+        self.crop = bool(crop)
+        along, across = patch_spec.along(), patch_spec.across()
+        self._patch_reach = float(math.hypot(np.abs(along).max(), np.abs(across).max()))
         self._key = ("safefilter.tcbf", id(self), dtype)
 
     @classmethod
@@ -151,11 +196,12 @@ class TCBFBarrier(Barrier):
         if prep is not None:
             return prep
         dtype = self.dtype
-        hm = obs.heightmap
-        shared = ("safefilter.map", dtype)  # the torch copies of the map, shared by every T-CBF barrier
+        half = self.v_reach * obs.dt + self._patch_reach + 0.1 if self.crop else None
+        shared = ("safefilter.map", dtype, half)  # torch copies of the map, shared by T-CBF barriers alike
         maps = obs.cache.get(shared)
         if maps is None:
-            maps = (MapTensor(hm, dtype=dtype), HeightField(hm, dtype=dtype))
+            hm, fill = _reachable(obs.heightmap, obs.state[0], obs.state[1], half)
+            maps = (MapTensor(hm, dtype=dtype, fill=fill), HeightField(hm, dtype=dtype, fill=fill))
             obs.cache[shared] = maps
         map_tensor, hf = maps
         state = torch.tensor(obs.state, dtype=dtype)
