@@ -166,7 +166,6 @@ def section_env(scen, steps: int) -> dict:
 
 # ---------------------------------------------------------------------------- 3. patches
 def section_patches(hm, repeats: int) -> None:
-    # ---- PATCH EXTRACTION TIMINGS GO HERE (safefilter.terrain.extract_patches / _torch) ----
     print("\n3. Patch extraction (100 × 40 at 0.008 m, default PatchSpec)")
     try:
         import torch
@@ -204,12 +203,10 @@ def section_patches(hm, repeats: int) -> None:
 
         t_bwd = timed(fwd_bwd, repeats)
         print(f"   {B:>4} {np.median(t_np):>9.3f} {np.median(t_fwd):>13.3f} {np.median(t_bwd):>17.3f}")
-    # ---- end of patch extraction timings ----
 
 
 # ---------------------------------------------------------------------------- 4. rollouts
 def section_rollouts(repeats: int) -> None:
-    # ---- PLANNER ROLLOUT TIMINGS GO HERE (benchmarks/rollout_speed.py: run()) ----
     print("\n4. Planner rollout batch (kinodynamic model), from benchmarks/rollout_speed.py")
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     try:
