@@ -219,7 +219,6 @@ def section_rollouts(repeats: int) -> None:
     rows = rollout_speed.run(repeats=repeats)
     table = rollout_speed.format_table(rows) if hasattr(rollout_speed, "format_table") else "\n".join(map(str, rows))
     print("\n".join("   " + line for line in table.splitlines()))
-    # ---- end of planner rollout timings ----
 
 
 def main() -> None:
