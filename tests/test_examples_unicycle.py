@@ -48,7 +48,7 @@ def test_cli_demo_prints_the_table_and_writes_the_png(tmp_path, capsys):
 
     build_parser()  # imports the subcommand modules
     assert "demo" in SUBCOMMANDS
-    assert main(["demo", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "--analytic", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     lines = {line.split()[0] + " " + line.split()[1]: line for line in out.splitlines() if line.startswith(("with", "without"))}
     assert lines["without filter"].split()[4] == "yes"  # collision column

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import hashlib
 import json
 from pathlib import Path
@@ -117,7 +119,22 @@ def test_mask_channel_distinguishes_unknown_from_fill_value():
     unknown = known.clone()
     unknown[0, 40:60, 10:30] = float("nan")
     assert torch.equal(m.normalize(known)[:, 0], m.normalize(unknown)[:, 0])
-    assert not torch.allclose(m(known, u), m(unknown, u))
+    assert not torch.allclose(m._h(known, u), m._h(unknown, u))  # the raw network sees the mask
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_unknown_cells_are_never_judged_safer_than_known_flat_for_any_weights(seed):
+    m = _model(seed)
+    patch, u = _inputs(m.config, 4)
+    patch[:, 50:, :] = float("nan")  # everything ahead of the centre unknown
+    flat = torch.nan_to_num(patch, nan=0.0)
+    h_unknown, h_flat = m(patch, u), m(flat, u)
+    assert (h_unknown <= h_flat).all()
+    assert torch.equal(h_unknown, torch.minimum(m._h(patch, u), m._h(flat, u)))
+    # switched off, the raw network decides alone (and is not conservative for every seed)
+    raw = TCBF(dataclasses.replace(m.config, conservative_unknown=False))
+    raw.load_state_dict(m.state_dict())
+    assert torch.equal(raw(patch, u), m._h(patch, u))
 
 
 @pytest.mark.parametrize("head", sorted(HEADS))

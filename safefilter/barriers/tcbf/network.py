@@ -124,6 +124,11 @@ class TCBFConfig:
         Hidden widths of the MLP from the mixed features to ``h``.
     activation : str
         A key of :data:`ACTIVATIONS`.
+    conservative_unknown : bool
+        Unknown cells are never judged safer than flat ground: for a patch with
+        unknown cells, ``h = min(h(patch), h(patch with its unknown cells at the
+        robot's height, known))``. Holds by construction for any weights, at the
+        price of a second network pass on those patches.
     """
 
     rows: int = 100
@@ -141,8 +146,11 @@ class TCBFConfig:
     head: str = "film"
     head_hidden: tuple[int, ...] = (64,)
     activation: str = "silu"
+    conservative_unknown: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.conservative_unknown, bool):
+            raise ConfigError(f"TCBFConfig.conservative_unknown must be a bool, got {self.conservative_unknown!r}")
         for name in ("conv_channels", "conv_kernels", "conv_strides", "encoder_hidden", "head_hidden"):
             object.__setattr__(self, name, _tuple_of_ints(getattr(self, name), name))
         for name in ("rows", "cols", "feature_dim", "encoder_dim"):
@@ -349,6 +357,17 @@ class TCBF(nn.Module):
         dtype = self.features.weight.dtype
         patch = patch.to(dtype)
         u = u.to(dtype)
+        h = self._h(patch, u)
+        if cfg.conservative_unknown:
+            partly_unknown = torch.isnan(patch).flatten(1).any(dim=1)
+            if bool(partly_unknown.any()):
+                idx = partly_unknown.nonzero().squeeze(1)
+                h_flat = self._h(torch.nan_to_num(patch[idx], nan=0.0), u[idx])
+                h = h.index_put((idx,), torch.minimum(h[idx], h_flat))
+        return h
+
+    def _h(self, patch: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """The network itself: (B, rows, cols) relative heights (NaN allowed), (B, 2) commands → (B,)."""
         x = self.cnn(self.normalize(patch))
         features = self.features(x.flatten(1))
         return self.head(features, self.encode_command(u))
