@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -81,14 +82,23 @@ def test_compare_qp_backends(capsys):
     assert "max |du| vs closed_form" in capsys.readouterr().out
 
 
-def _accepts_argv(fn) -> bool:
-    params = list(inspect.signature(fn).parameters.values())
-    return bool(params) and params[0].name in ("argv", "args")
+def _run_main(module, argv: list[str], monkeypatch):
+    """``module.main(argv)`` when main takes an argument list, else ``main()`` with sys.argv set."""
+    params = list(inspect.signature(module.main).parameters.values())
+    if params and params[0].name in ("argv", "args"):
+        return module.main(argv)
+    monkeypatch.setattr(sys, "argv", [module.__name__, *argv])
+    return module.main()
 
 
 @pytest.mark.skipif(not (EXAMPLES / "train_tcbf.py").exists(), reason="examples/train_tcbf.py not written yet")
-def test_train_tcbf_example_runs(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)  # whatever it writes lands in a temporary folder
+def test_train_tcbf_example_runs(tmp_path, monkeypatch, capsys):
+    from safefilter.barriers.tcbf import load_model
+
     ex = load("train_tcbf")
-    result = ex.main([]) if _accepts_argv(ex.main) else ex.main()
-    assert result is not None
+    _run_main(ex, ["--out", str(tmp_path)], monkeypatch)
+    models = sorted(tmp_path.glob("*.json"))
+    models = [p for p in models if not p.name.endswith(".metrics.json")]
+    assert len(models) == 1, sorted(tmp_path.iterdir())
+    load_model(models[0])  # verifies the sha256, config and tensors
+    assert "held out" in capsys.readouterr().out

@@ -26,7 +26,7 @@ def test_default_pose_faces_the_first_line_hazard_from_the_map(testbed):
     x, y, yaw = default_pose(testbed)
     assert bool(testbed.heightmap.contains(x, y))
     hz = min((h for h in testbed.hazards if h.on_line), key=lambda h: math.hypot(h.x - x, h.y - y))
-    assert math.hypot(hz.x - x, hz.y - y) == pytest.approx(hz.size + 0.6)
+    assert math.hypot(hz.x - x, hz.y - y) == pytest.approx(hz.size + 0.8)
     assert abs(math.atan2(hz.y - y, hz.x - x) - yaw) < 1e-9
 
 

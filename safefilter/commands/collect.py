@@ -18,6 +18,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1; the result does not depend on it)")
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated testbed difficulties")
     p.add_argument("--testbeds", type=int, default=12, help="training testbeds per difficulty (default 12)")
+    p.add_argument("--testbed-offset", type=int, default=0,
+                   help="skip the train split's first seeds (default 0), e.g. for a test set on unused testbeds")
     p.add_argument("--max-steps", type=int, default=100, help="control steps per drive at most (default 100 = 10 s)")
     p.add_argument("--hazard-share", type=float, default=0.6, help="share of drives aimed at hazards (default 0.6)")
     p.add_argument("--safe-keep", type=float, default=1.0, help="share of safe samples kept (default 1: all)")
@@ -32,6 +34,7 @@ def _run(args: argparse.Namespace) -> int:
     config = CollectConfig(
         difficulties=diffs,
         testbeds_per_difficulty=args.testbeds,
+        testbed_offset=args.testbed_offset,
         max_steps=args.max_steps,
         hazard_share=args.hazard_share,
         safe_keep=args.safe_keep,

@@ -57,13 +57,13 @@ class SafeRegion:
 
 
 def default_pose(testbed) -> tuple[float, float, float]:
-    """0.6 m before the first hazard on the start–goal line, facing it (else the start)."""
+    """0.8 m before the edge of the first hazard on the start–goal line, facing it (else the start)."""
     x0, y0, yaw = testbed.start
     on_line = [hz for hz in testbed.hazards if hz.on_line]
     if not on_line:
         return float(x0), float(y0), float(yaw)
     hz = min(on_line, key=lambda h: math.hypot(h.x - x0, h.y - y0))
-    d = hz.size + 0.6
+    d = hz.size + 0.8
     return float(hz.x - d * math.cos(yaw)), float(hz.y - d * math.sin(yaw)), float(yaw)
 
 
@@ -190,9 +190,9 @@ def plot_safe_region(region: SafeRegion, path, *, arc_seconds: float = 1.0, titl
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder for safe_region.png")
     p.add_argument("--testbed", default="medium", help="difficulty of the generated testbed (default medium)")
-    p.add_argument("--seed", type=int, default=10_000, help="testbed seed (default 10000: the first eval testbed)")
+    p.add_argument("--seed", type=int, default=10_002, help="testbed seed (default 10002, an evaluation testbed)")
     p.add_argument("--pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
-                   help="robot pose [m, m, rad] (default 0.6 m before the first hazard on the start–goal line)")
+                   help="robot pose [m, m, rad] (default 0.8 m before the first hazard on the start–goal line)")
     p.add_argument("--model", type=Path, help="T-CBF model JSON (default: the shipped model)")
     p.add_argument("--grid", type=int, nargs=2, default=(30, 31), metavar=("NV", "NW"), help="grid size (default 30 31)")
     p.add_argument("--arc", type=float, default=1.0, help="arc length in seconds of each drawn command (default 1)")

@@ -30,8 +30,11 @@ def _floats(text: str, n: int, name: str) -> tuple[float, ...]:
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", type=Path, required=True, help="dataset file written by `safefilter collect`")
+    p.add_argument("--data", type=Path, nargs="+", required=True,
+                   help="dataset file(s) written by `safefilter collect` (several are joined)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--test-data", type=Path, nargs="*", default=[],
+                   help="dataset file(s) on testbeds no training run saw, scored at the end (all samples and balanced)")
     p.add_argument("--epochs", type=int, default=150, help="T-CBF epochs (default 150)")
     p.add_argument("--seed", type=int, default=0, help="seed of the balance, the split and the training (default 0)")
     p.add_argument("--holdout", type=float, default=0.2, help="share held out by testbed (default 0.2)")
@@ -42,6 +45,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--c", default="1,1,1", help="loss weights c1,c2,c3 (default 1,1,1)")
     p.add_argument("--eps", default="0.1,0.1,0.01", help="loss margins eps1,eps2,eps3 (default 0.1,0.1,0.01)")
     p.add_argument("--gamma", type=float, default=0.1, help="CBF decay rate (default 0.1)")
+    p.add_argument("--model-config", default="{}",
+                   help='JSON of TCBFConfig fields to change, e.g. \'{"feature_dim": 32}\' (default: the defaults)')
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--dynamics-epochs", type=int, default=0, help="epochs of the learned dynamics (0: skip)")
     p.add_argument("--dynamics-name", default="dynamics", help="file name of the learned dynamics (default dynamics)")
@@ -61,22 +66,25 @@ def _run(args: argparse.Namespace) -> int:
     import torch
 
     from safefilter import __version__
-    from safefilter.barriers.tcbf import LossConfig, TrainConfig, evaluate_tcbf, save_model, train_tcbf
-    from safefilter.data.dataset import TransitionDataset, balance, split_by_testbed
+    from safefilter.barriers.tcbf import LossConfig, TCBFConfig, TrainConfig, evaluate_tcbf, save_model, train_tcbf
+    from safefilter.errors import ConfigError
+    from safefilter.data.dataset import TransitionDataset, balance, concat, split_by_testbed
 
     try:
         c = _floats(args.c, 3, "--c")
         eps = _floats(args.eps, 3, "--eps")
-    except argparse.ArgumentTypeError as exc:
+        model_config = TCBFConfig.from_dict({**TCBFConfig().to_dict(), **json.loads(args.model_config)})
+    except (argparse.ArgumentTypeError, ValueError, ConfigError) as exc:
         print(f"safefilter train: {exc}", file=sys.stderr)
         return 2
     command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else None
     t0 = time.perf_counter()
-    full = TransitionDataset.load(args.data)
+    parts = [TransitionDataset.load(path) for path in args.data]
+    full = parts[0] if len(parts) == 1 else concat(parts)
     balanced = balance(full, seed=args.seed)
     train_ds, val_ds = split_by_testbed(balanced, args.holdout, seed=args.seed)
     held = sorted(set(val_ds.testbed_id.tolist()))
-    print(f"{args.data}: {len(full)} samples ({full.n_unsafe} unsafe); balanced {len(balanced)}; "
+    print(f"{', '.join(map(str, args.data))}: {len(full)} samples ({full.n_unsafe} unsafe); balanced {len(balanced)}; "
           f"train {len(train_ds)} ({train_ds.n_unsafe} unsafe), held out {len(val_ds)} ({val_ds.n_unsafe} unsafe) "
           f"on {len(held)} of {len(np.unique(full.testbed_id))} testbeds")
     config = TrainConfig(
@@ -86,11 +94,28 @@ def _run(args: argparse.Namespace) -> int:
         weight_decay=args.weight_decay,
         seed=args.seed,
         loss=LossConfig(c=c, eps=eps, gamma=args.gamma),
+        model=model_config,
         num_threads=args.threads,
     )
     result = train_tcbf(train_ds, val_ds, config, progress=not args.no_progress)
     held_full = full.subset(np.isin(full.testbed_id, held))
     unbalanced = evaluate_tcbf(result.model, held_full, gamma=args.gamma)
+    test_metrics = None
+    if args.test_data:
+        tparts = [TransitionDataset.load(path) for path in args.test_data]
+        test = tparts[0] if len(tparts) == 1 else concat(tparts)
+        shared = sorted(set(test.testbed_id.tolist()) & set(full.testbed_id.tolist()))
+        if shared:
+            print(f"safefilter train: the test data shares testbeds {shared[:5]}... with the training data",
+                  file=sys.stderr)
+            return 2
+        test_metrics = {
+            "all": evaluate_tcbf(result.model, test, gamma=args.gamma).to_dict(),
+            "balanced": evaluate_tcbf(result.model, balance(test, seed=args.seed), gamma=args.gamma).to_dict(),
+            "data": [str(p) for p in args.test_data],
+            "data_sha256": [_sha256(p) for p in args.test_data],
+            "testbeds": len(np.unique(test.testbed_id)),
+        }
     seconds = time.perf_counter() - t0
     split = {
         "seed": args.seed,
@@ -105,15 +130,17 @@ def _run(args: argparse.Namespace) -> int:
         "held_out": result.metrics.to_dict() if result.metrics is not None else None,
         "train": result.train_metrics.to_dict(),
         "held_out_unbalanced": unbalanced.to_dict(),
+        "test": test_metrics,
         "split": split,
         "targets": {"false_safe_rate_max": 0.05, "accuracy_min": 0.90, "cbf_satisfied_min": 0.95},
     }
     provenance = {
         "command": command,
-        "data": str(args.data),
-        "data_sha256": _sha256(args.data),
-        "data_seeds": full.metadata.seeds,
-        "data_creation": {k: v for k, v in full.metadata.creation.items() if k != "config"},
+        "data": [str(p) for p in args.data],
+        "data_sha256": [_sha256(p) for p in args.data],
+        "data_seeds": [p.metadata.seeds for p in parts],
+        "data_creation": [{k: v for k, v in p.metadata.creation.items() if k != "config"} for p in parts],
+        "collect_config": [p.metadata.creation.get("config") for p in parts],
         "labels": full.metadata.criteria,
         "patch": {"shape": list(full.metadata.patch_shape), "resolution": full.metadata.patch_resolution,
                   **full.metadata.patch_extra},
@@ -135,6 +162,11 @@ def _run(args: argparse.Namespace) -> int:
     u = unbalanced
     print(f"held out (all samples of those testbeds, {u.n}): accuracy {u.accuracy:.3f}, "
           f"false-safe {u.false_safe_rate:.3f}, CBF condition {u.cbf_satisfied:.3f}")
+    if test_metrics is not None:
+        for kind in ("balanced", "all"):
+            t = test_metrics[kind]
+            print(f"test ({kind}, {t['n']} samples on {test_metrics['testbeds']} unseen testbeds): accuracy "
+                  f"{t['accuracy']:.3f}, false-safe {t['false_safe_rate']:.3f}, CBF condition {t['cbf_satisfied']:.3f}")
     print(f"wrote {files.weights}, {files.config}, {files.metrics}")
 
     if args.dynamics_epochs > 0:
@@ -146,6 +178,10 @@ def _run(args: argparse.Namespace) -> int:
         dprov = {**provenance, "train_config": dcfg.to_dict(), "train_seconds": dres.seconds,
                  "split": {**split, "n_train": len(dyn_train), "n_held_out": len(held_full), "balanced": False}}
         dmetrics = {"held_out": dres.metrics.to_dict() if dres.metrics else None, "train": dres.train_metrics.to_dict()}
+        if test_metrics is not None:
+            from safefilter.dynamics.learned import evaluate_dynamics
+
+            dmetrics["test"] = evaluate_dynamics(dres.model, test).to_dict()
         w, j = save_learned_dynamics(dres.model, args.out / args.dynamics_name, metrics=dmetrics, provenance=dprov)
         dm = dres.metrics
         if dm is not None:
@@ -153,6 +189,12 @@ def _run(args: argparse.Namespace) -> int:
                   f"position {dm.position_rmse * 1e3:.1f} / {dm.analytic_position_rmse * 1e3:.1f} mm, "
                   f"roll {dm.roll_rmse:.4f} / {dm.analytic_roll_rmse:.4f} rad, "
                   f"pitch {dm.pitch_rmse:.4f} / {dm.analytic_pitch_rmse:.4f} rad")
+        if "test" in dmetrics:
+            dt_ = dmetrics["test"]
+            print(f"learned dynamics, test ({dt_['n']} transitions), RMSE learned / analytic: "
+                  f"position {dt_['position_rmse'] * 1e3:.1f} / {dt_['analytic_position_rmse'] * 1e3:.1f} mm, "
+                  f"roll {dt_['roll_rmse']:.4f} / {dt_['analytic_roll_rmse']:.4f} rad, "
+                  f"pitch {dt_['pitch_rmse']:.4f} / {dt_['analytic_pitch_rmse']:.4f} rad")
         print(f"wrote {w}, {j}")
     print(json.dumps({"seconds": round(time.perf_counter() - t0, 1)}))
     return 0

@@ -1,5 +1,13 @@
-"""Drive data: the transition dataset schema and file format (collection and labelling build on it)."""
+"""Drive data: scripted drives in the MuJoCo world, their labels, and the transition dataset file.
 
+* :mod:`~safefilter.data.dataset` — the schema (:class:`TransitionDataset`), its ``.npz`` file,
+  :func:`split_by_testbed`, :func:`balance`, :func:`concat`;
+* :mod:`~safefilter.data.labels` — safe / unsafe labels by the paper's criteria with a look-ahead;
+* :mod:`~safefilter.data.drivers` — the scripted tele-operators (random and hazard-aimed);
+* :mod:`~safefilter.data.collect` — drives → dataset, seeded and parallel (needs the ``sim`` extra to run).
+"""
+
+from safefilter.data.collect import CollectConfig, CollectResult, DriveSpec, DriveStats, collect, plan_drives
 from safefilter.data.dataset import (
     DIFFICULTY_NAMES,
     FIELDS,
@@ -13,6 +21,8 @@ from safefilter.data.dataset import (
     concat,
     split_by_testbed,
 )
+from safefilter.data.drivers import DRIVERS, DriverConfig
+from safefilter.data.labels import LABEL_CRITERIA, DriveLabels, LabelConfig, label_drive
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -26,4 +36,16 @@ __all__ = [
     "split_by_testbed",
     "balance",
     "concat",
+    "LABEL_CRITERIA",
+    "LabelConfig",
+    "DriveLabels",
+    "label_drive",
+    "DRIVERS",
+    "DriverConfig",
+    "CollectConfig",
+    "CollectResult",
+    "DriveSpec",
+    "DriveStats",
+    "collect",
+    "plan_drives",
 ]

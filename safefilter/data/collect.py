@@ -82,8 +82,11 @@ class CollectConfig:
     difficulties : tuple of str
         Testbed difficulties, taken in turn by consecutive drives.
     testbeds_per_difficulty : int
-        Distinct training testbeds per difficulty (the first seeds of the
-        "train" split); drives cycle through them.
+        Distinct training testbeds per difficulty (seeds of the "train" split,
+        from ``testbed_offset`` on); drives cycle through them.
+    testbed_offset : int
+        Skip the train split's first seeds (e.g. to collect a test set on testbeds
+        no other collection used).
     hazard_share : float
         Share of drives aimed at a hazard (where the testbed has one).
     max_steps : int
@@ -110,6 +113,7 @@ class CollectConfig:
 
     difficulties: tuple[str, ...] = ("low", "medium", "high")
     testbeds_per_difficulty: int = 12
+    testbed_offset: int = 0
     hazard_share: float = 0.6
     max_steps: int = 100
     post_event_steps: int = 3
@@ -134,9 +138,10 @@ class CollectConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"CollectConfig.{name} must be a positive integer, got {v!r}")
-        v = self.post_event_steps
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ConfigError(f"CollectConfig.post_event_steps must be an integer ≥ 0, got {v!r}")
+        for name in ("post_event_steps", "testbed_offset"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ConfigError(f"CollectConfig.{name} must be an integer ≥ 0, got {v!r}")
         for name in ("hazard_share", "safe_keep"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
@@ -256,7 +261,7 @@ def plan_drives(n_drives: int, *, seed: int, config: CollectConfig | None = None
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
     diffs = config.difficulties
-    seeds = {d: testbed_seeds(d, config.testbeds_per_difficulty, split="train") for d in diffs}
+    seeds = {d: _seeds(d, config) for d in diffs}
     specs = []
     for i in range(offset, offset + n_drives):
         d = diffs[i % len(diffs)]
@@ -265,6 +270,10 @@ def plan_drives(n_drives: int, *, seed: int, config: CollectConfig | None = None
         kind = "hazard" if rng.random() < config.hazard_share else "random"
         specs.append(DriveSpec(i, int(seed), d, int(tb_seed), DIFFICULTY_NAMES.index(d) * 10_000 + int(tb_seed), kind))
     return specs
+
+
+def _seeds(difficulty: str, config: CollectConfig) -> list[int]:
+    return testbed_seeds(difficulty, config.testbeds_per_difficulty, split="train", offset=config.testbed_offset)
 
 
 @lru_cache(maxsize=8)
@@ -300,7 +309,10 @@ def _lead_in(env: Any, testbed: Testbed, start: tuple[float, float, float], conf
 
 
 def run_drive(spec: DriveSpec, config: CollectConfig) -> tuple[dict[str, np.ndarray], DriveStats]:
-    """Drive one drive and return its samples (schema arrays) and statistics."""
+    """Drive one drive and return its samples (the schema's arrays) and statistics.
+
+    A pure function of ``spec`` and ``config`` (a fresh environment per drive).
+    """
     from safefilter.sim.env import TerrainEnv
 
     testbed = _testbed(spec.difficulty, spec.testbed_seed)
@@ -323,9 +335,9 @@ def run_drive(spec: DriveSpec, config: CollectConfig) -> tuple[dict[str, np.ndar
     detector = EventDetector(config.labels.criteria)
 
     times, states, commands = [0.0], [info["state"][:6].copy()], [np.zeros(2)]
-    maps = [local_heightmap(obs, res)]
+    local = local_heightmap(obs, res)  # the robot's map at the latest instant
     detector.update(0.0, states[0], commands[0])
-    patch_t = [extract_patches(maps[0], states[0][[0, 1, 5]], spec_p, z_ref=states[0][2], nan_unknown=True).heights]
+    patch_t = [extract_patches(local, states[0][[0, 1, 5]], spec_p, z_ref=states[0][2], nan_unknown=True).heights]
     patch_next: list[np.ndarray] = []
     end, event_at = "max_steps", None
     for k in range(config.max_steps):
@@ -339,13 +351,12 @@ def run_drive(spec: DriveSpec, config: CollectConfig) -> tuple[dict[str, np.ndar
         s = info["state"][:6].copy()
         cmd = np.asarray(info["command"], dtype=np.float64)
         # the map of the previous instant at this pose: that sample's patch_next
-        patch_next.append(extract_patches(maps[-1], s[[0, 1, 5]], spec_p, z_ref=s[2], nan_unknown=True).heights)
+        patch_next.append(extract_patches(local, s[[0, 1, 5]], spec_p, z_ref=s[2], nan_unknown=True).heights)
         times.append(float(info["time"]))
         states.append(s)
         commands.append(cmd)
-        maps.append(local_heightmap(obs, res))
-        patch_t.append(extract_patches(maps[-1], s[[0, 1, 5]], spec_p, z_ref=s[2], nan_unknown=True).heights)
-        maps[-2] = None  # type: ignore[call-overload]  # only the latest map is needed
+        local = local_heightmap(obs, res)
+        patch_t.append(extract_patches(local, s[[0, 1, 5]], spec_p, z_ref=s[2], nan_unknown=True).heights)
         if event_at is None and detector.update(times[-1], s, cmd) in ("rollover", "immobilized"):
             event_at = len(times) - 1
         if terminated or truncated:
@@ -478,7 +489,7 @@ def collect(
         seeds={
             "seed": int(seed),
             "drives": int(n_drives),
-            "testbed_seeds": {d: testbed_seeds(d, config.testbeds_per_difficulty, split="train") for d in config.difficulties},
+            "testbed_seeds": {d: _seeds(d, config) for d in config.difficulties},
         },
         creation={
             "library": f"safefilter {__version__}",

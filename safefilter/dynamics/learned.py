@@ -37,7 +37,7 @@ A small CNN over (normalized heights, validity mask) like T-CBF's (stride-2
 convolutions), an MLP over [CNN features, roll, pitch, v, ω, the analytic
 prediction], six outputs scaled by the per-output standard deviations of
 the training targets (stored with the model). Default: 4 → 8 → 16 channels,
-32 features, two hidden layers of 64: ≈ 22 k parameters.
+32 features, two hidden layers of 64: 42,114 parameters (165 kB as float32).
 
 Limits
 ------

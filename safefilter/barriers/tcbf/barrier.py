@@ -29,7 +29,10 @@ Work per observation
 Only the part of the map one control period can reach is converted to
 torch: a square around the robot of half-side ``v_reach · dt`` (the largest
 speed the dynamics model lets through, 2.1 m/s for the V4W) plus the patch's
-reach from the robot's centre (0.56 m) and 0.1 m. Unknown cells are filled
+reach from the robot's centre (0.56 m) and 0.05 m — and, for the analytic
+:class:`~safefilter.dynamics.KinodynamicModel`, which reads the map only under
+its wheels, a smaller square (the wheels' reach, 0.2 m, instead of the
+patch's) for its :class:`~safefilter.dynamics.HeightField`. Unknown cells are filled
 with the lowest known height of the *whole* map, so the crop changes no
 value. The torch copy of that crop (:class:`~safefilter.terrain.MapTensor`),
 its :class:`~safefilter.dynamics.HeightField`, the state tensor, ẑ(0) and
@@ -170,6 +173,9 @@ class TCBFBarrier(Barrier):
         self.crop = bool(crop)
         along, across = patch_spec.along(), patch_spec.across()
         self._patch_reach = float(math.hypot(np.abs(along).max(), np.abs(across).max()))
+        self._wheels_only = isinstance(dynamics, KinodynamicModel)
+        r = getattr(dynamics, "robot", V4W)
+        self._wheel_reach = 0.5 * math.hypot(r.wheelbase, r.track)
         self._key = ("safefilter.tcbf", id(self), dtype)
 
     @classmethod
@@ -196,12 +202,17 @@ class TCBFBarrier(Barrier):
         if prep is not None:
             return prep
         dtype = self.dtype
-        half = self.v_reach * obs.dt + self._patch_reach + 0.1 if self.crop else None
-        shared = ("safefilter.map", dtype, half)  # torch copies of the map, shared by T-CBF barriers alike
+        reach = self.v_reach * obs.dt
+        half = reach + self._patch_reach + 0.05 if self.crop else None
+        # the analytic model reads the map only under its wheels: a smaller crop for its HeightField
+        half_hf = reach + self._wheel_reach + 0.05 if self.crop and self._wheels_only else half
+        shared = ("safefilter.map", dtype, half, half_hf)  # torch copies of the map, shared by T-CBF barriers
         maps = obs.cache.get(shared)
         if maps is None:
-            hm, fill = _reachable(obs.heightmap, obs.state[0], obs.state[1], half)
-            maps = (MapTensor(hm, dtype=dtype, fill=fill), HeightField(hm, dtype=dtype, fill=fill))
+            x, y = obs.state[0], obs.state[1]
+            hm, fill = _reachable(obs.heightmap, x, y, half)
+            hm_hf = hm if half_hf == half else _reachable(obs.heightmap, x, y, half_hf)[0]
+            maps = (MapTensor(hm, dtype=dtype, fill=fill), HeightField(hm_hf, dtype=dtype, fill=fill))
             obs.cache[shared] = maps
         map_tensor, hf = maps
         state = torch.tensor(obs.state, dtype=dtype)
