@@ -94,7 +94,7 @@ def run(*, K: int = 800, T: int = 10, steps: int = 200, barrier: str = "tcbf", s
     try:
         configs = {
             "unfiltered": lambda: None,
-            f"filtered ({barrier})": lambda: SafetyFilter([make_barrier(barrier)], U_MIN, U_MAX),
+            f"filtered ({barrier})": lambda: SafetyFilter([make_barrier(barrier)], U_MIN, U_MAX, on_infeasible="slack"),
         }
         rows = []
         for name, make_filter in configs.items():

@@ -87,7 +87,9 @@ def main(argv: list[str] | None = None, *, steps: int | None = 120) -> dict[str,
     filters = {}
     for name in [REFERENCE] + [s for s in available_solvers() if s != REFERENCE]:
         try:
-            filters[name] = SafetyFilter([barrier], U_MIN, U_MAX, solver=name)
+            # "slack": infeasible steps solve the minimum-violation QP (one more variable), so the
+            # comparison covers both QPs the filter solves
+            filters[name] = SafetyFilter([barrier], U_MIN, U_MAX, solver=name, on_infeasible="slack")
         except SolverNotFoundError:  # listed but not importable after all
             continue
     side = SideBySide(filters, REFERENCE)

@@ -48,13 +48,17 @@ def main(argv: list[str] | None = None, *, steps: int | None = None) -> dict[str
     env = TerrainEnv(heightmap=testbed.heightmap, start=testbed.start, goal=testbed.goal, timeout=args.timeout)
     controller = GoToGoalController(u_min=U_MIN, u_max=U_MAX)
     barrier = TCBFBarrier.from_file()  # the model shipped in safefilter/models/, its training γ
-    safety_filter = SafetyFilter([barrier], U_MIN, U_MAX)
+    # "slack": when no command satisfies the linearized barrier, take the least violating one
+    # (the default "brake" stops the robot, and a controller that keeps asking for the same
+    # command keeps it stopped)
+    safety_filter = SafetyFilter([barrier], U_MIN, U_MAX, on_infeasible="slack")
 
     runs = {
         "unfiltered": run_episode(env, controller, seed=0, max_steps=args.steps),
         "filtered": run_episode(env, controller, safety_filter, seed=0, max_steps=args.steps),
     }
-    print(f"GoToGoalController on the {args.difficulty} testbed {args.seed}, start {tuple(round(v, 2) for v in testbed.start[:2])} -> goal {tuple(round(v, 2) for v in testbed.goal)}")
+    start, goal = (tuple(round(float(v), 2) for v in p) for p in (testbed.start[:2], testbed.goal))
+    print(f"GoToGoalController on the {args.difficulty} testbed {args.seed}, start {start} -> goal {goal}")
     for label, r in runs.items():
         print(
             f"{label:>10}: {r.event or 'stopped'} after {r.time_s:.1f} s, {r.path_length:.2f} m driven, "

@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None, *, steps: int = 150) -> dict:
 
     env = SafetyFilterWrapper(
         TerrainEnv(args.difficulty),
-        SafetyFilter([TCBFBarrier.from_file()], U_MIN, U_MAX),
+        # "slack": when no command satisfies the linearized barrier, the least violating one
+        SafetyFilter([TCBFBarrier.from_file()], U_MIN, U_MAX, on_infeasible="slack"),
     )
     policy = random_policy(np.random.default_rng(args.seed))
     obs, info = env.reset(seed=args.seed)

@@ -52,7 +52,8 @@ def test_demo_rejects_bad_options(tmp_path, capsys):
 def test_analytic_demo(tmp_path, capsys):
     assert main(["demo", "--analytic", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    lines = {" ".join(line.split()[:2]): line.split() for line in out.splitlines() if line.startswith(("with", "without"))}
+    rows = [line.split() for line in out.splitlines() if line.startswith(("with", "without"))]
+    lines = {" ".join(r[:2]): r for r in rows}
     assert lines["without filter"][4] == "yes"  # collision column
     assert lines["with filter"][4] == "no"
     assert (tmp_path / "demo_unicycle.png").stat().st_size > 1000

@@ -169,7 +169,7 @@ def test_controller_gets_the_same_observation_as_the_filter(env):
 
 def test_terrain_observation_uses_info_in_float64(env):
     obs, info = env.reset(seed=0)
-    tobs = EnvObserver(env)(obs, info)
+    tobs = EnvObserver(env, footprint_prior=False)(obs, info)
     np.testing.assert_array_equal(tobs.state, info["state"][:6])
     assert tobs.heightmap.origin == tuple(info["map_origin"])
     known = obs["known"].astype(bool)
@@ -199,3 +199,36 @@ def test_bad_arguments_raise_our_errors(env):
 
     with pytest.raises(InputError, match="controller returned"):
         run_episode(env, Bad(), max_steps=2)
+
+
+def test_footprint_prior_fills_only_unknown_cells_under_the_start_pose(env):
+    obs, info = env.reset(seed=0)
+    raw = EnvObserver(env, footprint_prior=False)(obs, info).heightmap
+    observer = EnvObserver(env)
+    filled = observer(obs, info).heightmap
+    x, y, yaw = info["state"][0], info["state"][1], info["state"][5]
+    X = raw.origin[0] + np.arange(raw.shape[0])[:, None] * raw.resolution
+    Y = raw.origin[1] + np.arange(raw.shape[1])[None, :] * raw.resolution
+    fwd = (X - x) * np.cos(yaw) + (Y - y) * np.sin(yaw)
+    lat = -(X - x) * np.sin(yaw) + (Y - y) * np.cos(yaw)
+    robot = env.params.robot
+    body = (np.abs(fwd) <= robot.length / 2 - 1e-6) & (np.abs(lat) <= robot.width / 2 - 1e-6)
+    outside = (np.abs(fwd) > robot.length / 2 + 1e-6) | (np.abs(lat) > robot.width / 2 + 1e-6)
+    assert np.isnan(raw.heights[body]).sum() > 50  # the camera does not see under the robot
+    assert filled.known[body].all()
+    # flat ground at z = 0: the plane under the wheels of the settled robot
+    np.testing.assert_allclose(filled.heights[body], 0.0, atol=0.01)
+    # known cells keep their measured height; nothing outside the rectangle changes
+    known = raw.known
+    np.testing.assert_array_equal(filled.heights[known], raw.heights[known])
+    np.testing.assert_array_equal(np.isnan(filled.heights[outside]), np.isnan(raw.heights[outside]))
+    # later steps of the episode keep the start's prior (until the camera sees those cells)
+    n_prior = len(observer.prior.x)
+    obs2, *_, info2 = env.step(np.array([0.3, 0.0]))
+    later = observer(obs2, info2).heightmap
+    i = np.rint((observer.prior.x - later.origin[0]) / later.resolution).astype(int)
+    j = np.rint((observer.prior.y - later.origin[1]) / later.resolution).astype(int)
+    assert len(observer.prior.x) == n_prior and later.known[i, j].all()
+    # a new episode records a new prior
+    observer.reset()
+    assert observer.prior is None

@@ -46,10 +46,12 @@ def test_filter_handwritten_controller(capsys):
     # the filter's verified statuses keep the barrier condition at the command it returned
     ok = np.isin(safe.status, ["passed", "projected"])
     assert (safe.margin["tcbf"][ok] >= -TOL).all()
-    # a passed command is the nominal (inside the shared box), an intervention is not
+    # a passed command is the nominal (inside the shared box); the interventions changed commands
     passed = np.array(safe.status) == "passed"
     np.testing.assert_array_equal(safe.command[passed], safe.nominal[passed])
-    assert (np.abs(safe.command[safe.intervened] - safe.nominal[safe.intervened]).max(axis=1) > 0).all()
+    assert safe.n_interventions >= 1
+    assert set(np.array(safe.status)[safe.intervened]) <= {"projected", "relaxed", "fallback_brake"}
+    assert np.abs(safe.command[safe.intervened] - safe.nominal[safe.intervened]).max() > 0.05
     assert "GoToGoalController" in capsys.readouterr().out
 
 

@@ -191,7 +191,13 @@ def test_result_satisfies_rows_and_box_and_is_optimal(solver, rows, u, box):
             assert res.solver_status is QPStatus.INFEASIBLE
         assert res.u.tolist() == flt.backup.tolist()
         lp = linprog(np.zeros(2), A_ub=-A, b_ub=-bvec, bounds=list(zip(lb, ub)), method="highs")
-        assert lp.status == 2
+        if solver == "closed_form":
+            assert lp.status == 2
+        else:  # infeasible, or feasible only with a margin below the backends' tolerances
+            # max t  s.t.  A u − b ≥ t, u in the box
+            deep = linprog([0.0, 0.0, -1.0], A_ub=np.hstack([-A, np.ones((len(A), 1))]), b_ub=-bvec,
+                           bounds=[*zip(lb, ub), (None, 1.0)], method="highs")
+            assert lp.status == 2 or -deep.fun < 1e-5
         return
     assert (A @ res.u - bvec >= -1e-6).all()
     for b in bars:

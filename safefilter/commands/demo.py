@@ -16,6 +16,18 @@ twice through :func:`~safefilter.eval.episode.run_episode`:
   with the package (:func:`~safefilter.barriers.tcbf.load_default`), with the
   γ it was trained with.
 
+Infeasibility policy: ``"slack"`` (the minimum-violation QP) by default. The
+learned barrier saturates where it is sure that terrain is unsafe, so at a
+nominal command deep in such a region its gradient nearly vanishes and the
+linearized QP has no solution in the command box. With ``"brake"`` the
+robot then stops, and since the planner keeps proposing the same command it
+stays stopped: on 6 medium eval testbeds (10000–10005, K = 800, 30 s) every
+drive timed out, braking on 51–99 % of its steps; with ``"slack"`` 2 of the 6
+reached the goal (10000, 10002), and 10006–10008 did too. The slack policy returns
+the command with the least linearized violation instead, which keeps the
+robot moving along the barrier's safest direction (status ``"relaxed"``,
+counted as an intervention; its margin can be negative).
+
 It prints a side-by-side table (reached the goal, time, mean and max |roll|
 and |pitch|, the unsafe event, filter interventions) and writes
 ``demo.png`` (terrain, both trajectories, where the filter intervened, and
@@ -40,7 +52,7 @@ from typing import Any
 
 from safefilter.cli import register_subcommand
 
-DEMO_TESTBED_SEED = 10_007
+DEMO_TESTBED_SEED = 10_008
 """Eval-split seed of the demo's medium testbed."""
 
 DEMO_DIFFICULTY = "medium"
@@ -70,6 +82,8 @@ def _demo_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop each drive after this many control steps (default: until the episode ends; "
                         "analytic demo: 600)")
     p.add_argument("--solver", default="closed_form", help="QP backend (default closed_form)")
+    p.add_argument("--on-infeasible", default="slack",
+                   help="the filter's infeasibility policy (default slack; see the module docstring)")
     p.add_argument("--planner-seed", type=int, default=0, help="seed of the planner's sampler (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -100,6 +114,9 @@ def format_table(runs: dict[str, Any]) -> str:
         ("max |pitch| [rad]", lambda r: f"{r.max_abs_pitch:.3f}"),
         ("unsafe event", lambda r: r.event if r.unsafe else "none"),
         ("filter interventions", lambda r: f"{r.n_interventions} / {r.n_steps}" if r.filtered else "-"),
+        ("  relaxed (slack) / braked", lambda r: (f"{r.status.count('relaxed')} / "
+                                               f"{sum(s.startswith('fallback') for s in r.status)}")
+         if r.filtered else "-"),
     ]
     w0 = max(len(name) for name, _ in rows) + 2
     w = max(16, *(len(label) + 2 for label in labels))
@@ -122,7 +139,8 @@ def plot_demo(testbed: Any, runs: dict[str, Any], path: Path, *, title: str | No
     FigureCanvasAgg(fig)
     ax_map = fig.add_axes((0.08, 0.36, 0.86, 0.6))
     ax_t = fig.add_axes((0.08, 0.06, 0.78, 0.23))
-    events = [(r.states[-1, 0], r.states[-1, 1], r.event) for r in runs.values() if r.event]
+    # where each run ended (the goal itself has its own marker)
+    events = [(r.states[-1, 0], r.states[-1, 1], r.event) for r in runs.values() if r.event not in (None, "goal")]
     filtered = [r for r in runs.values() if r.filtered]
     interventions = np.concatenate([r.intervention_points for r in filtered]) if filtered else None
     plot_top_view(
@@ -186,12 +204,13 @@ def _terrain(args: argparse.Namespace) -> int:
         testbed = generate(DEMO_DIFFICULTY, seed=args.seed)
         env = TerrainEnv(heightmap=testbed.heightmap, start=testbed.start, goal=testbed.goal, timeout=args.timeout)
         split = seed_split(args.seed) or "no"
+        start, goal = (tuple(round(float(v), 2) for v in p) for p in (testbed.start[:2], testbed.goal))
         print(f"T-CBF demo: {DEMO_DIFFICULTY} testbed, seed {args.seed} ({split} split), "
-              f"{testbed.heightmap.size[0]:.1f} m × {testbed.heightmap.size[1]:.1f} m, "
-              f"start {tuple(round(v, 2) for v in testbed.start[:2])} → goal {tuple(round(v, 2) for v in testbed.goal)}")
+              f"{testbed.heightmap.size[0]:.1f} m × {testbed.heightmap.size[1]:.1f} m, start {start} → goal {goal}")
         print(f"planner: GoalStabilityMPC (goal + stability cost, K = {args.samples}, T = 10, local map); "
-              f"filter: SafetyFilter([TCBFBarrier(shipped model, gamma={barrier.gamma:g})], solver={args.solver!r})")
-        flt = SafetyFilter([barrier], U_MIN, U_MAX, solver=args.solver)
+              f"filter: SafetyFilter([TCBFBarrier(shipped model, gamma={barrier.gamma:g})], "
+              f"solver={args.solver!r}, on_infeasible={args.on_infeasible!r})")
+        flt = SafetyFilter([barrier], U_MIN, U_MAX, solver=args.solver, on_infeasible=args.on_infeasible)
         runs = {}
         for label, safety_filter in (("without filter", None), ("with T-CBF filter", flt)):
             planner = GoalStabilityMPC(samples=args.samples, u_min=U_MIN, u_max=U_MAX)

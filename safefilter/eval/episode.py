@@ -9,8 +9,9 @@ One control step ``k`` (``obs``/``info`` are what the env returned last)
 1. **Observe**: ``tobs = observe(obs, info)`` — by default an
    :class:`~safefilter.eval.observe.EnvObserver` building a
    :class:`~safefilter.barriers.observation.TerrainObservation` (measured pose,
-   the robot's *local* elevation map with NaN where unknown, the last applied
-   command, dt).
+   the robot's *local* elevation map with NaN where unknown — except under the
+   robot's start pose, filled with the plane under its wheels, see
+   :mod:`safefilter.eval.observe` —, the last applied command, dt).
 2. **Plan**: ``u_nom = controller.act(state6, terrain, goal)`` with ``state6``
    the pose (x, y, z, roll, pitch, yaw) from ``info["state"]`` and ``goal`` the
    env's goal. Which map the planner gets is ``planner_map``
@@ -43,8 +44,8 @@ The loop ends when the env terminates or truncates (``info["event"]`` names
 why: ``"goal"``, ``"rollover"``, ``"immobilized"``, ``"off_map"``,
 ``"timeout"``) or after ``max_steps`` steps (then :attr:`EpisodeResult.event`
 is ``None``). ``run_episode`` resets the env (``seed``, ``options``), the
-controller (``controller.reset(seed=seed)``) and the filter
-(``safety_filter.reset()``) first.
+observer (``observe.reset()`` when it has one), the controller
+(``controller.reset(seed=seed)``) and the filter (``safety_filter.reset()``) first.
 
 What is recorded
 ----------------
@@ -346,7 +347,9 @@ class EpisodeResult:
             for name in cls._PER_BARRIER:
                 kw[name] = {k: _array(v) for k, v in d[name].items()}
         except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"not an EpisodeResult record (to_dict(arrays=True)): {type(exc).__name__}: {exc}") from exc
+            raise InputError(
+                f"not an EpisodeResult record (to_dict(arrays=True)): {type(exc).__name__}: {exc}"
+            ) from exc
         return cls(**kw)
 
 
@@ -443,6 +446,8 @@ def run_episode(
     dt = float(getattr(observe, "dt", None) or (1.0 / rate if rate else float("nan")))
 
     obs, info = env.reset(seed=seed, options=options)
+    if callable(getattr(observe, "reset", None)):
+        observe.reset()  # a stateful observer (EnvObserver's footprint prior) starts a new episode
     controller.reset(seed=seed)
     if safety_filter is not None:
         safety_filter.reset()

@@ -122,6 +122,8 @@ class SafetyFilterWrapper(gym.ActionWrapper):
         reset = getattr(self.safety_filter, "reset", None)
         if callable(reset):
             reset()
+        if callable(getattr(self.make_obs, "reset", None)):
+            self.make_obs.reset()  # a stateful observer (EnvObserver's footprint prior) starts a new episode
         self.last_result = None
         self._barrier_obs = self.make_obs(obs, info)
         return obs, info

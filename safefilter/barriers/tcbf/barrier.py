@@ -123,12 +123,11 @@ class TCBFBarrier(Barrier):
     gamma : float
         Decay rate γ ∈ (0, 1] (use the training value; see the module docstring).
     name : str
-    v_reach : float or None
-        Largest |v| [m/s] the dynamics model executes, which sizes the map crop (default:
-        the robot's speed range of ``model_dynamics``, else the V4W's); ``None`` with
-        ``crop=False`` uses the whole map.
+    v_reach : float, optional
+        Largest |v| [m/s] the dynamics model executes; it sizes the map crop. Default: from
+        the ``robot`` spec of ``model_dynamics`` (or of its ``kinematics``), else the V4W's 2.1 m/s.
     crop : bool
-        Convert only the reachable part of the map (module docstring).
+        Convert only the reachable part of the map (module docstring); ``False`` converts all of it.
 
     Raises
     ------
