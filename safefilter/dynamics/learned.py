@@ -61,7 +61,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timezone
@@ -78,6 +77,7 @@ from torch import nn
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel, _check_dt, _wrap_angle
 from safefilter.errors import ConfigError, FileFormatError, InputError
+from safefilter.fileio import write_atomic as _write_atomic
 from safefilter.terrain.heightmap import HeightMap
 from safefilter.terrain.patches import MapTensor, PatchSpec, extract_patches_torch
 
@@ -596,18 +596,6 @@ def train_learned_dynamics(
 
 
 # ---------------------------------------------------------------------- files
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _json_path(path: str | os.PathLike) -> Path:
     p = Path(path)
     if p.suffix == ".safetensors":

@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from importlib import resources
@@ -36,6 +35,7 @@ import torch
 
 from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
 from safefilter.errors import ConfigError, FileFormatError, InputError
+from safefilter.fileio import write_atomic as _write_atomic
 
 __all__ = [
     "MODEL_SCHEMA_VERSION",
@@ -105,18 +105,6 @@ def _json_ready(value: Any, what: str) -> Any:
         return json.loads(json.dumps(value, allow_nan=False))
     except (TypeError, ValueError) as exc:
         raise InputError(f"{what} must be JSON-serializable with finite numbers: {exc}") from exc
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _prefix(dir_or_prefix: str | os.PathLike) -> Path:
