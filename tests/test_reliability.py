@@ -361,7 +361,7 @@ def test_trained_tcbf_does_not_judge_unknown_cells_ahead_safer_than_flat():
     except FileFormatError as exc:
         pytest.skip(f"no shipped T-CBF model: {exc}")
     rows, cols = net.config.rows, net.config.cols
-    flat = torch.zeros((1, rows, cols))
+    flat = torch.full((1, rows, cols), net.config.ground_fill)  # known level ground under the wheels
     unknown = flat.clone()
     unknown[:, rows // 2:, :] = torch.nan  # every cell ahead of the robot's centre
     U = torch.tensor([[v, w] for v in np.linspace(0.1, 1.5, 8) for w in np.linspace(-1.0, 1.0, 5)],

@@ -127,7 +127,7 @@ def test_unknown_cells_are_never_judged_safer_than_known_flat_for_any_weights(se
     m = _model(seed)
     patch, u = _inputs(m.config, 4)
     patch[:, 50:, :] = float("nan")  # everything ahead of the centre unknown
-    flat = torch.nan_to_num(patch, nan=0.0)
+    flat = torch.nan_to_num(patch, nan=m.config.ground_fill)  # known level ground there
     h_unknown, h_flat = m(patch, u), m(flat, u)
     assert (h_unknown <= h_flat).all()
     assert torch.equal(h_unknown, torch.minimum(m._h(patch, u), m._h(flat, u)))
@@ -175,6 +175,8 @@ def test_config_json_round_trip_and_validation():
         dict(rows=0),
         dict(height_clip=-0.5),
         dict(unknown_fill=2.0),
+        dict(ground_fill=0.6),
+        dict(ground_fill=float("nan")),
         dict(v_scale=float("inf")),
         dict(conv_channels=(8, "16")),
         dict(rows=1),  # the 2 × 2 stem shrinks one row to nothing

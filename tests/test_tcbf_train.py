@@ -9,7 +9,10 @@ import torch
 from safefilter.barriers.tcbf.loss import LossConfig
 from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
 from safefilter.barriers.tcbf.train import (
+    SELECTIONS,
     Metrics,
+    calibrate_offset,
+    with_offset,
     TrainConfig,
     evaluate_tcbf,
     train_tcbf,
@@ -103,6 +106,46 @@ def test_training_is_seeded_and_leaves_global_rng_alone():
     assert a.metrics is None and a.history[0].val is None
 
 
+@pytest.mark.parametrize("select", ["val_loss", "val_score"])
+def test_selection_keeps_the_weights_of_the_best_validation_epoch(select):
+    """The returned model is the chosen epoch's: its validation loss/metrics are that epoch's record."""
+    train_ds, val_ds = split_by_testbed(balance(synthetic(n_testbeds=6, per_testbed=16), seed=1), 0.34, seed=1)
+    cfg = TrainConfig(epochs=4, lr=3e-2, batch_size=32, seed=2, num_threads=1, select=select,
+                      model=TCBFConfig(conv_channels=(4, 8), conv_kernels=(2, 3), conv_strides=(2, 4)))
+    result = train_tcbf(train_ds, val_ds, cfg, progress=False)
+    scores = [SELECTIONS[select](r.val, r.val_metrics) for r in result.history]
+    best = max(range(len(scores)), key=lambda i: (scores[i], i))  # ties: the later epoch
+    assert result.best_epoch == best + 1
+    assert result.best_epoch < cfg.epochs  # this seed and lr peak early: the restore path is exercised
+    assert result.metrics == result.history[best].val_metrics
+    last = train_tcbf(train_ds, val_ds, TrainConfig(**{**cfg.__dict__, "select": "last"}), progress=False)
+    assert last.best_epoch == cfg.epochs and last.metrics == last.history[-1].val_metrics
+    with pytest.raises(ConfigError, match="validation set"):
+        train_tcbf(train_ds, None, cfg, progress=False)
+
+
+@pytest.mark.parametrize("target", [0.0, 0.1, 0.25])
+def test_calibrated_offset_meets_the_false_safe_target_exactly_and_only_tightens(target):
+    ds = synthetic(n_testbeds=4, per_testbed=20, seed=3)
+    model = TCBF(TCBFConfig(conv_channels=(4, 8), conv_kernels=(2, 3), conv_strides=(2, 4)))
+    with torch.no_grad():  # an untrained net calls most samples safe: shift its zero level up first
+        model.head.mlp[-1].bias += 1.0
+    before = evaluate_tcbf(model, ds)
+    assert before.false_safe_rate > 0.5
+    delta = calibrate_offset(model, ds, max_false_safe=target)
+    calibrated = with_offset(model, delta)
+    after = evaluate_tcbf(calibrated, ds)
+    allowed = int(np.floor(target * ds.n_unsafe + 1e-9))
+    assert delta > 0 and calibrated.config.output_offset == pytest.approx(delta)
+    assert after.false_safe_rate <= target and after.n_unsafe - round(after.accuracy_unsafe * after.n_unsafe) == allowed
+    patch, u = torch.tensor(ds.patch_t[:5]), torch.tensor(ds.u_t[:5])
+    with torch.no_grad():
+        assert torch.allclose(calibrated(patch, u), model(patch, u) - delta)
+    assert calibrate_offset(calibrated, ds, max_false_safe=min(1.0 - 1e-6, target + 0.3)) == 0.0  # already met
+    with pytest.raises(ConfigError):
+        calibrate_offset(model, ds, max_false_safe=1.0)
+
+
 def _constant_model(value: float) -> TCBF:
     """A T-CBF whose output is exactly ``value`` for every input (last layer zeroed)."""
     model = TCBF(TCBFConfig())
@@ -161,6 +204,7 @@ def test_train_config_round_trip_and_validation():
         dict(weight_decay=-0.1),
         dict(device="toaster"),
         dict(num_threads=0),
+        dict(select="best"),
     ):
         with pytest.raises(ConfigError):
             TrainConfig(**bad)

@@ -38,6 +38,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--epochs", type=int, default=150, help="T-CBF epochs (default 150)")
     p.add_argument("--seed", type=int, default=0, help="seed of the balance, the split and the training (default 0)")
     p.add_argument("--holdout", type=float, default=0.2, help="share held out by testbed (default 0.2)")
+    p.add_argument("--val-fraction", type=float, default=0.0,
+                   help="share of the training testbeds set aside (by testbed) to choose the epoch by; "
+                        "0: none, the last epoch is kept (default 0)")
+    p.add_argument("--select", default=None,
+                   help="epoch selection on that validation set: last, val_loss or val_score "
+                        "(default val_score with --val-fraction, else last)")
+    p.add_argument("--calibrate-false-safe", type=float, default=None, metavar="RATE",
+                   help="raise the model's zero level until the false-safe rate on the selection testbeds "
+                        "is at most RATE (needs --val-fraction > 0)")
     p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
@@ -67,6 +76,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from safefilter import __version__
     from safefilter.barriers.tcbf import LossConfig, TCBFConfig, TrainConfig, evaluate_tcbf, save_model, train_tcbf
+    from safefilter.barriers.tcbf.train import SELECTIONS, calibrate_offset, with_offset
     from safefilter.errors import ConfigError
     from safefilter.data.dataset import TransitionDataset, balance, concat, split_by_testbed
 
@@ -77,6 +87,20 @@ def _run(args: argparse.Namespace) -> int:
     except (argparse.ArgumentTypeError, ValueError, ConfigError) as exc:
         print(f"safefilter train: {exc}", file=sys.stderr)
         return 2
+    select = args.select or ("val_score" if args.val_fraction > 0 else "last")
+    if not 0.0 <= args.val_fraction < 1.0:
+        print(f"safefilter train: --val-fraction must be in [0, 1), got {args.val_fraction}", file=sys.stderr)
+        return 2
+    if args.calibrate_false_safe is not None and (
+        args.val_fraction == 0 or not 0.0 <= args.calibrate_false_safe < 1.0
+    ):
+        print("safefilter train: --calibrate-false-safe needs --val-fraction > 0 and a rate in [0, 1)",
+              file=sys.stderr)
+        return 2
+    if select not in SELECTIONS or (select != "last" and args.val_fraction == 0):
+        print(f"safefilter train: --select must be one of {sorted(SELECTIONS)}, and all but 'last' need "
+              f"--val-fraction > 0 (got {select!r}, --val-fraction {args.val_fraction})", file=sys.stderr)
+        return 2
     command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else None
     t0 = time.perf_counter()
     parts = [TransitionDataset.load(path) for path in args.data]
@@ -84,6 +108,10 @@ def _run(args: argparse.Namespace) -> int:
     balanced = balance(full, seed=args.seed)
     train_ds, val_ds = split_by_testbed(balanced, args.holdout, seed=args.seed)
     held = sorted(set(val_ds.testbed_id.tolist()))
+    select_ds = None
+    if args.val_fraction > 0:
+        # the selection set comes from the training testbeds: the held-out ones stay unseen
+        train_ds, select_ds = split_by_testbed(train_ds, args.val_fraction, seed=args.seed + 1)
     print(f"{', '.join(map(str, args.data))}: {len(full)} samples ({full.n_unsafe} unsafe); balanced {len(balanced)}; "
           f"train {len(train_ds)} ({train_ds.n_unsafe} unsafe), held out {len(val_ds)} ({val_ds.n_unsafe} unsafe) "
           f"on {len(held)} of {len(np.unique(full.testbed_id))} testbeds")
@@ -96,10 +124,21 @@ def _run(args: argparse.Namespace) -> int:
         loss=LossConfig(c=c, eps=eps, gamma=args.gamma),
         model=model_config,
         num_threads=args.threads,
+        select=select,
     )
-    result = train_tcbf(train_ds, val_ds, config, progress=not args.no_progress)
+    result = train_tcbf(train_ds, select_ds if select_ds is not None else val_ds, config,
+                        progress=not args.no_progress)
+    model = result.model
+    offset = 0.0
+    if args.calibrate_false_safe is not None:
+        # the zero level is moved on the selection testbeds, never on the reported ones
+        offset = calibrate_offset(model, select_ds, max_false_safe=args.calibrate_false_safe)
+        model = with_offset(model, offset)
+        print(f"calibrated on the selection testbeds: output offset +{offset:.4f} for false-safe "
+              f"≤ {args.calibrate_false_safe:.3f} there")
+    held_metrics = evaluate_tcbf(model, val_ds, gamma=args.gamma)
     held_full = full.subset(np.isin(full.testbed_id, held))
-    unbalanced = evaluate_tcbf(result.model, held_full, gamma=args.gamma)
+    unbalanced = evaluate_tcbf(model, held_full, gamma=args.gamma)
     test_metrics = None
     if args.test_data:
         tparts = [TransitionDataset.load(path) for path in args.test_data]
@@ -110,8 +149,8 @@ def _run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
         test_metrics = {
-            "all": evaluate_tcbf(result.model, test, gamma=args.gamma).to_dict(),
-            "balanced": evaluate_tcbf(result.model, balance(test, seed=args.seed), gamma=args.gamma).to_dict(),
+            "all": evaluate_tcbf(model, test, gamma=args.gamma).to_dict(),
+            "balanced": evaluate_tcbf(model, balance(test, seed=args.seed), gamma=args.gamma).to_dict(),
             "data": [str(p) for p in args.test_data],
             "data_sha256": [_sha256(p) for p in args.test_data],
             "testbeds": len(np.unique(test.testbed_id)),
@@ -125,10 +164,18 @@ def _run(args: argparse.Namespace) -> int:
         "n_balanced": len(balanced),
         "n_train": len(train_ds),
         "n_held_out": len(val_ds),
+        "val_fraction": args.val_fraction,
+        "select": select,
+        "selection_testbeds": sorted(set(select_ds.testbed_id.tolist())) if select_ds is not None else [],
+        "n_selection": len(select_ds) if select_ds is not None else 0,
+        "best_epoch": result.best_epoch,
+        "calibrate_false_safe": args.calibrate_false_safe,
+        "output_offset": offset,
     }
     metrics = {
-        "held_out": result.metrics.to_dict() if result.metrics is not None else None,
-        "train": result.train_metrics.to_dict(),
+        "held_out": held_metrics.to_dict(),
+        "selection": evaluate_tcbf(model, select_ds, gamma=args.gamma).to_dict() if select_ds is not None else None,
+        "train": evaluate_tcbf(model, train_ds, gamma=args.gamma).to_dict(),
         "held_out_unbalanced": unbalanced.to_dict(),
         "test": test_metrics,
         "split": split,
@@ -152,13 +199,13 @@ def _run(args: argparse.Namespace) -> int:
         "torch": torch.__version__,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    files = save_model(result.model, args.out / args.name, metrics=metrics, provenance=provenance)
-    m = result.metrics
-    print(f"T-CBF ({result.model.num_parameters} parameters) trained in {seconds:.0f} s")
-    if m is not None:
-        print(f"held out (balanced, {m.n} samples): accuracy {m.accuracy:.3f}, safe {m.accuracy_safe:.3f}, "
-              f"unsafe {m.accuracy_unsafe:.3f}, false-safe {m.false_safe_rate:.3f}, "
-              f"CBF condition {m.cbf_satisfied:.3f} of {m.n_safe_transitions} safe transitions")
+    files = save_model(model, args.out / args.name, metrics=metrics, provenance=provenance)
+    m = held_metrics
+    print(f"T-CBF ({model.num_parameters} parameters) trained in {seconds:.0f} s; "
+          f"kept epoch {result.best_epoch} ({select})")
+    print(f"held out (balanced, {m.n} samples): accuracy {m.accuracy:.3f}, safe {m.accuracy_safe:.3f}, "
+          f"unsafe {m.accuracy_unsafe:.3f}, false-safe {m.false_safe_rate:.3f}, "
+          f"CBF condition {m.cbf_satisfied:.3f} of {m.n_safe_transitions} safe transitions")
     u = unbalanced
     print(f"held out (all samples of those testbeds, {u.n}): accuracy {u.accuracy:.3f}, "
           f"false-safe {u.false_safe_rate:.3f}, CBF condition {u.cbf_satisfied:.3f}")

@@ -25,8 +25,11 @@ barrier is :meth:`TCBFBarrier.from_file`, which takes γ from the model's
 training config (the γ its CBF loss term was trained for).
 
 Filters use the planner's command box (v ∈ [−0.8, 1.0] m/s, ω ∈ [−1.5, 1.5]
-rad/s), the closed-form QP and the ``"brake"`` infeasibility policy (the
-paper pauses the robot).
+rad/s), the closed-form QP and the :data:`FILTER_POLICY` infeasibility policy
+(``"slack"``: the command that violates the barrier rows least). The paper
+pauses the robot (``"brake"``); in our closed loop braking left the robot
+standing where the barrier was already negative, so it never recovered and
+timed out (the demo found the same, see the README).
 
 Episodes
 --------
@@ -176,11 +179,15 @@ def _mppi(ctx: PlannerContext, **kwargs: Any) -> Any:
     return GoalStabilityMPC(dt=ctx.dt, u_min=lo, u_max=hi, seed=ctx.seed, **kwargs)
 
 
+FILTER_POLICY = "slack"
+"""Infeasibility policy of the benchmark's filters (``tcbf``, ``rollpitch``); part of every episode key."""
+
+
 def _filter(barriers: list) -> Any:
     from safefilter.filter import SafetyFilter
 
     lo, hi = COMMAND_BOX
-    return SafetyFilter(barriers, lo, hi, solver="closed_form", on_infeasible="brake")
+    return SafetyFilter(barriers, lo, hi, solver="closed_form", on_infeasible=FILTER_POLICY)
 
 
 TCBF_PLANNER_SAMPLES = 48
@@ -409,9 +416,29 @@ class EpisodeSpec:
 
     @property
     def key(self) -> str:
-        """Hash of everything that determines the episode (what resuming matches on)."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """Hash of everything that determines the episode (what resuming matches on).
+
+        Besides the spec's fields: the filters' :data:`FILTER_POLICY` and, for
+        the T-CBF planners, the sha256 of the model's weights, so replacing the
+        shipped model (or the file a path names) never reuses stale records.
+        """
+        d = self.to_dict()
+        d["filter_policy"] = FILTER_POLICY
+        if self.planner in TCBF_PLANNERS:
+            d["tcbf_weights_sha256"] = _model_weights_sha256(self.tcbf_model)
+        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha1(blob.encode("utf-8")).hexdigest()[:16]
+
+
+def _model_weights_sha256(model: str | None) -> str | None:
+    """sha256 of a T-CBF model's ``.safetensors`` (None when there is no such file)."""
+    from safefilter.barriers.tcbf.io import default_model_path
+
+    path = default_model_path() if model is None else Path(model)
+    weights = path if path.suffix == ".safetensors" else path.with_suffix(".safetensors")
+    if not weights.is_file():
+        return None
+    return hashlib.sha256(weights.read_bytes()).hexdigest()
 
 
 def episode_specs(

@@ -26,8 +26,10 @@ from safefilter.barriers.tcbf.train import (
     Metrics,
     TrainConfig,
     TrainResult,
+    calibrate_offset,
     evaluate_tcbf,
     train_tcbf,
+    with_offset,
 )
 
 __all__ = [
@@ -43,6 +45,8 @@ __all__ = [
     "Metrics",
     "train_tcbf",
     "evaluate_tcbf",
+    "calibrate_offset",
+    "with_offset",
     "ModelFiles",
     "ModelInfo",
     "MODEL_SCHEMA_VERSION",

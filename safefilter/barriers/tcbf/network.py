@@ -125,10 +125,22 @@ class TCBFConfig:
     activation : str
         A key of :data:`ACTIVATIONS`.
     conservative_unknown : bool
-        Unknown cells are never judged safer than flat ground: for a patch with
-        unknown cells, ``h = min(h(patch), h(patch with its unknown cells at the
-        robot's height, known))``. Holds by construction for any weights, at the
-        price of a second network pass on those patches.
+        Unknown cells are never judged safer than level ground: for a patch
+        with unknown cells, ``h = min(h(patch), h(patch with its unknown cells
+        known, at ground_fill))``. Holds by construction for any weights, at
+        the price of a second network pass on those patches.
+    ground_fill : float
+        Relative height [m] of the unknown cells in the conservative pass:
+        level ground under the robot. Patches are heights minus the robot's
+        reference z (the wheel centres), so level ground reads one wheel radius
+        below it: −0.06 m for the V4W (the median cell of the collected patches
+        is −0.067 m). A fill at 0 m (the wheel centres) would compare unknown
+        cells with a 0.06 m step up.
+    output_offset : float
+        Subtracted from the network's output: ``h = net(patch, u) −
+        output_offset``. 0 after training; :func:`~safefilter.barriers.tcbf.calibrate_offset`
+        raises it so that a validation set's false-safe rate meets a target
+        (a more cautious zero level of the same network).
     """
 
     rows: int = 100
@@ -147,6 +159,8 @@ class TCBFConfig:
     head_hidden: tuple[int, ...] = (64,)
     activation: str = "silu"
     conservative_unknown: bool = True
+    ground_fill: float = -0.06
+    output_offset: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.conservative_unknown, bool):
@@ -167,6 +181,16 @@ class TCBFConfig:
         if isinstance(fill, bool) or not isinstance(fill, (int, float)) or not -1.0 <= fill <= 1.0:
             raise ConfigError(f"TCBFConfig.unknown_fill must be a number in [-1, 1], got {fill!r}")
         object.__setattr__(self, "unknown_fill", float(fill))
+        g = self.ground_fill
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not abs(g) <= self.height_clip:
+            raise ConfigError(
+                f"TCBFConfig.ground_fill must be a height [m] within ±height_clip ({self.height_clip}), got {g!r}"
+            )
+        object.__setattr__(self, "ground_fill", float(g))
+        off = self.output_offset
+        if isinstance(off, bool) or not isinstance(off, (int, float)) or not math.isfinite(off):
+            raise ConfigError(f"TCBFConfig.output_offset must be a finite number, got {off!r}")
+        object.__setattr__(self, "output_offset", float(off))
         n = len(self.conv_channels)
         if n == 0 or len(self.conv_kernels) != n or len(self.conv_strides) != n:
             raise ConfigError(
@@ -362,8 +386,10 @@ class TCBF(nn.Module):
             partly_unknown = torch.isnan(patch).flatten(1).any(dim=1)
             if bool(partly_unknown.any()):
                 idx = partly_unknown.nonzero().squeeze(1)
-                h_flat = self._h(torch.nan_to_num(patch[idx], nan=0.0), u[idx])
+                h_flat = self._h(torch.nan_to_num(patch[idx], nan=cfg.ground_fill), u[idx])
                 h = h.index_put((idx,), torch.minimum(h[idx], h_flat))
+        if cfg.output_offset:
+            h = h - cfg.output_offset
         return h
 
     def _h(self, patch: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

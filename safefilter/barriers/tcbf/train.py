@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -42,7 +43,7 @@ from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
 from safefilter.data.dataset import TransitionDataset
 from safefilter.errors import ConfigError, InputError
 
-__all__ = ["TrainConfig", "Metrics", "EpochRecord", "TrainResult", "train_tcbf", "evaluate_tcbf"]
+__all__ = ["SELECTIONS", "calibrate_offset", "with_offset", "TrainConfig", "Metrics", "EpochRecord", "TrainResult", "train_tcbf", "evaluate_tcbf"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,12 @@ class TrainConfig:
     num_threads : int or None
         CPU threads torch uses during training (restored afterwards); None
         leaves torch's setting alone. On a shared machine 1 is often fastest.
+    select : str
+        Which epoch's weights are returned, a key of :data:`SELECTIONS`:
+        ``"last"`` (the last epoch), ``"val_loss"`` (lowest total loss on the
+        validation set) or ``"val_score"`` (highest ``accuracy − 2·false-safe
+        excess over 5 % + 0.5·CBF condition`` on it). Selecting needs a
+        validation set that is *not* the set the model is reported on.
     """
 
     epochs: int = 150
@@ -84,8 +91,11 @@ class TrainConfig:
     model: TCBFConfig = field(default_factory=TCBFConfig)
     device: str = "cpu"
     num_threads: int | None = None
+    select: str = "last"
 
     def __post_init__(self) -> None:
+        if self.select not in SELECTIONS:
+            raise ConfigError(f"TrainConfig.select must be one of {sorted(SELECTIONS)}, got {self.select!r}")
         for name in ("epochs", "batch_size"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -132,6 +142,31 @@ class TrainConfig:
             return cls(**data)
         except TypeError as exc:
             raise ConfigError(f"invalid TrainConfig fields: {exc}") from exc
+
+
+def _select_last(val_terms: dict[str, float] | None, val_metrics: "Metrics | None") -> float:
+    return 0.0
+
+
+def _select_val_loss(val_terms: dict[str, float] | None, val_metrics: "Metrics | None") -> float:
+    return -val_terms["total"] if val_terms is not None else -math.inf
+
+
+def _select_val_score(val_terms: dict[str, float] | None, val_metrics: "Metrics | None") -> float:
+    if val_metrics is None:
+        return -math.inf
+    m = val_metrics
+    cbf = 0.0 if math.isnan(m.cbf_satisfied) else m.cbf_satisfied
+    return m.accuracy - 2.0 * max(0.0, m.false_safe_rate - 0.05) + 0.5 * cbf
+
+
+SELECTIONS: dict[str, Callable[[dict[str, float] | None, "Metrics | None"], float]] = {
+    "last": _select_last,
+    "val_loss": _select_val_loss,
+    "val_score": _select_val_score,
+}
+"""Epoch selection rules by name (``TrainConfig.select``): a score per epoch, higher is better.
+``"last"`` scores every epoch alike and the last one wins the tie."""
 
 
 def _fraction(num: int, den: int) -> float:
@@ -216,7 +251,8 @@ class TrainResult:
     Attributes
     ----------
     model : TCBF
-        The trained network after the last epoch, on the CPU, in eval mode.
+        The trained network (the epoch ``config.select`` chose), on the CPU,
+        in eval mode.
     config : TrainConfig
     history : list of EpochRecord
     metrics : Metrics or None
@@ -230,6 +266,8 @@ class TrainResult:
     history: list[EpochRecord]
     metrics: Metrics | None
     train_metrics: Metrics
+    best_epoch: int = 0
+    """The 1-based epoch whose weights :attr:`model` holds."""
 
 
 @dataclass(frozen=True)
@@ -355,6 +393,68 @@ def evaluate_tcbf(
     return _metrics(h_t, h_n, data, gamma)
 
 
+def calibrate_offset(
+    model: TCBF, dataset: TransitionDataset, *, max_false_safe: float = 0.05, batch_size: int = 256
+) -> float:
+    """The smallest extra output offset [h units] that brings ``dataset``'s false-safe rate to ``max_false_safe``.
+
+    A sample is predicted safe when ``h ≥ 0``; with ``h' = h − δ`` at most
+    ``⌊max_false_safe · n_unsafe⌋`` unsafe samples keep ``h' ≥ 0``. Only ever
+    more cautious: δ ≥ 0 (0 when the rate is already met). Calibrate on a set
+    the model is not reported on (the trainer's selection testbeds), then
+    apply it with :func:`with_offset`.
+
+    Parameters
+    ----------
+    model : TCBF
+    dataset : TransitionDataset
+        Must contain unsafe samples.
+    max_false_safe : float
+        Target rate in [0, 1).
+
+    Returns
+    -------
+    float
+        δ to add to the model's ``output_offset``.
+    """
+    if not isinstance(model, TCBF):
+        raise InputError(f"model must be a TCBF, got {type(model).__name__}")
+    _check_dataset(dataset, model.config, "dataset")
+    if not (isinstance(max_false_safe, (int, float)) and 0.0 <= max_false_safe < 1.0):
+        raise ConfigError(f"max_false_safe must be in [0, 1), got {max_false_safe!r}")
+    param = model.features.weight
+    data = _Tensors.of(dataset, param.device, param.dtype)
+    if not bool(data.unsafe.any()):
+        raise InputError("calibrate_offset needs unsafe samples in the dataset")
+    was_training = model.training
+    model.eval()
+    try:
+        h_t, _ = _predict(model, data, batch_size)
+    finally:
+        model.train(was_training)
+    h_unsafe = np.sort(h_t[data.unsafe].cpu().numpy())[::-1]  # descending, in the model's dtype
+    allowed = int(math.floor(max_false_safe * len(h_unsafe) + 1e-9))
+    if allowed >= len(h_unsafe):
+        return 0.0
+    # every unsafe h above the (allowed+1)-th largest may stay safe; that one must drop below 0
+    top = h_unsafe[allowed]
+    delta = float(np.nextafter(top, np.array(np.inf, dtype=top.dtype)))
+    return max(0.0, delta)
+
+
+def with_offset(model: TCBF, delta: float) -> TCBF:
+    """A copy of ``model`` with ``delta`` added to its ``output_offset`` (same weights, eval mode)."""
+    if not isinstance(model, TCBF):
+        raise InputError(f"model must be a TCBF, got {type(model).__name__}")
+    if not (isinstance(delta, (int, float)) and math.isfinite(delta)):
+        raise ConfigError(f"delta must be a finite number, got {delta!r}")
+    from dataclasses import replace
+
+    out = TCBF(replace(model.config, output_offset=model.config.output_offset + float(delta)))
+    out.load_state_dict(model.state_dict())
+    return out.to(model.features.weight.dtype).eval()
+
+
 def _val_loss(model: TCBF, data: _Tensors, h_t: torch.Tensor, h_n: torch.Tensor, loss: LossConfig) -> dict[str, float]:
     terms = tcbf_loss(
         h_t[data.unsafe], h_t[~data.unsafe], h_n, h_t[data.pair], c=loss.c, eps=loss.eps, gamma=loss.gamma
@@ -393,6 +493,8 @@ def train_tcbf(
         raise InputError("train_ds is empty")
     if val_ds is not None:
         _check_dataset(val_ds, config.model, "val_ds")
+    if config.select != "last" and (val_ds is None or len(val_ds) == 0):
+        raise ConfigError(f"TrainConfig.select={config.select!r} needs a non-empty validation set")
     threads = torch.get_num_threads()
     if config.num_threads is not None:
         torch.set_num_threads(config.num_threads)
@@ -417,6 +519,7 @@ def _train(
         train = _Tensors.of(train_ds, device, dtype)
         val = _Tensors.of(val_ds, device, dtype) if val_ds is not None and len(val_ds) else None
         opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        best_score, best_epoch, best_state = -math.inf, 0, None
         n = len(train_ds)
         bar = tqdm(range(1, config.epochs + 1), desc="train T-CBF", unit="epoch", disable=not progress)
         for epoch in bar:
@@ -441,14 +544,21 @@ def _train(
                 val_terms = _val_loss(model, val, h_t, h_n, loss_cfg)
                 val_metrics = _metrics(h_t, h_n, val, loss_cfg.gamma)
             history.append(EpochRecord(epoch, train_terms, val_terms, val_metrics, time.perf_counter() - t0))
+            score = SELECTIONS[config.select](val_terms, val_metrics)
+            if score >= best_score:
+                best_score, best_epoch = score, epoch
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             postfix = {"loss": f"{train_terms['total']:.4f}"}
             if val_metrics is not None:
                 postfix["val_acc"] = f"{val_metrics.accuracy:.3f}"
                 postfix["val_false_safe"] = f"{val_metrics.false_safe_rate:.3f}"
             bar.set_postfix(postfix)
         bar.close()
+        model.load_state_dict(best_state)
 
     model = model.cpu().eval()
     train_metrics = evaluate_tcbf(model, train_ds, gamma=loss_cfg.gamma)
     metrics = evaluate_tcbf(model, val_ds, gamma=loss_cfg.gamma) if val_ds is not None else None
-    return TrainResult(model=model, config=config, history=history, metrics=metrics, train_metrics=train_metrics)
+    return TrainResult(
+        model=model, config=config, history=history, metrics=metrics, train_metrics=train_metrics, best_epoch=best_epoch
+    )
