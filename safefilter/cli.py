@@ -48,6 +48,7 @@ def register_subcommand(
 COMMAND_MODULES: tuple[str, ...] = (
     "safefilter.commands.demo",
     "safefilter.commands.evaluate",
+    "safefilter.commands.diagnose",
     "safefilter.commands.collect",
     "safefilter.commands.train",
     "safefilter.commands.safe_region",

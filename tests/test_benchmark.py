@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 import logging
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from safefilter.errors import ConfigError, FileFormatError, InputError
 from safefilter.eval import benchmark as bm
+from safefilter.eval.diagnose import CAUSES, diagnose_record
 from safefilter.eval.custom_terrain import choose_pairs, dem_testbeds, load_terrain
 from safefilter.eval.metrics import aggregate, mean_std
 from safefilter.eval.report import TABLE_COLUMNS, markdown_table
@@ -259,8 +261,24 @@ def test_tcbf_planners_run_end_to_end_with_a_given_model(tiny_testbeds, untraine
         assert rec["steps"] == 2 and rec["tcbf_model"] == spec.tcbf_model
         assert rec["filtered"] == (spec.planner == "tcbf")
         assert len(rec["step_ms"]["filter"]) == (2 if spec.planner == "tcbf" else 0)
+        tr = rec["trace"]  # what `safefilter diagnose` reads
+        assert len(tr["t"]) == len(tr["roll"]) == 3 and len(tr["status"]) == len(tr["command"]) == 2
+        assert (list(tr["h_now"]) == ["tcbf"]) == (spec.planner == "tcbf")
+        assert (tr["plan_margin"][0] is not None) == (spec.planner == "tcbf_planner")
+        assert diagnose_record(rec).cause in CAUSES
+        json.dumps(rec, allow_nan=False)  # the trace keeps the record valid JSON (NaN → null)
     other = bm.episode_specs(tiny_testbeds[:1], ["tcbf"], timeout_s=0.2)[0]
     assert other.key != specs[0].key  # another model is another episode
+    # replacing the weights a path names changes the key: no stale records on resume
+    key = specs[0].key
+    weights = Path(untrained_tcbf).with_suffix(".safetensors")
+    original = weights.read_bytes()
+    try:
+        weights.write_bytes(original + b" ")
+        assert bm.EpisodeSpec.from_dict(specs[0].to_dict()).key != key
+    finally:
+        weights.write_bytes(original)
+    assert bm.EpisodeSpec.from_dict(specs[0].to_dict()).key == key
 
 
 def test_results_file_truncated_last_line_is_skipped(tmp_path, caplog):

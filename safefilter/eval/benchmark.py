@@ -57,7 +57,10 @@ over the episode [rad]), ``max_roll``, ``max_pitch``, ``rollover``,
 ``filtered``, ``interventions`` (steps where the filter changed the
 command), ``plan_rejected_steps`` (steps where the planner's own barrier
 rejected every sample), ``path_length``, ``final_distance``, ``trajectory``
-([[x, y], …] per step [m]); timing: ``wall_s`` and ``step_ms``
+([[x, y], …] per step [m]), ``trace`` (per step: ``t`` [s], ``roll``,
+``pitch`` [rad], ``nominal`` and ``command`` [[v, ω]], filter ``status``,
+``h_now`` and ``margin`` per barrier, the planner's own ``plan_margin`` and
+``plan_rejected``; what :mod:`safefilter.eval.diagnose` reads); timing: ``wall_s`` and ``step_ms``
 (``{"planner": [...], "filter": [...]}`` per step [ms]).
 
 Running many: :func:`run_benchmark`
@@ -100,7 +103,9 @@ __all__ = [
     "MAPS",
     "TIMING_KEYS",
     "COMMAND_BOX",
+    "FILTER_POLICY",
     "register_planner",
+    "trace_episode_spec",
     "build_planner",
     "planner_available",
     "TestbedSpec",
@@ -455,12 +460,50 @@ def episode_specs(
             for tb in testbeds for p in planners]
 
 
+def _r(a: Any, nd: int = 4) -> list:
+    """Rounded nested list of finite floats (NaN → None, so the record stays valid JSON)."""
+    arr = np.asarray(a, dtype=np.float64)
+    out = np.round(arr, nd).tolist()
+    if np.isnan(arr).any():
+        def fix(x: Any) -> Any:
+            return [fix(v) for v in x] if isinstance(x, list) else (None if x != x else x)
+
+        out = fix(out)
+    return out
+
+
+def _trace(res: Any) -> dict[str, Any]:
+    """Per-step series a diagnosis reads (:mod:`safefilter.eval.diagnose`): N steps each, roll/pitch N + 1."""
+    return {
+        "t": _r(res.time, 3),
+        "roll": _r(res.states[:, 3]),
+        "pitch": _r(res.states[:, 4]),
+        "nominal": _r(res.nominal, 3),
+        "command": _r(res.command, 3),
+        "status": list(res.status),
+        "h_now": {k: _r(v) for k, v in res.h_now.items()},
+        "margin": {k: _r(v) for k, v in res.margin.items()},
+        "plan_margin": _r(res.plan_margin),
+        "plan_rejected": [int(v) for v in np.asarray(res.plan_rejected)],
+    }
+
+
 def _ms(a: np.ndarray) -> list[float]:
     return [round(float(x) * 1e3, 4) for x in np.asarray(a, dtype=np.float64)]
 
 
 def run_episode_spec(spec: EpisodeSpec | dict) -> dict[str, Any]:
     """Run one episode and return its record (see the module docstring)."""
+    return trace_episode_spec(spec)[0]
+
+
+def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
+    """Run one episode; return its record and the step-by-step :class:`~safefilter.eval.episode.EpisodeResult`.
+
+    The record is the one :func:`run_episode_spec` returns; the result holds
+    every step's state, nominal and filtered command, filter status and barrier
+    values (what a diagnosis of a failed episode reads).
+    """
     import torch
 
     from safefilter.eval.episode import run_episode
@@ -491,7 +534,7 @@ def run_episode_spec(spec: EpisodeSpec | dict) -> dict[str, Any]:
             env.close()
     event = res.event
     plan_rej = np.asarray(res.plan_rejected) > 0
-    return {
+    return ({
         "planner": spec.planner,
         "testbed": spec.testbed.id,
         "difficulty": spec.testbed.difficulty,
@@ -521,9 +564,10 @@ def run_episode_spec(spec: EpisodeSpec | dict) -> dict[str, Any]:
         "path_length": float(res.path_length),
         "final_distance": float(res.final_distance),
         "trajectory": [[round(float(x), 4), round(float(y), 4)] for x, y in res.states[:, :2]],
+        "trace": _trace(res),
         "wall_s": time.perf_counter() - t0,
         "step_ms": {"planner": _ms(res.planner_s), "filter": _ms(res.filter_s) if safety_filter is not None else []},
-    }
+    }, res)
 
 
 def deterministic_view(record: dict[str, Any]) -> dict[str, Any]:
