@@ -269,6 +269,25 @@ def test_balance_gives_equal_classes_in_original_order():
         balance(ds.subset(~ds.label_unsafe), seed=0)
 
 
+@pytest.mark.parametrize("by", ["difficulty", "testbed_id"])
+def test_balance_within_strata(by):
+    ds = make_dataset(n_testbeds=10)
+    bal = balance(ds, seed=0, by=by)
+    values = np.asarray(getattr(ds, by))
+    expect = 0
+    for v in np.unique(values):
+        part, got = ds.subset(values == v), bal.subset(np.asarray(getattr(bal, by)) == v)
+        n = min(part.n_safe, part.n_unsafe)
+        assert got.n_safe == got.n_unsafe == n  # balanced inside every stratum
+        expect += 2 * n
+    assert len(bal) == expect
+    assert balance(ds, seed=3, by=None).n_unsafe == balance(ds, seed=3).n_unsafe
+    with pytest.raises(InputError, match="by must be"):
+        balance(ds, seed=0, by="colour")
+    with pytest.raises(InputError, match="no difficulty has both"):
+        balance(ds.subset(~ds.label_unsafe), seed=0, by="difficulty")
+
+
 def test_concat_offsets_drive_ids_and_checks_metadata():
     a, b = make_dataset(n_testbeds=2), make_dataset(n_testbeds=3, seed=1)
     both = concat([a, b])

@@ -1,8 +1,10 @@
 """``safefilter train``: train T-CBF (and the learned forward dynamics) on a collected dataset.
 
-Steps: load the dataset; balance it 50/50 safe/unsafe (:func:`~safefilter.data.balance`);
-hold out ``--holdout`` of it by testbed (:func:`~safefilter.data.split_by_testbed`);
-train T-CBF with Adam on the three-term loss; write ``<out>/<name>.safetensors``,
+Steps: load the dataset; hold out ``--holdout`` of it by testbed
+(:func:`~safefilter.data.split_by_testbed`) and, with ``--val-fraction``, a
+selection set of the training testbeds; balance each part 50/50 safe/unsafe
+(:func:`~safefilter.data.balance`, inside each difficulty by default:
+``--balance``); train T-CBF with Adam on the three-term loss; write ``<out>/<name>.safetensors``,
 ``<name>.json`` (config + provenance) and ``<name>.metrics.json`` (held-out metrics).
 With ``--dynamics-epochs`` > 0 it also trains the learned forward dynamics on the
 *unbalanced* samples of the same training testbeds and writes ``<out>/<dynamics-name>.*``
@@ -47,6 +49,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibrate-false-safe", type=float, default=None, metavar="RATE",
                    help="raise the model's zero level until the false-safe rate on the selection testbeds "
                         "is at most RATE (needs --val-fraction > 0)")
+    p.add_argument("--balance", choices=("difficulty", "testbed_id", "global"), default="difficulty",
+                   help="balance safe/unsafe inside each difficulty (default), each testbed, or over the whole set")
     p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
@@ -68,6 +72,24 @@ def _sha256(path: Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def _fmt(v) -> str:
+    return "—" if v is None else f"{v:.3f}"
+
+
+def _by_difficulty(model, ds, gamma: float) -> dict:
+    """Metrics on all samples of each difficulty (where the balanced scores hide over-caution)."""
+    import numpy as np
+
+    from safefilter.barriers.tcbf import evaluate_tcbf
+
+    names = ds.metadata.difficulty_names
+    out = {}
+    for code in np.unique(ds.difficulty):
+        name = names[int(code)] if int(code) < len(names) else str(int(code))
+        out[name] = evaluate_tcbf(model, ds.subset(ds.difficulty == code), gamma=gamma).to_dict()
+    return out
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -105,14 +127,19 @@ def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     parts = [TransitionDataset.load(path) for path in args.data]
     full = parts[0] if len(parts) == 1 else concat(parts)
-    balanced = balance(full, seed=args.seed)
-    train_ds, val_ds = split_by_testbed(balanced, args.holdout, seed=args.seed)
-    held = sorted(set(val_ds.testbed_id.tolist()))
+    by = None if args.balance == "global" else args.balance
+    train_full, held_full = split_by_testbed(full, args.holdout, seed=args.seed)
+    held = sorted(set(held_full.testbed_id.tolist()))
     select_ds = None
     if args.val_fraction > 0:
         # the selection set comes from the training testbeds: the held-out ones stay unseen
-        train_ds, select_ds = split_by_testbed(train_ds, args.val_fraction, seed=args.seed + 1)
-    print(f"{', '.join(map(str, args.data))}: {len(full)} samples ({full.n_unsafe} unsafe); balanced {len(balanced)}; "
+        train_full, select_full = split_by_testbed(train_full, args.val_fraction, seed=args.seed + 1)
+        select_ds = balance(select_full, seed=args.seed, by=by)
+    train_ds = balance(train_full, seed=args.seed, by=by)
+    val_ds = balance(held_full, seed=args.seed, by=by)
+    balanced_n = len(train_ds) + len(val_ds) + (len(select_ds) if select_ds is not None else 0)
+    print(f"{', '.join(map(str, args.data))}: {len(full)} samples ({full.n_unsafe} unsafe); balanced ({args.balance}) "
+          f"{balanced_n}; "
           f"train {len(train_ds)} ({train_ds.n_unsafe} unsafe), held out {len(val_ds)} ({val_ds.n_unsafe} unsafe) "
           f"on {len(held)} of {len(np.unique(full.testbed_id))} testbeds")
     config = TrainConfig(
@@ -150,7 +177,8 @@ def _run(args: argparse.Namespace) -> int:
             return 2
         test_metrics = {
             "all": evaluate_tcbf(model, test, gamma=args.gamma).to_dict(),
-            "balanced": evaluate_tcbf(model, balance(test, seed=args.seed), gamma=args.gamma).to_dict(),
+            "balanced": evaluate_tcbf(model, balance(test, seed=args.seed, by=by), gamma=args.gamma).to_dict(),
+            "by_difficulty": _by_difficulty(model, test, args.gamma),
             "data": [str(p) for p in args.test_data],
             "data_sha256": [_sha256(p) for p in args.test_data],
             "testbeds": len(np.unique(test.testbed_id)),
@@ -161,7 +189,8 @@ def _run(args: argparse.Namespace) -> int:
         "holdout": args.holdout,
         "held_out_testbeds": held,
         "n_full": len(full),
-        "n_balanced": len(balanced),
+        "n_balanced": balanced_n,
+        "balance": args.balance,
         "n_train": len(train_ds),
         "n_held_out": len(val_ds),
         "val_fraction": args.val_fraction,
@@ -177,6 +206,7 @@ def _run(args: argparse.Namespace) -> int:
         "selection": evaluate_tcbf(model, select_ds, gamma=args.gamma).to_dict() if select_ds is not None else None,
         "train": evaluate_tcbf(model, train_ds, gamma=args.gamma).to_dict(),
         "held_out_unbalanced": unbalanced.to_dict(),
+        "held_out_by_difficulty": _by_difficulty(model, held_full, args.gamma),
         "test": test_metrics,
         "split": split,
         "targets": {"false_safe_rate_max": 0.05, "accuracy_min": 0.90, "cbf_satisfied_min": 0.95},
@@ -209,6 +239,9 @@ def _run(args: argparse.Namespace) -> int:
     u = unbalanced
     print(f"held out (all samples of those testbeds, {u.n}): accuracy {u.accuracy:.3f}, "
           f"false-safe {u.false_safe_rate:.3f}, CBF condition {u.cbf_satisfied:.3f}")
+    for name, d in metrics["held_out_by_difficulty"].items():
+        print(f"  held out, {name}: {d['n']} samples ({d['n_unsafe']} unsafe): safe acc. "
+              f"{_fmt(d['accuracy_safe'])}, unsafe acc. {_fmt(d['accuracy_unsafe'])}, CBF {_fmt(d['cbf_satisfied'])}")
     if test_metrics is not None:
         for kind in ("balanced", "all"):
             t = test_metrics[kind]
@@ -219,7 +252,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.dynamics_epochs > 0:
         from safefilter.dynamics.learned import DynamicsTrainConfig, save_learned_dynamics, train_learned_dynamics
 
-        dyn_train = full.subset(~np.isin(full.testbed_id, held))
+        dyn_train = full.subset(~np.isin(full.testbed_id, held))  # the selection testbeds included
         dcfg = DynamicsTrainConfig(epochs=args.dynamics_epochs, seed=args.seed, num_threads=args.threads)
         dres = train_learned_dynamics(dyn_train, held_full, dcfg, progress=not args.no_progress)
         dprov = {**provenance, "train_config": dcfg.to_dict(), "train_seconds": dres.seconds,

@@ -609,24 +609,58 @@ def split_by_testbed(
     return dataset.subset(~is_held), dataset.subset(is_held)
 
 
-def balance(dataset: TransitionDataset, *, seed: int | np.random.Generator | None = None) -> TransitionDataset:
+BALANCE_STRATA: tuple[str, ...] = ("difficulty", "testbed_id")
+"""Fields :func:`balance` can stratify by (``by=``)."""
+
+
+def balance(
+    dataset: TransitionDataset, *, seed: int | np.random.Generator | None = None, by: str | None = None
+) -> TransitionDataset:
     """Subsample the majority class so safe and unsafe samples (by ``label_unsafe``) are equal in number.
+
+    Parameters
+    ----------
+    dataset : TransitionDataset
+    seed : int or Generator, optional
+    by : {None, "difficulty", "testbed_id"}
+        None: one draw over the whole set. A field name: balance inside each
+        value of that field (each difficulty, each testbed) and keep the
+        union, so no stratum's safe samples stand in for another's. Why it
+        matters: nearly every unsafe sample comes from medium and high
+        terrain while most safe samples come from low terrain; a global draw
+        then teaches "rough terrain is unsafe" (on medium/high terrain the
+        network sees about three unsafe samples per safe one). Strata with
+        one class only contribute nothing.
 
     The kept samples stay in their original order.
 
     Raises
     ------
     InputError
-        One of the classes is empty.
+        One of the classes is empty (in every stratum, with ``by``), or ``by`` is unknown.
     """
     rng = np.random.default_rng(seed)
-    unsafe = np.flatnonzero(dataset.label_unsafe)
-    safe = np.flatnonzero(~dataset.label_unsafe)
-    if len(unsafe) == 0 or len(safe) == 0:
-        raise InputError(f"cannot balance a dataset with {len(safe)} safe and {len(unsafe)} unsafe samples")
-    n = min(len(unsafe), len(safe))
-    keep = np.concatenate([rng.choice(unsafe, n, replace=False), rng.choice(safe, n, replace=False)])
-    return dataset.subset(np.sort(keep))
+    if by is None:
+        groups = [np.arange(len(dataset))]
+    elif by in BALANCE_STRATA:
+        values = np.asarray(getattr(dataset, by))
+        groups = [np.flatnonzero(values == v) for v in np.unique(values)]
+    else:
+        raise InputError(f"balance: by must be None or one of {BALANCE_STRATA}, got {by!r}")
+    keep = []
+    for idx in groups:
+        lab = np.asarray(dataset.label_unsafe)[idx]
+        unsafe, safe = idx[lab], idx[~lab]
+        n = min(len(unsafe), len(safe))
+        if n:
+            keep += [rng.choice(unsafe, n, replace=False), rng.choice(safe, n, replace=False)]
+    if not keep:
+        n_u = int(np.asarray(dataset.label_unsafe).sum())
+        raise InputError(
+            f"cannot balance a dataset with {len(dataset) - n_u} safe and {n_u} unsafe samples"
+            + (f" (no {by} has both)" if by is not None else "")
+        )
+    return dataset.subset(np.sort(np.concatenate(keep)))
 
 
 def concat(datasets: Iterable[TransitionDataset], *, offset_drive_ids: bool = True) -> TransitionDataset:
