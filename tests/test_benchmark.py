@@ -153,6 +153,13 @@ def test_planner_registry_builds_each_planner():
                 assert c.barrier_mode == "reject"
         else:
             assert "T-CBF" in why or "model" in why
+    if bm.planner_available("tcbf_learned_dynamics") is None:
+        from safefilter.dynamics import LearnedKinodynamicModel
+
+        c, f = bm.build_planner("tcbf_learned_dynamics", ctx)
+        assert isinstance(f.barriers[0].dynamics, LearnedKinodynamicModel)
+        assert f.on_infeasible == bm.FILTER_POLICY == "slack"
+    assert "tcbf_learned_dynamics" not in bm.PLANNER_ORDER  # an ablation, not a column of Table I
     with pytest.raises(ConfigError, match="unknown planner"):
         bm.build_planner("nope", ctx)
 

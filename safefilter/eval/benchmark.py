@@ -19,6 +19,12 @@ from a :class:`PlannerContext` (the episode seed, the control period):
                  thresholds (:data:`safefilter.data.labels.LABEL_CRITERIA`: 30° roll, 34° pitch)
 ===============  ===============================================================================
 
+One more planner is registered for an ablation and is not in the default
+table (:data:`PLANNER_ORDER`): ``tcbf_learned_dynamics``, ``tcbf`` with the
+learned forward model (:func:`~safefilter.dynamics.load_default_dynamics`)
+predicting the pose at which ``h_next`` reads its patch (the analytic
+:class:`~safefilter.dynamics.KinodynamicModel` does it in ``tcbf``).
+
 The T-CBF ``model`` is the shipped one (:func:`~safefilter.barriers.tcbf.load_default`)
 unless :attr:`PlannerContext.tcbf_model` names a saved model; either way the
 barrier is :meth:`TCBFBarrier.from_file`, which takes γ from the model's
@@ -201,7 +207,7 @@ samples (plus the warm start and the brake sequence) and rejects the rest: a
 network pass on all 800 first commands takes over a second a step on one core."""
 
 
-def _tcbf_barrier(ctx: PlannerContext) -> Any:
+def _tcbf_barrier(ctx: PlannerContext, **kwargs: Any) -> Any:
     """The T-CBF barrier of ``ctx.tcbf_model`` or the shipped model (FileFormatError when it is missing)."""
     try:
         from safefilter.barriers.tcbf.barrier import TCBFBarrier
@@ -212,8 +218,15 @@ def _tcbf_barrier(ctx: PlannerContext) -> Any:
     if ctx.tcbf_model is None:
         if not default_model_path().is_file():
             load_default()  # raises the FileFormatError that says how to get a model
-        return TCBFBarrier.from_file(default_model_path())
-    return TCBFBarrier.from_file(ctx.tcbf_model)
+        return TCBFBarrier.from_file(default_model_path(), **kwargs)
+    return TCBFBarrier.from_file(ctx.tcbf_model, **kwargs)
+
+
+def _tcbf_learned_dynamics(ctx: PlannerContext) -> Any:
+    """The T-CBF barrier predicting the next pose with the shipped learned dynamics model."""
+    from safefilter.dynamics.learned import load_default_dynamics
+
+    return _tcbf_barrier(ctx, model_dynamics=load_default_dynamics())
 
 
 def _rollpitch_barrier() -> Any:
@@ -241,6 +254,11 @@ register_planner(
     "MPPI rejecting samples that violate the T-CBF condition (the paper's form)",
 )
 register_planner(
+    "tcbf_learned_dynamics",
+    lambda ctx: (_mppi(ctx), _filter([_tcbf_learned_dynamics(ctx)])),
+    "ablation: tcbf with the learned forward model predicting the next pose (not in the default table)",
+)
+register_planner(
     "rollpitch",
     lambda ctx: (_mppi(ctx), _filter([_rollpitch_barrier()])),
     "MPPI filtered by analytic roll/pitch barriers on the kinodynamic model",
@@ -252,7 +270,7 @@ PLANNER_ORDER: tuple[str, ...] = ("wmvct", "mppi", "tcbf", "tcbf_planner", "roll
 QUICK_PLANNERS: tuple[str, ...] = ("mppi", "tcbf", "rollpitch")
 """Planners of a ``--quick`` run."""
 
-TCBF_PLANNERS: frozenset[str] = frozenset({"tcbf", "tcbf_planner"})
+TCBF_PLANNERS: frozenset[str] = frozenset({"tcbf", "tcbf_planner", "tcbf_learned_dynamics"})
 """Planners that read :attr:`PlannerContext.tcbf_model`."""
 
 
