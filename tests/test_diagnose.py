@@ -60,7 +60,9 @@ def test_step_verdicts_against_the_episode_labels():
     assert d.unsafe_steps == 10 and d.warned_steps == 5
     assert d.true_warnings == 5 and d.missed == 5 and d.false_alarms == 0
     assert d.first_warning_s == pytest.approx(0.5)
-    table = closed_loop_table([d, diagnose_record(_record("rollover", planner="mppi"))])
+    unfiltered = [diagnose_record(_record(e, planner="mppi", roll_end=0.1)) for e in ("rollover", "goal")]
+    assert [u.has_barrier for u in unfiltered] == [False, False] and unfiltered[1].cause == "success"
+    table = closed_loop_table([d, *unfiltered])
     assert "| tcbf | 30 | 10 | 5 | 50.0% (5) | 0.0% (0) |" in table and "mppi" not in table
     assert "| tcbf | 0 | 0 | 0 | 0 | 1 |" in cause_table([d])
 

@@ -82,6 +82,8 @@ class EpisodeDiagnosis:
     policy_steps_in_window : int
         Steps of the window answered by the infeasibility policy (or with a
         negative planner margin).
+    has_barrier : bool
+        A barrier was in the loop (a filter's or the planner's own).
     """
 
     planner: str
@@ -97,6 +99,7 @@ class EpisodeDiagnosis:
     false_alarms: int
     first_warning_s: float | None
     policy_steps_in_window: int
+    has_barrier: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -201,6 +204,7 @@ def diagnose_record(record: dict[str, Any], *, window_s: float = 1.0) -> Episode
         false_alarms=int((warn & ~unsafe).sum()),
         first_warning_s=first,
         policy_steps_in_window=int(policy[window].sum()),
+        has_barrier=has_barrier,
     )
 
 
@@ -221,7 +225,7 @@ def closed_loop_table(diagnoses: Iterable[EpisodeDiagnosis], planners: Sequence[
     """Markdown table: the barrier's step-level verdicts against the episodes' own look-ahead labels."""
     sums: dict[str, Counter] = defaultdict(Counter)
     for d in diagnoses:
-        if d.cause == "unfiltered":
+        if not d.has_barrier:
             continue
         c = sums[d.planner]
         c["steps"] += d.steps
