@@ -159,7 +159,9 @@ def test_planner_registry_builds_each_planner():
         c, f = bm.build_planner("tcbf_learned_dynamics", ctx)
         assert isinstance(f.barriers[0].dynamics, LearnedKinodynamicModel)
         assert f.on_infeasible == bm.FILTER_POLICY == "slack"
-    assert "tcbf_learned_dynamics" not in bm.PLANNER_ORDER  # an ablation, not a column of Table I
+    if bm.planner_available("tcbf_brake") is None:
+        assert bm.build_planner("tcbf_brake", ctx)[1].on_infeasible == "brake"
+    assert not {"tcbf_learned_dynamics", "tcbf_brake"} & set(bm.PLANNER_ORDER)  # ablations, not Table I columns
     with pytest.raises(ConfigError, match="unknown planner"):
         bm.build_planner("nope", ctx)
 

@@ -19,11 +19,12 @@ from a :class:`PlannerContext` (the episode seed, the control period):
                  thresholds (:data:`safefilter.data.labels.LABEL_CRITERIA`: 30° roll, 34° pitch)
 ===============  ===============================================================================
 
-One more planner is registered for an ablation and is not in the default
+Two more planners are registered for ablations and are not in the default
 table (:data:`PLANNER_ORDER`): ``tcbf_learned_dynamics``, ``tcbf`` with the
 learned forward model (:func:`~safefilter.dynamics.load_default_dynamics`)
 predicting the pose at which ``h_next`` reads its patch (the analytic
-:class:`~safefilter.dynamics.KinodynamicModel` does it in ``tcbf``).
+:class:`~safefilter.dynamics.KinodynamicModel` does it in ``tcbf``), and
+``tcbf_brake``, ``tcbf`` answering infeasible steps by braking.
 
 The T-CBF ``model`` is the shipped one (:func:`~safefilter.barriers.tcbf.load_default`)
 unless :attr:`PlannerContext.tcbf_model` names a saved model; either way the
@@ -194,11 +195,11 @@ FILTER_POLICY = "slack"
 """Infeasibility policy of the benchmark's filters (``tcbf``, ``rollpitch``); part of every episode key."""
 
 
-def _filter(barriers: list) -> Any:
+def _filter(barriers: list, policy: str = FILTER_POLICY) -> Any:
     from safefilter.filter import SafetyFilter
 
     lo, hi = COMMAND_BOX
-    return SafetyFilter(barriers, lo, hi, solver="closed_form", on_infeasible=FILTER_POLICY)
+    return SafetyFilter(barriers, lo, hi, solver="closed_form", on_infeasible=policy)
 
 
 TCBF_PLANNER_SAMPLES = 48
@@ -259,6 +260,11 @@ register_planner(
     "ablation: tcbf with the learned forward model predicting the next pose (not in the default table)",
 )
 register_planner(
+    "tcbf_brake",
+    lambda ctx: (_mppi(ctx), _filter([_tcbf_barrier(ctx)], policy="brake")),
+    "ablation: tcbf answering infeasible steps with the brake policy (the paper pauses the robot)",
+)
+register_planner(
     "rollpitch",
     lambda ctx: (_mppi(ctx), _filter([_rollpitch_barrier()])),
     "MPPI filtered by analytic roll/pitch barriers on the kinodynamic model",
@@ -270,7 +276,7 @@ PLANNER_ORDER: tuple[str, ...] = ("wmvct", "mppi", "tcbf", "tcbf_planner", "roll
 QUICK_PLANNERS: tuple[str, ...] = ("mppi", "tcbf", "rollpitch")
 """Planners of a ``--quick`` run."""
 
-TCBF_PLANNERS: frozenset[str] = frozenset({"tcbf", "tcbf_planner", "tcbf_learned_dynamics"})
+TCBF_PLANNERS: frozenset[str] = frozenset({"tcbf", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_brake"})
 """Planners that read :attr:`PlannerContext.tcbf_model`."""
 
 

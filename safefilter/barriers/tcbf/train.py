@@ -382,6 +382,12 @@ def evaluate_tcbf(
         raise InputError(f"model must be a TCBF, got {type(model).__name__}")
     _check_dataset(dataset, model.config, "dataset")
     gamma = LossConfig(gamma=gamma).gamma
+    data, h_t, h_n = _predict_dataset(model, dataset, batch_size)
+    return _metrics(h_t, h_n, data, gamma)
+
+
+def _predict_dataset(model: TCBF, dataset: TransitionDataset, batch_size: int):
+    """``(tensors, h_t, h_next)`` of a dataset in eval mode (the model's mode is restored)."""
     param = model.features.weight
     data = _Tensors.of(dataset, param.device, param.dtype)
     was_training = model.training
@@ -390,7 +396,7 @@ def evaluate_tcbf(
         h_t, h_n = _predict(model, data, batch_size)
     finally:
         model.train(was_training)
-    return _metrics(h_t, h_n, data, gamma)
+    return data, h_t, h_n
 
 
 def calibrate_offset(
@@ -422,16 +428,9 @@ def calibrate_offset(
     _check_dataset(dataset, model.config, "dataset")
     if not (isinstance(max_false_safe, (int, float)) and 0.0 <= max_false_safe < 1.0):
         raise ConfigError(f"max_false_safe must be in [0, 1), got {max_false_safe!r}")
-    param = model.features.weight
-    data = _Tensors.of(dataset, param.device, param.dtype)
-    if not bool(data.unsafe.any()):
+    if not bool(np.asarray(dataset.label_unsafe).any()):
         raise InputError("calibrate_offset needs unsafe samples in the dataset")
-    was_training = model.training
-    model.eval()
-    try:
-        h_t, _ = _predict(model, data, batch_size)
-    finally:
-        model.train(was_training)
+    data, h_t, _ = _predict_dataset(model, dataset, batch_size)
     h_unsafe = np.sort(h_t[data.unsafe].cpu().numpy())[::-1]  # descending, in the model's dtype
     allowed = int(math.floor(max_false_safe * len(h_unsafe) + 1e-9))
     if allowed >= len(h_unsafe):
