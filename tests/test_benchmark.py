@@ -185,6 +185,8 @@ def test_generated_testbeds_come_from_the_eval_split():
     specs = bm.episode_specs(tbs[:2], ["mppi", "wmvct"], timeout_s=60.0)
     assert len({s.key for s in specs}) == 4
     assert bm.EpisodeSpec.from_dict(specs[0].to_dict()) == specs[0]
+    fresh = bm.generated_testbeds(10, offset=10)  # `--testbed-offset 10`: a second, disjoint set
+    assert all(t.seed in EVAL_SEEDS for t in fresh) and not {t.id for t in fresh} & {t.id for t in tbs}
 
 
 # ---------------------------------------------------------------------- episodes: resume, determinism
@@ -362,4 +364,5 @@ def test_cli_tiny_run_writes_table_json_and_plots(tmp_path):
     assert "0 run now, 1 resumed" in (out / "results.md").read_text()
     # bad input: unknown planner, --start without --terrain
     assert main(["evaluate", "--planners", "nope", "--out", str(out)]) == 2
+    assert main(["evaluate", "--testbed-offset", "-1", "--out", str(out)]) == 2
     assert main(["evaluate", "--start", "0", "0", "0", "--goal", "1", "1", "--out", str(out)]) == 2

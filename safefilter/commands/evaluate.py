@@ -28,6 +28,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                         "or mppi,tcbf,rollpitch with --quick)")
     p.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output folder (default out/evaluate)")
     p.add_argument("--testbeds", type=int, default=None, help="testbeds per difficulty (default 10; 1 with --quick)")
+    p.add_argument("--testbed-offset", type=int, default=0,
+                   help="skip the eval split's first seeds of each difficulty, e.g. 10 for a second, fresh set "
+                        "(default 0: seeds 10000-10009)")
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated (default low,medium,high)")
     p.add_argument("--timeout", type=float, default=None, help="episode time limit [s] (default 60; 30 with --quick)")
     p.add_argument("--workers", type=int, default=1, help="episodes in parallel over processes (default 1)")
@@ -67,6 +70,8 @@ def _command_line(args: argparse.Namespace, planners: list[str], n_tb: int, time
             parts += ["--pairs", str(args.pairs), "--pair-seed", str(args.pair_seed)]
     else:
         parts += ["--testbeds", str(n_tb), "--difficulties", args.difficulties]
+        if args.testbed_offset:
+            parts += ["--testbed-offset", str(args.testbed_offset)]
     return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -97,6 +102,8 @@ def _run(args: argparse.Namespace) -> int:
     timeout = args.timeout if args.timeout is not None else (_QUICK["timeout"] if args.quick else 60.0)
     if n_tb < 1:
         return _fail(f"--testbeds must be >= 1, got {n_tb}")
+    if args.testbed_offset < 0:
+        return _fail(f"--testbed-offset must be >= 0, got {args.testbed_offset}")
     if not timeout > 0:
         return _fail(f"--timeout must be positive, got {timeout}")
     if args.workers < 1:
@@ -127,7 +134,7 @@ def _run(args: argparse.Namespace) -> int:
                                 start=args.start, goal=args.goal)
     else:
         diffs = [d.strip() for d in args.difficulties.split(",") if d.strip()]
-        testbeds = bm.generated_testbeds(n_tb, diffs)
+        testbeds = bm.generated_testbeds(n_tb, diffs, offset=args.testbed_offset)
     specs = bm.episode_specs(testbeds, planners, timeout_s=timeout, map=args.map, tcbf_model=tcbf_model)
 
     out: Path = args.out
