@@ -159,9 +159,17 @@ def test_planner_registry_builds_each_planner():
         c, f = bm.build_planner("tcbf_learned_dynamics", ctx)
         assert isinstance(f.barriers[0].dynamics, LearnedKinodynamicModel)
         assert f.on_infeasible == bm.FILTER_POLICY == "slack"
+    if bm.planner_available("tcbf_geofence") is None:
+        from safefilter.barriers import WorkspaceBarrier
+
+        _, f = bm.build_planner("tcbf_geofence", bm.PlannerContext(seed=3, bounds=(0.0, 5.0, 0.0, 3.1)))
+        fence = f.barriers[1]
+        assert isinstance(fence, WorkspaceBarrier) and fence.bounds == pytest.approx((0.1, 4.9, 0.1, 3.0))
+        with pytest.raises(ConfigError, match="bounds"):
+            bm.build_planner("tcbf_geofence", ctx)
     if bm.planner_available("tcbf_brake") is None:
         assert bm.build_planner("tcbf_brake", ctx)[1].on_infeasible == "brake"
-    assert not {"tcbf_learned_dynamics", "tcbf_brake"} & set(bm.PLANNER_ORDER)  # ablations, not Table I columns
+    assert not {"tcbf_learned_dynamics", "tcbf_brake", "tcbf_geofence"} & set(bm.PLANNER_ORDER)  # ablations, not Table I columns
     with pytest.raises(ConfigError, match="unknown planner"):
         bm.build_planner("nope", ctx)
 

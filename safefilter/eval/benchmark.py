@@ -19,12 +19,14 @@ from a :class:`PlannerContext` (the episode seed, the control period):
                  thresholds (:data:`safefilter.data.labels.LABEL_CRITERIA`: 30° roll, 34° pitch)
 ===============  ===============================================================================
 
-Two more planners are registered for ablations and are not in the default
+Three more planners are registered for ablations and are not in the default
 table (:data:`PLANNER_ORDER`): ``tcbf_learned_dynamics``, ``tcbf`` with the
 learned forward model (:func:`~safefilter.dynamics.load_default_dynamics`)
 predicting the pose at which ``h_next`` reads its patch (the analytic
 :class:`~safefilter.dynamics.KinodynamicModel` does it in ``tcbf``), and
-``tcbf_brake``, ``tcbf`` answering infeasible steps by braking.
+``tcbf_brake``, ``tcbf`` answering infeasible steps by braking, and
+``tcbf_geofence``, ``tcbf`` plus a :class:`~safefilter.barriers.WorkspaceBarrier`
+keeping the robot's centre :data:`GEOFENCE_MARGIN` inside the map.
 
 The T-CBF ``model`` is the shipped one (:func:`~safefilter.barriers.tcbf.load_default`)
 unless :attr:`PlannerContext.tcbf_model` names a saved model; either way the
@@ -152,11 +154,14 @@ class PlannerContext:
     tcbf_model : str, optional
         Path of a saved T-CBF model (:func:`~safefilter.barriers.tcbf.save_model`);
         None: the model shipped with the package.
+    bounds : (x_min, x_max, y_min, y_max), optional
+        The testbed map's area [m] (for a geofence); None where unknown.
     """
 
     seed: int
     dt: float = 0.1
     tcbf_model: str | None = None
+    bounds: tuple[float, float, float, float] | None = None
 
 
 PlannerFactory = Callable[[PlannerContext], tuple[Any, Any]]
@@ -230,6 +235,20 @@ def _tcbf_learned_dynamics(ctx: PlannerContext) -> Any:
     return _tcbf_barrier(ctx, model_dynamics=load_default_dynamics())
 
 
+GEOFENCE_MARGIN = 0.1
+"""How far inside the map's edges [m] the ``tcbf_geofence`` planner keeps the robot's centre."""
+
+
+def _geofence(ctx: PlannerContext) -> Any:
+    from safefilter.barriers.workspace import WorkspaceBarrier
+
+    if ctx.bounds is None:
+        raise ConfigError("the geofence planner needs the testbed's bounds (PlannerContext.bounds)")
+    x0, x1, y0, y1 = ctx.bounds
+    m = GEOFENCE_MARGIN
+    return WorkspaceBarrier((x0 + m, x1 - m, y0 + m, y1 - m))
+
+
 def _rollpitch_barrier() -> Any:
     from safefilter.barriers.terrain import RollPitchBarrier
     from safefilter.data.labels import LABEL_CRITERIA
@@ -265,6 +284,11 @@ register_planner(
     "ablation: tcbf answering infeasible steps with the brake policy (the paper pauses the robot)",
 )
 register_planner(
+    "tcbf_geofence",
+    lambda ctx: (_mppi(ctx), _filter([_tcbf_barrier(ctx), _geofence(ctx)])),
+    "ablation: tcbf plus a geofence barrier keeping the robot 0.1 m inside the map",
+)
+register_planner(
     "rollpitch",
     lambda ctx: (_mppi(ctx), _filter([_rollpitch_barrier()])),
     "MPPI filtered by analytic roll/pitch barriers on the kinodynamic model",
@@ -276,7 +300,9 @@ PLANNER_ORDER: tuple[str, ...] = ("wmvct", "mppi", "tcbf", "tcbf_planner", "roll
 QUICK_PLANNERS: tuple[str, ...] = ("mppi", "tcbf", "rollpitch")
 """Planners of a ``--quick`` run."""
 
-TCBF_PLANNERS: frozenset[str] = frozenset({"tcbf", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_brake"})
+TCBF_PLANNERS: frozenset[str] = frozenset(
+    {"tcbf", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_brake", "tcbf_geofence"}
+)
 """Planners that read :attr:`PlannerContext.tcbf_model`."""
 
 
@@ -292,7 +318,8 @@ def build_planner(name: str, ctx: PlannerContext) -> tuple[Any, Any]:
 def planner_available(name: str, *, tcbf_model: str | None = None) -> str | None:
     """``None`` when the planner can be built here, else why not (e.g. no shipped T-CBF model)."""
     try:
-        build_planner(name, PlannerContext(seed=0, tcbf_model=tcbf_model))
+        # any area will do: only whether the planner can be built is asked
+        build_planner(name, PlannerContext(seed=0, tcbf_model=tcbf_model, bounds=(0.0, 1.0, 0.0, 1.0)))
     except (ConfigError, FileFormatError) as exc:
         return str(exc)
     return None
@@ -484,6 +511,11 @@ def episode_specs(
             for tb in testbeds for p in planners]
 
 
+def _map_bounds(hm: Any) -> tuple[float, float, float, float]:
+    """The area [m] a height map covers, between its outer cell centres (the env's off-map test)."""
+    return tuple(float(v) for v in hm.extent)
+
+
 def _r(a: Any, nd: int = 4) -> list:
     """Rounded nested list of finite floats (NaN → None, so the record stays valid JSON)."""
     arr = np.asarray(a, dtype=np.float64)
@@ -542,7 +574,8 @@ def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
         torch.manual_seed(seed)
         env = TerrainEnv(heightmap=hm, start=start, goal=goal, timeout=spec.timeout_s)
         try:
-            ctx = PlannerContext(seed=seed, dt=1.0 / env.control_rate, tcbf_model=spec.tcbf_model)
+            ctx = PlannerContext(seed=seed, dt=1.0 / env.control_rate, tcbf_model=spec.tcbf_model,
+                                 bounds=_map_bounds(hm))
             controller, safety_filter = build_planner(spec.planner, ctx)
             res = run_episode(
                 env,

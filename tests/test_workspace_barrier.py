@@ -1,0 +1,70 @@
+"""The geofence barrier: exact values, gradients, the speed cap it implies, composition in a filter."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from safefilter import SafetyFilter
+from safefilter.barriers import TerrainObservation, WorkspaceBarrier
+from safefilter.errors import ConfigError, InputError
+from safefilter.terrain import HeightMap
+
+BOUNDS = (0.0, 5.0, 0.0, 3.0)
+
+
+def _obs(x, y, yaw, dt=0.1):
+    state = np.array([x, y, 0.06, 0.0, 0.0, yaw])
+    return TerrainObservation(state, HeightMap(np.zeros((20, 20)), 0.25), dt=dt)
+
+
+def test_values_are_the_distance_to_the_nearest_edge():
+    bar = WorkspaceBarrier(BOUNDS)
+    assert bar.h_now(_obs(0.4, 1.5, 0.0)) == pytest.approx(0.4)
+    assert bar.h_now(_obs(2.5, 2.9, 0.0)) == pytest.approx(0.1)
+    assert bar.h_now(_obs(-0.2, 1.5, 0.0)) == pytest.approx(-0.2)  # outside: negative
+    # one Euler step of 0.1 s backwards at 1 m/s facing +x: 0.1 m closer to the rear edge
+    h = bar.h_next(_obs(0.4, 1.5, 0.0), torch.tensor([-1.0, 0.7], dtype=torch.float64))
+    assert float(h) == pytest.approx(0.3)
+    # unicycle states work with an explicit dt
+    fence = WorkspaceBarrier(BOUNDS, dt=0.5)
+    assert float(fence.h_next(np.array([4.0, 1.5, 0.0]), torch.tensor([1.0, 0.0]))) == pytest.approx(0.5)  # x → 4.5
+
+
+def test_gradcheck_and_omega_free():
+    bar = WorkspaceBarrier(BOUNDS)
+    obs = _obs(0.4, 1.2, 0.3)
+    u = torch.tensor([-0.5, 0.4], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda u: bar.h_next(obs, u), (u,))
+    (g,) = torch.autograd.grad(bar.h_next(obs, u), u)
+    assert g[1] == 0.0 and g[0] == pytest.approx(0.1 * math.cos(0.3))
+
+
+def test_filter_caps_reversing_towards_the_edge_and_keeps_the_robot_inside():
+    bar = WorkspaceBarrier(BOUNDS, gamma=0.5)
+    flt = SafetyFilter([bar], (-0.8, -1.5), (1.0, 1.5))
+    x = 0.3
+    for _ in range(30):  # a controller that insists on full reverse
+        res = flt.filter(np.array([-0.8, 0.0]), _obs(x, 1.5, 0.0))
+        # the condition caps the reverse speed at γ·h/dt
+        assert -res.u[0] <= 0.5 * x / 0.1 + 1e-9
+        x += 0.1 * res.u[0]
+        assert x > -1e-9  # never past the edge (up to the QP tolerance)
+    assert x < 0.01  # it approached the edge, ever more slowly
+    # forward commands pass untouched
+    assert flt.filter(np.array([0.6, 0.3]), _obs(0.3, 1.5, 0.0)).u.tolist() == pytest.approx([0.6, 0.3])
+
+
+@pytest.mark.parametrize("bounds", [(0, 1, 0), (1, 0, 0, 1), (0, 1, 0, float("nan"))])
+def test_bad_config_and_input(bounds):
+    with pytest.raises(ConfigError, match="bounds"):
+        WorkspaceBarrier(bounds)
+    with pytest.raises(ConfigError, match="dt"):
+        WorkspaceBarrier(BOUNDS, dt=0.0)
+    with pytest.raises(InputError, match="dt is needed"):
+        WorkspaceBarrier(BOUNDS).h_now(np.array([1.0, 1.0, 0.0]))
+    with pytest.raises(InputError, match="shape"):
+        WorkspaceBarrier(BOUNDS, dt=0.1).h_now(np.zeros(4))
