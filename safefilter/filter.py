@@ -342,11 +342,17 @@ def _policy_raise(flt: "SafetyFilter", ctx: InfeasibleContext) -> PolicyOutcome:
 
 
 def _policy_slack(flt: "SafetyFilter", ctx: InfeasibleContext) -> PolicyOutcome:
-    """One shared slack ``s ≥ 0`` on every barrier row: ``A u + s ≥ b``, cost
-    ``½‖u − u_nom‖²_W + ½·slack_weight·s²`` (always feasible, since the box is not empty)."""
+    """One shared slack ``s ≥ 0`` on every relaxable barrier row: ``A u + s ≥ b``, cost
+    ``½‖u − u_nom‖²_W + ½·slack_weight·s²``. Always feasible when every barrier is
+    relaxable (the box is not empty); rows of barriers with ``relaxable = False``
+    stay hard, and when they cannot be met the answer is the backup command."""
     k, m, n = ctx.A.shape
     t = perf_counter()
-    Aslack = np.concatenate([ctx.A, np.ones((k, m, 1))], axis=2)
+    soft = np.ones((k, m, 1))
+    hard = [j for j, bar in enumerate(flt.barriers) if not getattr(bar, "relaxable", True)]
+    if hard and len(flt.barriers) == m:
+        soft[:, hard, 0] = 0.0
+    Aslack = np.concatenate([ctx.A, soft], axis=2)
     q = np.concatenate([-ctx.u_nom @ flt._W, np.zeros((k, 1))], axis=1)
     X, statuses = flt._solve_rows(
         flt._slack_solver, flt._P_slack, q, Aslack, ctx.b, flt._lb_slack, flt._ub_slack,

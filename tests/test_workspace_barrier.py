@@ -68,3 +68,22 @@ def test_bad_config_and_input(bounds):
         WorkspaceBarrier(BOUNDS).h_now(np.array([1.0, 1.0, 0.0]))
     with pytest.raises(InputError, match="shape"):
         WorkspaceBarrier(BOUNDS, dt=0.1).h_now(np.zeros(4))
+
+
+@pytest.mark.parametrize("relaxable", [False, True])
+def test_slack_policy_never_relaxes_a_hard_geofence(relaxable):
+    """A learned-barrier stand-in that wants full reverse, against the geofence 0.05 m ahead of the rear edge."""
+    from safefilter.barriers import FunctionBarrier
+    from safefilter.filter import FilterStatus
+
+    wants_reverse = FunctionBarrier(lambda obs: -0.1, lambda obs, u: -u[..., 0] - 0.5, gamma=0.1, name="reverse")
+    fence = WorkspaceBarrier(BOUNDS, gamma=0.5, relaxable=relaxable)
+    flt = SafetyFilter([wants_reverse, fence], (-0.8, -1.5), (1.0, 1.5), on_infeasible="slack")
+    res = flt.filter(np.array([0.5, 0.0]), _obs(0.05, 1.5, 0.0))
+    assert res.status is FilterStatus.RELAXED
+    # the fence's condition caps reversing at γ·h/dt = 0.25 m/s; "reverse" asks for v ≤ −0.41
+    if not relaxable:
+        assert res.margin["workspace"] >= -1e-6 and res.u[0] >= -0.25 - 1e-6
+        assert res.margin["reverse"] < 0  # the soft row took all the violation
+    else:
+        assert res.margin["workspace"] < -1e-3  # one shared slack: both rows give way

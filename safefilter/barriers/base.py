@@ -178,11 +178,20 @@ class Barrier(ABC):
         Dtype of the command tensor handed to :meth:`h_next` by the autograd
         path (float64 by default; a float32 network may ask for float32).
         Values and gradients are always returned as float64.
+
+    Attributes
+    ----------
+    relaxable : bool
+        Whether the ``"slack"`` infeasibility policy may relax this barrier's
+        row (default True). A hard constraint — a geofence, a keep-out zone —
+        sets it False: the minimum-violation QP then relaxes only the other
+        rows, and brakes to the backup command when that is not enough.
     """
 
     name: str
     gamma: float
     dtype: torch.dtype = torch.float64
+    relaxable: bool = True
 
     def __init__(self, *, name: str, gamma: float, dtype: torch.dtype = torch.float64) -> None:
         if not isinstance(name, str) or not name:

@@ -45,12 +45,22 @@ class WorkspaceBarrier(Barrier):
     gamma : float
         γ ∈ (0, 1].
     name : str
+    relaxable : bool
+        False by default: the ``"slack"`` policy never relaxes the geofence
+        (it relaxes the other barriers, or brakes).
     """
 
     def __init__(
-        self, bounds: Any, *, dt: float | None = None, gamma: float = 0.5, name: str = "workspace"
+        self,
+        bounds: Any,
+        *,
+        dt: float | None = None,
+        gamma: float = 0.5,
+        name: str = "workspace",
+        relaxable: bool = False,
     ) -> None:
         super().__init__(name=name, gamma=gamma)
+        self.relaxable = bool(relaxable)
         b = np.asarray(bounds, dtype=np.float64)
         if b.shape != (4,) or not np.isfinite(b).all() or not (b[0] < b[1] and b[2] < b[3]):
             raise ConfigError(
