@@ -105,11 +105,15 @@ class EpisodeDiagnosis:
         return asdict(self)
 
 
-def _series(trace: dict, key: str, n: int) -> np.ndarray:
-    vals = trace.get(key)
-    if vals is None:
+def _floats(values: Any, n: int) -> np.ndarray:
+    """A trace series as float64 (None → NaN); all NaN when the series is absent."""
+    if values is None:
         return np.full(n, np.nan)
-    return np.array([np.nan if v is None else v for v in vals], dtype=np.float64)
+    return np.array([np.nan if v is None else v for v in values], dtype=np.float64)
+
+
+def _series(trace: dict, key: str, n: int) -> np.ndarray:
+    return _floats(trace.get(key), n)
 
 
 def diagnose_record(record: dict[str, Any], *, window_s: float = 1.0) -> EpisodeDiagnosis:
@@ -151,7 +155,7 @@ def diagnose_record(record: dict[str, Any], *, window_s: float = 1.0) -> Episode
     policy = np.array([s in _POLICY_STATUSES for s in status], dtype=bool)
     h_now = trace.get("h_now") or {}
     for values in h_now.values():
-        h = _series({"h": values}, "h", n)
+        h = _floats(values, n)
         warn |= np.nan_to_num(h, nan=0.0) < 0
     plan = _series(trace, "plan_margin", n)
     has_plan = bool(np.isfinite(plan).any())
@@ -273,7 +277,7 @@ def plot_trace(record: dict[str, Any], path: Any = None, *, dpi: int = 110):
     FigureCanvasAgg(fig)
     ax_h, ax_a, ax_v = fig.subplots(3, 1, sharex=True)
     for name, values in (trace.get("h_now") or {}).items():
-        ax_h.plot(t[:n], _series({"h": values}, "h", n), label=f"h_now {name}")
+        ax_h.plot(t[:n], _floats(values, n), label=f"h_now {name}")
     plan = _series(trace, "plan_margin", n)
     if np.isfinite(plan).any():
         ax_h.plot(t[:n], plan, label="planner barrier margin")
