@@ -203,8 +203,12 @@ def _run(args: argparse.Namespace) -> int:
     }
     metrics = {
         "held_out": held_metrics.to_dict(),
-        "selection": evaluate_tcbf(model, select_ds, gamma=args.gamma).to_dict() if select_ds is not None else None,
-        "train": evaluate_tcbf(model, train_ds, gamma=args.gamma).to_dict(),
+        # the trainer already scored its own model on these sets; rescore only a calibrated copy
+        "selection": (None if select_ds is None else
+                      (result.metrics if model is result.model else evaluate_tcbf(model, select_ds, gamma=args.gamma))
+                      .to_dict()),
+        "train": (result.train_metrics if model is result.model
+                  else evaluate_tcbf(model, train_ds, gamma=args.gamma)).to_dict(),
         "held_out_unbalanced": unbalanced.to_dict(),
         "held_out_by_difficulty": _by_difficulty(model, held_full, args.gamma),
         "test": test_metrics,
