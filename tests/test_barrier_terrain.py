@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from safefilter import FilterStatus, SafetyFilter
-from safefilter.barriers.base import check_barrier
+from safefilter.barriers import check_barrier
 from safefilter.barriers.observation import HeightFieldCache, TerrainObservation
 from safefilter.barriers.terrain import RollPitchBarrier, tilt_margin
 from safefilter.dynamics import HeightField, KinodynamicModel

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from safefilter import BarrierError, ConfigError, InputError
 from safefilter.barriers import Barrier, FunctionBarrier, Linearization, UnicycleCircleBarrier, check_barrier
-from safefilter.barriers.base import (
+from safefilter.barriers.checked import (
     checked_h_now,
     checked_h_now_batch,
     checked_linearize,

@@ -22,7 +22,7 @@ from safefilter import (
     SolverNotFoundError,
     UnicycleCircleBarrier,
 )
-from safefilter.barriers import Barrier, Linearization
+from safefilter.barriers import Barrier, GradientBarrier, Linearization
 from safefilter.filter import INFEASIBILITY_POLICIES
 from safefilter.qp import QPSolution, QPStatus, available_solvers
 from safefilter.qp.registry import SOLVERS, register_solver
@@ -41,7 +41,7 @@ def atol(solver: str) -> float:
 
 
 # ---------------------------------------------------------------------------- barriers
-class Affine(Barrier):
+class Affine(GradientBarrier):
     """h_next(u) = a·u + c, h_now = h0 (obs unused); own numpy gradient. Condition:
     a·u ≥ (1 − γ) h0 − c."""
 

@@ -29,7 +29,7 @@ from safefilter import (
     InputError,
     SafetyFilter,
 )
-from safefilter.barriers.base import Barrier, LazyLinearization, Linearization
+from safefilter.barriers import Barrier, GradientBarrier, LazyLinearization, Linearization
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.barriers.tcbf import TCBF, load_default
 from safefilter.barriers.terrain import RollPitchBarrier
@@ -121,7 +121,7 @@ def test_hostile_configuration_is_config_error(kwargs, match):
 
 
 # ============================================================================ broken barriers
-class OwnGradient(Barrier):
+class OwnGradient(GradientBarrier):
     """h_next = 1 − u0 with a supplied gradient that may be broken."""
 
     def __init__(self, grad, *, name="own"):

@@ -87,3 +87,86 @@ def test_slack_policy_never_relaxes_a_hard_geofence(relaxable):
         assert res.margin["reverse"] < 0  # the soft row took all the violation
     else:
         assert res.margin["workspace"] < -1e-3  # one shared slack: both rows give way
+
+
+def _corner_soft_barrier():
+    """The issue's soft barrier: already unsafe (h_now = −0.1) and asks for v ≥ 1.2 (above the box).
+
+    At the map centre (x = 2.5, where the tests warm the filter up) it is satisfied by any command.
+    """
+    from safefilter.barriers import FunctionBarrier
+
+    def centre(obs):
+        return obs.state[0] == 2.5
+
+    return FunctionBarrier(
+        h_now=lambda obs: 1.0 if centre(obs) else -0.1,
+        h_next=lambda obs, u: u[..., 0] * 0.0 + 1.0 if centre(obs) else u[..., 0] - 1.2,
+        gamma=0.1, name="speed",
+    )
+
+
+def _flat_obs(x, y, yaw):
+    state = np.array([x, y, 0.06, 0.0, 0.0, yaw])
+    return TerrainObservation(state, HeightMap(np.zeros((12, 20)), 0.25), dt=0.1)  # a flat 5 × 3 m map
+
+
+def test_slack_never_breaks_the_hard_fence_near_a_corner():
+    """Issue repro: near the (0, 0) corner, facing out of it, a soft barrier that demands speed.
+
+    Before the fix the slack policy returned RELAXED with u = (1.0, 0.5), 5 cm outside the fence
+    (only the last linearization's rows were hard and nobody checked the fence at the answer).
+    """
+    from safefilter.filter import FilterStatus
+
+    fence = WorkspaceBarrier(BOUNDS, gamma=0.5)
+    flt = SafetyFilter([fence, _corner_soft_barrier()], (-0.8, -1.5), (1.0, 1.5), on_infeasible="slack")
+    obs = _flat_obs(0.04, 0.045, math.atan2(-0.98, -0.2))
+    res = flt.filter(np.array([0.0, 0.5]), obs)
+    assert res.margin["workspace"] >= -1e-6, res.message
+    # the predicted position stays inside the fence
+    x, y, yaw = 0.04, 0.045, math.atan2(-0.98, -0.2)
+    px, py = x + 0.1 * res.u[0] * math.cos(yaw), y + 0.1 * res.u[0] * math.sin(yaw)
+    assert px >= -1e-6 and py >= -1e-6
+    if res.status is FilterStatus.FALLBACK_BRAKE:
+        assert "hard barrier 'workspace'" in res.message or "braking" in res.message
+
+
+@pytest.mark.parametrize("policy", ["brake", "slack", "hold"])
+@pytest.mark.parametrize("batch", [False, True])
+def test_no_policy_leaves_the_fence_when_standing_still_would_not(policy, batch):
+    """Hundreds of random poses near the fence's corners and edges, a soft barrier that demands
+    speed (so the QP is infeasible and the policy decides), and nominal commands anywhere in the
+    box: the returned command never takes the robot out of the fence when standing still keeps it in."""
+    rng = np.random.default_rng(12 if batch else 11)
+    fence = WorkspaceBarrier(BOUNDS, gamma=0.5)
+    lo, hi = np.array([-0.8, -1.5]), np.array([1.0, 1.5])
+    corners = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 3.0], [5.0, 3.0]])
+    n = 300
+    near = np.where(
+        rng.random(n)[:, None] < 0.5,
+        corners[rng.integers(0, 4, n)] + rng.uniform(-0.12, 0.12, (n, 2)),  # corners
+        np.column_stack([rng.uniform(0, 5, n), rng.choice([0.0, 3.0], n)]) + rng.uniform(-0.1, 0.1, (n, 2)),
+    )
+    pts = np.clip(near, [0.001, 0.001], [4.999, 2.999])  # inside: standing still keeps the robot in
+    yaws = rng.uniform(-math.pi, math.pi, n)
+    u_noms = rng.uniform(lo, hi, (n, 2))
+    flt = SafetyFilter([fence, _corner_soft_barrier()], lo, hi, on_infeasible=policy)
+    checked = 0
+    for i in range(n):
+        obs = _flat_obs(pts[i, 0], pts[i, 1], yaws[i])
+        if batch:
+            res = flt.filter_batch(u_noms[i : i + 1], obs)
+            u, margin = res.u[0], float(res.margin["workspace"][0])
+        else:
+            # "hold" gets a last command from the map centre (one the fence may not allow here)
+            warm = flt.filter(rng.uniform(lo, hi), _flat_obs(2.5, 1.5, 0.0))
+            assert warm.status.value == "passed"
+            res = flt.filter(u_noms[i], obs)
+            u, margin = res.u, res.margin["workspace"]
+        px = pts[i, 0] + 0.1 * u[0] * math.cos(yaws[i])
+        py = pts[i, 1] + 0.1 * u[0] * math.sin(yaws[i])
+        assert margin >= -1e-6, (i, u, getattr(res, "message", ""))
+        assert 0 <= px + 1e-6 and px <= 5 + 1e-6 and 0 <= py + 1e-6 and py <= 3 + 1e-6
+        checked += 1
+    assert checked == n

@@ -1,12 +1,23 @@
-"""The barrier protocol, its linearization, and the checks every barrier call goes through.
+"""The barrier contract: autograd barriers and barriers with their own gradient.
 
 A barrier ``h`` says how safe the robot is: ``h ≥ 0`` safe, ``h < 0`` unsafe.
 For an observation ``obs`` (whatever the barrier needs: a state vector, an
 elevation patch, a dict ...) it gives
 
 * ``h_now(obs)``: the value at the current state, and
-* ``h_next(obs, u)``: the value at the state the command ``u`` leads to, for a
-  torch tensor ``u`` of shape ``(..., n)``, returning shape ``(...)``.
+* ``h_next(obs, u)``: the value at the state the command ``u`` leads to.
+
+Two kinds, chosen explicitly by the base class (never inferred from which
+methods a subclass overrides):
+
+* :class:`Barrier` — **autograd**: implement ``h_now`` and ``h_next(obs, u)``
+  on a torch tensor ``u`` of shape ``(..., n)`` returning shape ``(...)``; the
+  value, gradient, batch and lazy methods all come from torch autograd.
+* :class:`GradientBarrier` — **own gradient** (numpy, no torch on the hot
+  path): implement ``h_now``, ``evaluate_next(obs, u)`` (value for ``u`` of
+  shape (n,) or (B, n)) and ``linearize(obs, u0)`` (value and gradient);
+  ``linearize_batch`` defaults to row-by-row calls. ``h_next`` may stay a
+  torch reference implementation.
 
 Discrete-time condition
 -----------------------
@@ -29,117 +40,42 @@ Around a command ``u0`` the condition becomes one linear row of the QP::
 
     ∇h_next(u0) · u  ≥  (1 − γ) h_now − h_next(u0) + ∇h_next(u0) · u0
 
-:meth:`Barrier.linearize` returns ``h_next(u0)`` and ``∇h_next(u0)``, by torch
-autograd unless a subclass supplies its own gradient (then it overrides
-:meth:`Barrier.linearize`, :meth:`Barrier.evaluate_next` and, for batches,
-:meth:`Barrier.linearize_batch` / :meth:`Barrier.evaluate_next` on ``(B, n)``,
-and never touches torch — the fast path).
+(built in one place, :mod:`safefilter.filter.rows`).
 
 Lazy linearization (what the filter calls)
 ------------------------------------------
 The filter first needs only the *value* ``h_next(u0)``: when the nominal
 command already satisfies every condition it is returned without a QP, and
 the gradient is never used. :meth:`Barrier.begin_linearize` therefore returns
-a :class:`LazyLinearization`: the value now, the gradient on demand. The
-autograd default runs the forward pass with the graph kept and the backward
-pass only when :meth:`LazyLinearization.gradient` is called, so a command that
-passes costs one forward instead of forward + backward, and one that needs a
-QP costs exactly what :meth:`Barrier.linearize` costs. A barrier that overrides
-:meth:`Barrier.linearize` (its own gradient) is called eagerly.
-:meth:`Barrier.begin_linearize_with_now` gives ``h_now`` and the lazy
-linearization together; its default calls the two methods one after the other,
-and a barrier whose two evaluations can share a pass (one batched network call
-on a GPU, a shared patch extraction) overrides it.
+a :class:`~safefilter.barriers.linearization.LazyLinearization`: the value now,
+the gradient on demand. The autograd kind runs the forward pass with the graph
+kept and the backward pass only when the gradient is asked for; the
+own-gradient kind is called eagerly. :meth:`Barrier.begin_linearize_with_now`
+gives ``h_now`` and the lazy linearization together; override it when the two
+evaluations can share a pass (one batched network call on a GPU).
 
-Checks
-------
-The filter never calls a barrier directly: it goes through the ``checked_*``
-functions below, which turn any exception into a :class:`BarrierError` chained
-from the original and check that every output is finite and of the right shape.
-:func:`check_barrier` is a public checker for plug-ins (value/gradient
-consistency against finite differences, batch against single calls).
+The filter never calls these methods directly: it goes through
+:mod:`safefilter.barriers.checked`. :func:`~safefilter.barriers.checker.check_barrier`
+is the public checker for plug-ins.
 """
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from safefilter.barriers.checked import (
+    check_tensor_shape,
+    checked_begin_linearize,
+    checked_h_now,
+)
+from safefilter.barriers.linearization import LazyLinearization, Linearization
 from safefilter.errors import BarrierError, ConfigError
 
-__all__ = [
-    "Barrier",
-    "Linearization",
-    "LazyLinearization",
-    "check_gamma",
-    "check_barrier",
-    "checked_h_now",
-    "checked_h_now_batch",
-    "checked_linearize",
-    "checked_linearize_batch",
-    "checked_begin_linearize",
-    "checked_begin_linearize_with_now",
-    "checked_begin_linearize_batch",
-    "checked_gradient",
-    "checked_next",
-    "checked_next_batch",
-]
-
-
-@dataclass(slots=True)
-class Linearization:
-    """First-order model of ``h_next`` around a command ``u0``.
-
-    Attributes
-    ----------
-    value : float
-        ``h_next(obs, u0)``.
-    grad : ndarray, shape (n,), float64
-        ``∂h_next/∂u`` at ``u0`` [h per unit of each command component].
-    """
-
-    value: float
-    grad: np.ndarray
-
-
-class LazyLinearization:
-    """``h_next`` at ``u0`` now, its gradient when first asked for.
-
-    Parameters
-    ----------
-    value : float or ndarray (B,)
-        ``h_next(obs, u0)`` (a float for one command, a float64 array for a batch).
-    grad : ndarray, optional
-        The gradient, when it is already known (eager barriers).
-    grad_fn : callable ``() -> ndarray``, optional
-        Computes the gradient (called at most once; the result is kept).
-    """
-
-    __slots__ = ("value", "_grad", "_grad_fn")
-
-    def __init__(self, value: Any, grad: np.ndarray | None = None, grad_fn: Any = None) -> None:
-        if grad is None and grad_fn is None:
-            raise ConfigError("a LazyLinearization needs grad or grad_fn")
-        self.value = value
-        self._grad = grad
-        self._grad_fn = grad_fn
-
-    @property
-    def computed(self) -> bool:
-        """Whether the gradient has been computed (or was given)."""
-        return self._grad is not None
-
-    def gradient(self) -> np.ndarray:
-        """``∂h_next/∂u`` at ``u0``: shape (n,) for one command, (B, n) for a batch."""
-        if self._grad is None:
-            self._grad = self._grad_fn()
-            self._grad_fn = None  # drop the graph
-        return self._grad
+__all__ = ["Barrier", "GradientBarrier", "Linearization", "LazyLinearization", "check_gamma"]
 
 
 def check_gamma(gamma: Any, name: str = "barrier") -> float:
@@ -162,11 +98,10 @@ def check_gamma(gamma: Any, name: str = "barrier") -> float:
 class Barrier(ABC):
     """A control barrier function over commands (``h ≥ 0`` is safe).
 
-    Subclasses implement :meth:`h_now` and :meth:`h_next`; the default
-    :meth:`linearize`, :meth:`linearize_batch` and :meth:`evaluate_next` use
-    torch autograd on :meth:`h_next`. A barrier with its own (numpy) gradient
-    overrides those three instead and may leave :meth:`h_next` as a torch
-    reference implementation.
+    Subclasses implement :meth:`h_now` and :meth:`h_next` (torch); every other
+    method (values, gradients, batches, lazy linearizations) comes from torch
+    autograd on :meth:`h_next`. A barrier with its own (numpy) gradient derives
+    from :class:`GradientBarrier` instead.
 
     Parameters
     ----------
@@ -185,13 +120,20 @@ class Barrier(ABC):
         Whether the ``"slack"`` infeasibility policy may relax this barrier's
         row (default True). A hard constraint — a geofence, a keep-out zone —
         sets it False: the minimum-violation QP then relaxes only the other
-        rows, and brakes to the backup command when that is not enough.
+        rows, and the filter verifies the hard barrier's true condition at
+        whatever a policy returns, braking to the backup command when it fails.
+    own_gradient : bool
+        False: values and gradients by autograd on :meth:`h_next`. True
+        (:class:`GradientBarrier`, or a :class:`~safefilter.barriers.FunctionBarrier`
+        given ``grad=``): :meth:`linearize` / :meth:`linearize_batch` /
+        :meth:`evaluate_next` are the barrier's own and are called eagerly.
     """
 
     name: str
     gamma: float
     dtype: torch.dtype = torch.float64
     relaxable: bool = True
+    own_gradient: bool = False
 
     def __init__(self, *, name: str, gamma: float, dtype: torch.dtype = torch.float64) -> None:
         if not isinstance(name, str) or not name:
@@ -247,7 +189,7 @@ class Barrier(ABC):
         else:
             with torch.enable_grad():
                 h = self.h_next(obs, u)
-        _check_tensor_shape(self, "h_next", h, ())
+        check_tensor_shape(self, "h_next", h, ())
         g = torch.autograd.grad(h, u, allow_unused=True)[0] if h.requires_grad else None
         grad = np.zeros(u.shape[0]) if g is None else g.numpy().astype(np.float64)
         return Linearization(h.item(), grad)
@@ -263,7 +205,7 @@ class Barrier(ABC):
         U = self._command_tensor(U0).requires_grad_(True)
         with torch.enable_grad():
             h = self.h_next(obs, U)
-            _check_tensor_shape(self, "h_next", h, (U.shape[0],))
+            check_tensor_shape(self, "h_next", h, (U.shape[0],))
             if h.requires_grad:
                 (g,) = torch.autograd.grad(h.sum(), U, allow_unused=True)
             else:
@@ -272,18 +214,14 @@ class Barrier(ABC):
         return h.detach().numpy().astype(np.float64), G
 
     # -- lazy linearization (what the filter calls) ----------------------------------
-    def _overrides(self, method: str) -> bool:
-        """Whether this barrier's class overrides the base method ``method``."""
-        return getattr(type(self), method) is not getattr(Barrier, method)
-
     def begin_linearize(self, obs: Any, u0: np.ndarray) -> LazyLinearization:
         """Value of :meth:`h_next` at ``u0`` (n,) now, its gradient on demand.
 
-        The default keeps the autograd graph of one forward pass and runs the
-        backward pass only when the gradient is asked for; a barrier that
-        overrides :meth:`linearize` is called eagerly instead.
+        Autograd barriers keep the graph of one forward pass and run the
+        backward pass only when the gradient is asked for; own-gradient
+        barriers (``own_gradient``) are linearized eagerly.
         """
-        if self._overrides("linearize"):
+        if self.own_gradient:
             lin = self.linearize(obs, u0)
             return LazyLinearization(lin.value, grad=lin.grad)
         return self._autograd_begin_linearize(obs, u0)
@@ -293,7 +231,7 @@ class Barrier(ABC):
         u = self._command_tensor(u0).requires_grad_(True)
         with torch.enable_grad():
             h = self.h_next(obs, u)
-        _check_tensor_shape(self, "h_next", h, ())
+        check_tensor_shape(self, "h_next", h, ())
         value = h.item()
         if not h.requires_grad:
             return LazyLinearization(value, grad=np.zeros(u.shape[0]))
@@ -309,17 +247,17 @@ class Barrier(ABC):
 
         Override when the two can share work (e.g. one batched network pass on
         a GPU). On one CPU thread a batch of 2 through a convolutional network
-        costs about as much as two batches of 1, so the default does not batch.
+        costs about as much as two batches of 1, so the default does not batch;
+        it makes the two checked calls itself, so an error names the piece that failed.
         """
-        return self.h_now(obs), self.begin_linearize(obs, u0)
+        return checked_h_now(self, obs), checked_begin_linearize(self, obs, u0)
 
     def begin_linearize_batch(self, obs: Any, U0: np.ndarray) -> LazyLinearization:
         """Values (B,) of :meth:`h_next` at the rows of ``U0`` (B, n) now, gradients (B, n) on demand.
 
-        Same conditions as :meth:`linearize_batch`; a barrier that overrides
-        :meth:`linearize_batch` is called eagerly.
+        Same conditions as :meth:`linearize_batch`; own-gradient barriers are called eagerly.
         """
-        if self._overrides("linearize_batch"):
+        if self.own_gradient:
             values, grads = self.linearize_batch(obs, U0)
             return LazyLinearization(values, grad=grads)
         return self._autograd_begin_linearize_batch(obs, U0)
@@ -329,7 +267,7 @@ class Barrier(ABC):
         U = self._command_tensor(U0).requires_grad_(True)
         with torch.enable_grad():
             h = self.h_next(obs, U)
-        _check_tensor_shape(self, "h_next", h, (U.shape[0],))
+        check_tensor_shape(self, "h_next", h, (U.shape[0],))
         values = h.detach().numpy().astype(np.float64)
         if not h.requires_grad:
             return LazyLinearization(values, grad=np.zeros(U.shape))
@@ -358,297 +296,53 @@ class Barrier(ABC):
 _NUMPY_DTYPE = {torch.float64: np.float64, torch.float32: np.float32, torch.float16: np.float16}
 
 
-# ----------------------------------------------------------------------------------
-# Checked calls: the only way the filter talks to a barrier.
-# ----------------------------------------------------------------------------------
-def _check_tensor_shape(barrier: Barrier, what: str, h: Any, shape: tuple[int, ...]) -> None:
-    if not isinstance(h, torch.Tensor):
-        raise BarrierError(
-            f"barrier {barrier.name!r}: {what} must return a torch tensor, got {type(h).__name__}"
-        )
-    if tuple(h.shape) != shape:
-        raise BarrierError(
-            f"barrier {barrier.name!r}: {what} returned shape {tuple(h.shape)}, expected {shape}"
-        )
+class GradientBarrier(Barrier):
+    """A barrier with its own gradient: numpy only, no torch on the filter's path.
 
+    Implement :meth:`h_now`, :meth:`evaluate_next` and :meth:`linearize` (and,
+    for speed on batches, :meth:`linearize_batch`). :meth:`h_next` is optional:
+    a torch reference implementation for checks and plots. Verify a new
+    barrier with :func:`~safefilter.barriers.checker.check_barrier`, which
+    compares the gradient with finite differences.
 
-def _wrap(barrier: Barrier, what: str, exc: Exception) -> BarrierError:
-    return BarrierError(f"barrier {barrier.name!r} raised in {what}: {type(exc).__name__}: {exc}")
-
-
-def _scalar(barrier: Barrier, what: str, v: Any) -> float:
-    """A finite Python float from a float / 0-d array / 0-d tensor, else BarrierError."""
-    if type(v) is float:
-        x = v
-    else:
-        shape = getattr(v, "shape", ())
-        if tuple(shape) != ():
-            raise BarrierError(
-                f"barrier {barrier.name!r}: {what} returned shape {tuple(shape)}, expected a scalar"
-            )
-        try:
-            x = float(v)
-        except (TypeError, ValueError) as exc:
-            raise BarrierError(
-                f"barrier {barrier.name!r}: {what} returned {type(v).__name__}, not a number"
-            ) from exc
-    if not math.isfinite(x):
-        raise BarrierError(f"barrier {barrier.name!r}: {what} returned a non-finite value ({x})")
-    return x
-
-
-def _vector(barrier: Barrier, what: str, v: Any, shape: tuple[int, ...], *, broadcast: bool = False) -> np.ndarray:
-    """A finite float64 array of ``shape`` (a scalar is broadcast if ``broadcast``)."""
-    if isinstance(v, torch.Tensor):
-        v = v.detach().to(torch.float64).numpy()
-    try:
-        a = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise BarrierError(
-            f"barrier {barrier.name!r}: {what} returned {type(v).__name__}, not numbers"
-        ) from exc
-    if broadcast and a.shape == ():
-        a = np.full(shape, float(a))
-    if a.shape != shape:
-        raise BarrierError(f"barrier {barrier.name!r}: {what} returned shape {a.shape}, expected {shape}")
-    if not np.isfinite(a).all():
-        raise BarrierError(f"barrier {barrier.name!r}: {what} returned non-finite values")
-    return a
-
-
-def checked_h_now(barrier: Barrier, obs: Any) -> float:
-    """``barrier.h_now(obs)`` as a finite float."""
-    try:
-        v = barrier.h_now(obs)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "h_now", exc) from exc
-    return _scalar(barrier, "h_now", v)
-
-
-def checked_h_now_batch(barrier: Barrier, obs: Any, batch: int) -> np.ndarray:
-    """``barrier.h_now(obs)`` as a finite (B,) array (a scalar is shared by every row)."""
-    try:
-        v = barrier.h_now(obs)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "h_now", exc) from exc
-    return _vector(barrier, "h_now", v, (batch,), broadcast=True)
-
-
-def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float, np.ndarray]:
-    """``barrier.linearize(obs, u0)`` as (finite float, finite float64 (n,) gradient)."""
-    try:
-        lin = barrier.linearize(obs, u0)
-        value, grad = lin.value, lin.grad
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "linearize", exc) from exc
-    value = _scalar(barrier, "linearize (value)", value)
-    if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != u0.shape:
-        grad = _vector(barrier, "linearize (gradient)", grad, u0.shape)
-    elif not all(map(math.isfinite, grad.tolist())):
-        raise BarrierError(f"barrier {barrier.name!r}: linearize (gradient) returned non-finite values")
-    return value, grad
-
-
-def checked_begin_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> LazyLinearization:
-    """``barrier.begin_linearize(obs, u0)`` with a finite float value (the gradient: :func:`checked_gradient`)."""
-    try:
-        lazy = barrier.begin_linearize(obs, u0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "h_next (begin_linearize)", exc) from exc
-    _check_lazy(barrier, lazy)
-    lazy.value = _scalar(barrier, "h_next", lazy.value)
-    return lazy
-
-
-def checked_begin_linearize_with_now(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float, LazyLinearization]:
-    """``barrier.begin_linearize_with_now(obs, u0)`` as (finite h_now, lazy linearization with a finite value).
-
-    Without an override, h_now and the linearization are called (and reported) separately.
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from safefilter.barriers import GradientBarrier, Linearization
+    >>> class SpeedLimit(GradientBarrier):        # h_next = 1 − v, after one step
+    ...     def h_now(self, obs):
+    ...         return 1.0
+    ...     def evaluate_next(self, obs, u):
+    ...         return 1.0 - np.asarray(u)[..., 0]
+    ...     def linearize(self, obs, u0):
+    ...         return Linearization(1.0 - float(u0[0]), np.array([-1.0, 0.0]))
+    >>> from safefilter import SafetyFilter
+    >>> SafetyFilter([SpeedLimit(name="v", gamma=1.0)], [-2, -1], [2, 1]).filter([1.5, 0.0], None).u.tolist()
+    [1.0, 0.0]
     """
-    if not barrier._overrides("begin_linearize_with_now"):
-        return checked_h_now(barrier, obs), checked_begin_linearize(barrier, obs, u0)
-    try:
-        now, lazy = barrier.begin_linearize_with_now(obs, u0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "begin_linearize_with_now", exc) from exc
-    _check_lazy(barrier, lazy)
-    lazy.value = _scalar(barrier, "h_next", lazy.value)
-    return _scalar(barrier, "h_now", now), lazy
 
+    own_gradient = True
 
-def checked_begin_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> LazyLinearization:
-    """``barrier.begin_linearize_batch(obs, U0)`` with finite (B,) values."""
-    try:
-        lazy = barrier.begin_linearize_batch(obs, U0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "begin_linearize_batch", exc) from exc
-    _check_lazy(barrier, lazy)
-    lazy.value = _vector(barrier, "h_next (batch values)", lazy.value, (U0.shape[0],))
-    return lazy
+    def h_next(self, obs: Any, u: torch.Tensor) -> torch.Tensor:
+        """Torch reference of ``h_next`` (optional for own-gradient barriers)."""
+        raise BarrierError(f"barrier {self.name!r} ({type(self).__name__}) has no torch h_next")
 
+    @abstractmethod
+    def evaluate_next(self, obs: Any, u: np.ndarray) -> float | np.ndarray:
+        """``h_next`` for ``u`` of shape (n,) (a float) or (B, n) (an array (B,))."""
 
-def checked_gradient(barrier: Barrier, lazy: LazyLinearization, shape: tuple[int, ...]) -> np.ndarray:
-    """The gradient of a lazy linearization as a finite float64 array of ``shape``."""
-    try:
-        grad = lazy.gradient()
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "the gradient of h_next", exc) from exc
-    if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != shape:
-        return _vector(barrier, "gradient", grad, shape)
-    if len(shape) == 1:
-        if not all(map(math.isfinite, grad.tolist())):
-            raise BarrierError(f"barrier {barrier.name!r}: gradient returned non-finite values")
-    elif not np.isfinite(grad).all():
-        raise BarrierError(f"barrier {barrier.name!r}: gradient returned non-finite values")
-    return grad
+    @abstractmethod
+    def linearize(self, obs: Any, u0: np.ndarray) -> Linearization:
+        """Value and gradient ``∂h_next/∂u`` (n,) at ``u0`` (n,)."""
 
+    def linearize_batch(self, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values (B,) and gradients (B, n) at the rows of ``U0``; default: :meth:`linearize` row by row.
 
-def _check_lazy(barrier: Barrier, lazy: Any) -> None:
-    if not isinstance(lazy, LazyLinearization):
-        raise BarrierError(
-            f"barrier {barrier.name!r}: begin_linearize must return a LazyLinearization, got {type(lazy).__name__}"
+        Only valid when ``obs`` describes one robot shared by every row; a barrier
+        whose observations describe B robots overrides this.
+        """
+        lins = [self.linearize(obs, row) for row in np.asarray(U0, dtype=np.float64)]
+        return (
+            np.array([float(lin.value) for lin in lins]),
+            np.array([np.asarray(lin.grad, dtype=np.float64) for lin in lins]).reshape(np.shape(U0)),
         )
-
-
-def checked_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``barrier.linearize_batch(obs, U0)`` as finite (B,) values and (B, n) gradients."""
-    try:
-        values, grads = barrier.linearize_batch(obs, U0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "linearize_batch", exc) from exc
-    values = _vector(barrier, "linearize_batch (values)", values, (U0.shape[0],))
-    grads = _vector(barrier, "linearize_batch (gradients)", grads, U0.shape)
-    return values, grads
-
-
-def checked_next(barrier: Barrier, obs: Any, u: np.ndarray) -> float:
-    """``barrier.evaluate_next(obs, u)`` for one command (n,) as a finite float."""
-    try:
-        v = barrier.evaluate_next(obs, u)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "evaluate_next", exc) from exc
-    return _scalar(barrier, "evaluate_next", v)
-
-
-def checked_next_batch(barrier: Barrier, obs: Any, U: np.ndarray) -> np.ndarray:
-    """``barrier.evaluate_next(obs, U)`` for commands (B, n) as a finite (B,) array."""
-    try:
-        v = barrier.evaluate_next(obs, U)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "evaluate_next", exc) from exc
-    return _vector(barrier, "evaluate_next", v, (U.shape[0],))
-
-
-# ----------------------------------------------------------------------------------
-# Public checker for plug-ins
-# ----------------------------------------------------------------------------------
-def check_barrier(
-    barrier: Barrier,
-    obs: Any,
-    u: np.ndarray,
-    *,
-    eps: float = 1e-6,
-    rtol: float = 1e-4,
-    atol: float = 1e-6,
-    batch_size: int = 4,
-    seed: int = 0,
-) -> None:
-    """Exercise a barrier and check its pieces agree with each other.
-
-    Checks that ``h_now`` is a finite scalar; ``evaluate_next`` and
-    ``linearize`` give finite values of the right shape; the lazy linearization
-    (``begin_linearize_with_now``, what the filter calls) agrees with ``h_now``
-    and ``linearize``; the linearization's
-    value equals ``evaluate_next`` and its gradient equals central finite
-    differences of ``evaluate_next`` (step ``eps``); and the batch methods
-    equal row-by-row single calls on ``batch_size`` commands near ``u``.
-    Use it on barriers that supply their own gradient.
-
-    Parameters
-    ----------
-    barrier : Barrier
-    obs : Any
-        An observation the barrier accepts (a single robot).
-    u : ndarray, shape (n,)
-        A command around which to check.
-    eps : float
-        Finite-difference step [command units].
-    rtol, atol : float
-        Tolerances of every comparison.
-    batch_size : int
-        Rows of the batch check.
-    seed : int
-        Seed of the random commands of the batch check.
-
-    Raises
-    ------
-    BarrierError
-        Naming the first check that fails.
-    ConfigError
-        If ``gamma`` is out of range.
-    """
-    check_gamma(barrier.gamma, barrier.name)
-    u = np.asarray(u, dtype=np.float64).reshape(-1)
-    n = u.shape[0]
-    checked_h_now(barrier, obs)
-    value = checked_next(barrier, obs, u)
-    lin_value, grad = checked_linearize(barrier, obs, u)
-    if not math.isclose(lin_value, value, rel_tol=rtol, abs_tol=atol):
-        raise BarrierError(
-            f"barrier {barrier.name!r}: linearize value {lin_value} != evaluate_next {value}"
-        )
-    now, lazy = checked_begin_linearize_with_now(barrier, obs, u)
-    lazy_grad = checked_gradient(barrier, lazy, u.shape)
-    if not (
-        math.isclose(lazy.value, value, rel_tol=rtol, abs_tol=atol)
-        and math.isclose(now, checked_h_now(barrier, obs), rel_tol=rtol, abs_tol=atol)
-        and np.allclose(lazy_grad, grad, rtol=rtol, atol=atol)
-    ):
-        raise BarrierError(
-            f"barrier {barrier.name!r}: begin_linearize_with_now (h_now {now}, value {lazy.value}, gradient "
-            f"{lazy_grad}) differs from h_now / linearize (value {lin_value}, gradient {grad})"
-        )
-    fd = np.empty(n)
-    for k in range(n):
-        du = np.zeros(n)
-        du[k] = eps
-        fd[k] = (checked_next(barrier, obs, u + du) - checked_next(barrier, obs, u - du)) / (2 * eps)
-    if not np.allclose(grad, fd, rtol=rtol, atol=atol):
-        raise BarrierError(
-            f"barrier {barrier.name!r}: gradient {grad} differs from finite differences {fd}"
-        )
-    rng = np.random.default_rng(seed)
-    U = u + 0.1 * rng.standard_normal((batch_size, n))
-    values, grads = checked_linearize_batch(barrier, obs, U)
-    next_b = checked_next_batch(barrier, obs, U)
-    for i in range(batch_size):
-        v_i, g_i = checked_linearize(barrier, obs, U[i])
-        if not (
-            math.isclose(values[i], v_i, rel_tol=rtol, abs_tol=atol)
-            and math.isclose(next_b[i], v_i, rel_tol=rtol, abs_tol=atol)
-            and np.allclose(grads[i], g_i, rtol=rtol, atol=atol)
-        ):
-            raise BarrierError(
-                f"barrier {barrier.name!r}: batch row {i} (value {values[i]}, evaluate {next_b[i]}, "
-                f"gradient {grads[i]}) differs from the single call (value {v_i}, gradient {g_i})"
-            )

@@ -7,7 +7,8 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from safefilter.barriers.base import Barrier, LazyLinearization, Linearization
+from safefilter.barriers.base import Barrier
+from safefilter.barriers.linearization import Linearization
 from safefilter.errors import BarrierError, ConfigError
 
 __all__ = ["FunctionBarrier"]
@@ -62,6 +63,7 @@ class FunctionBarrier(Barrier):
         self._h_now = h_now
         self._h_next = h_next
         self._grad = grad
+        self.own_gradient = grad is not None
 
     def h_now(self, obs: Any) -> float | torch.Tensor:
         with torch.no_grad():  # h_now is a value, never differentiated
@@ -85,15 +87,3 @@ class FunctionBarrier(Barrier):
         values = self.evaluate_next(obs, U0)
         grads = np.stack([np.asarray(self._grad(obs, row), dtype=np.float64) for row in np.array(U0, dtype=np.float64)])
         return values, grads
-
-    def begin_linearize(self, obs: Any, u0: np.ndarray) -> LazyLinearization:
-        if self._grad is None:
-            return self._autograd_begin_linearize(obs, u0)
-        lin = self.linearize(obs, u0)
-        return LazyLinearization(lin.value, grad=lin.grad)
-
-    def begin_linearize_batch(self, obs: Any, U0: np.ndarray) -> LazyLinearization:
-        if self._grad is None:
-            return self._autograd_begin_linearize_batch(obs, U0)
-        values, grads = self.linearize_batch(obs, U0)
-        return LazyLinearization(values, grad=grads)

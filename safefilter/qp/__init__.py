@@ -3,6 +3,7 @@
 See :mod:`safefilter.qp.problem` for the sign convention (rows are ``A x ≥ b``).
 """
 
+from safefilter.qp.capabilities import SolverCapabilities, capabilities_of
 from safefilter.qp.problem import QP, QPSolution, QPStatus
 from safefilter.qp.registry import (
     SOLVERS,
@@ -19,6 +20,8 @@ __all__ = [
     "QPSolution",
     "QPStatus",
     "QPBackend",
+    "SolverCapabilities",
+    "capabilities_of",
     "SOLVERS",
     "available_solvers",
     "make_solver",

@@ -20,7 +20,13 @@ __all__ = ["QPBackend", "register_solver", "available_solvers", "make_solver", "
 
 class QPBackend(Protocol):
     """A stateful QP solver. ``solve`` never returns ``None`` and never raises for an
-    infeasible or failed problem: it reports it in ``QPSolution.status``."""
+    infeasible or failed problem: it reports it in ``QPSolution.status``.
+
+    A backend may declare what more it can do as a class attribute
+    ``capabilities`` (:class:`~safefilter.qp.capabilities.SolverCapabilities`:
+    a variable limit, a plain-list fast path, a vectorized batch solve);
+    users query it with :func:`~safefilter.qp.capabilities.capabilities_of`.
+    """
 
     name: str
 

@@ -62,6 +62,7 @@ import numpy as np
 from safefilter.errors import SolverError
 from safefilter.qp.backends._common import Backend
 from safefilter.qp.backends.batch import BatchQPSolution, solve_batch
+from safefilter.qp.capabilities import SolverCapabilities
 from safefilter.qp.problem import QP, QPSolution, QPStatus
 
 __all__ = ["ClosedFormSolver", "MAX_VARIABLES", "solve_batch", "BatchQPSolution"]
@@ -95,6 +96,7 @@ class ClosedFormSolver(Backend):
     """
 
     name = "closed_form"
+    capabilities = SolverCapabilities(max_variables=MAX_VARIABLES, lists=True, batch=True)
 
     def __init__(self, *, feas_tol: float = 1e-9, dual_tol: float = 1e-9, degen_tol: float = 1e-14):
         self.feas_tol = float(feas_tol)
@@ -187,6 +189,14 @@ class ClosedFormSolver(Backend):
             return None, QPStatus.INFEASIBLE, ""
         x = [hi if v > hi else lo if v < lo else v for v, lo, hi in zip(y, lb, ub)]
         return x, QPStatus.OPTIMAL, ""
+
+
+    def solve_batch(self, P, q, A, b, lb=None, ub=None) -> BatchQPSolution:
+        """Many QPs of one shape at once, exactly (:func:`~safefilter.qp.backends.batch.solve_batch`
+        with this solver's tolerances)."""
+        return solve_batch(
+            P, q, A, b, lb, ub, feas_tol=self.feas_tol, dual_tol=self.dual_tol, degen_tol=self.degen_tol
+        )
 
 
 def _error(message: str) -> QPSolution:

@@ -1,0 +1,37 @@
+"""The safety filter: barrier rows → QP → solve → verify → policy.
+
+=====================  ==============================================================
+module                 owns
+=====================  ==============================================================
+``results``            :class:`FilterStatus`, :class:`FilterResult`, :class:`BatchFilterResult`
+``policies``           :class:`PolicyContext`, :class:`PolicyOutcome`, the policy registry
+``rows``               the cut row of a linearized condition (written once)
+``solving``            the filter's backends and their declared fast paths
+``engine``             the one cutting-plane loop for ``filter`` and ``filter_batch``
+``config``             construction checks
+``safety_filter``      :class:`SafetyFilter` (see its module notes for the semantics)
+=====================  ==============================================================
+"""
+
+from safefilter.filter.policies import (
+    INFEASIBILITY_POLICIES,
+    Policy,
+    PolicyContext,
+    PolicyOutcome,
+    register_policy,
+)
+from safefilter.filter.results import BatchFilterResult, FilterResult, FilterStatus, FilterTimings
+from safefilter.filter.safety_filter import SafetyFilter
+
+__all__ = [
+    "SafetyFilter",
+    "FilterResult",
+    "BatchFilterResult",
+    "FilterStatus",
+    "FilterTimings",
+    "PolicyContext",
+    "PolicyOutcome",
+    "Policy",
+    "INFEASIBILITY_POLICIES",
+    "register_policy",
+]

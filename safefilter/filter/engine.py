@@ -1,0 +1,320 @@
+"""The cutting-plane engine: one loop for :meth:`SafetyFilter.filter` and :meth:`SafetyFilter.filter_batch`.
+
+For k commands that did not pass at ``ū`` (every array here has a leading k, or
+an m × k layout for per-barrier values), the engine repeats:
+
+1. **budget** — once ``time_budget`` is exceeded, the rest goes to the policy;
+2. **solve** the QP of each command's cuts (every linearization of the call
+   stays as a cut: see :mod:`safefilter.filter.safety_filter`);
+3. **restart at the backup** — a command whose QP is INFEASIBLE is linearized
+   once at the backup command and, if the backup satisfies the true
+   condition, its cuts start again from there (counts as a linearization);
+4. **verify** the true (nonlinear) condition at each answer (values already
+   known at a linearization point are not evaluated again): PROJECTED when it
+   holds within ``tol``;
+5. **re-linearize** at the answers that failed, at most ``max_relinearizations``
+   times, and go back to 1.
+
+Commands that leave the loop without a verified answer are handed back with a
+reason, their last rows and all their cuts, for the infeasibility policy.
+
+The engine talks to the barriers through an :class:`Evaluator` (one command, or
+a batch whose rows pair with the observation's robots) and to the solver
+through :class:`~safefilter.filter.solving.FilterSolver`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from time import perf_counter
+from typing import Any, Protocol, Sequence
+
+import numpy as np
+
+from safefilter.barriers.checked import (
+    checked_linearize,
+    checked_linearize_batch,
+    checked_next,
+    checked_next_batch,
+)
+from safefilter.filter.rows import cut_rows, tight_barriers
+from safefilter.filter.solving import FilterSolver
+from safefilter.qp.problem import QPStatus
+
+__all__ = ["Evaluator", "SingleEvaluator", "BatchEvaluator", "EngineSettings", "EngineRun", "run_cuts"]
+
+_INFEASIBLE = QPStatus.INFEASIBLE
+
+
+class Evaluator(Protocol):
+    """How the engine evaluates the barriers: ``rows`` index the caller's commands."""
+
+    def linearize(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values (m, k) and gradients (m, k, n) at the commands U (k, n) of ``rows``."""
+        ...
+
+    def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Values (m, k) at the commands U (k, n) of ``rows``."""
+        ...
+
+
+class SingleEvaluator:
+    """One command, one observation: the barriers' single-command checked calls."""
+
+    __slots__ = ("barriers", "obs", "seconds")
+
+    def __init__(self, barriers: Sequence[Any], obs: Any) -> None:
+        self.barriers = barriers
+        self.obs = obs
+        self.seconds = 0.0
+
+    def linearize(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = perf_counter()
+        lins = [checked_linearize(bar, self.obs, U[0]) for bar in self.barriers]
+        self.seconds += perf_counter() - t
+        return np.array([[v] for v, _ in lins]), np.array([[g] for _, g in lins])
+
+    def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
+        t = perf_counter()
+        out = np.array([[checked_next(bar, self.obs, U[0])] for bar in self.barriers])
+        self.seconds += perf_counter() - t
+        return out
+
+
+class BatchEvaluator:
+    """B commands sharing one observation: each barrier is called once on the whole (B, n)
+    batch (rows not asked for sit at ``base``, commands inside the box) and the rows asked
+    for are taken out. Row i of the batch pairs with robot i of a B-robot observation.
+
+    The engine's command j is batch row ``index[j]``.
+    """
+
+    __slots__ = ("barriers", "obs", "base", "index", "seconds")
+
+    def __init__(self, barriers: Sequence[Any], obs: Any, base: np.ndarray, index: np.ndarray) -> None:
+        self.barriers = barriers
+        self.obs = obs
+        self.base = base
+        self.index = index
+        self.seconds = 0.0
+
+    def _full(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        full = self.base.copy()
+        at = self.index[rows]
+        full[at] = U
+        return full, at
+
+    def linearize(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = perf_counter()
+        full, at = self._full(rows, U)
+        m, (B, n) = len(self.barriers), full.shape
+        V, G = np.empty((m, B)), np.empty((m, B, n))
+        for i, bar in enumerate(self.barriers):
+            V[i], G[i] = checked_linearize_batch(bar, self.obs, full)
+        self.seconds += perf_counter() - t
+        return V[:, at], G[:, at]
+
+    def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
+        t = perf_counter()
+        full, at = self._full(rows, U)
+        V = np.array([checked_next_batch(bar, self.obs, full) for bar in self.barriers]).reshape(-1, full.shape[0])
+        self.seconds += perf_counter() - t
+        return V[:, at]
+
+
+@dataclass(frozen=True, slots=True)
+class EngineSettings:
+    """The constant pieces of a filter's QPs and loop."""
+
+    P: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    backup: np.ndarray
+    tol: float
+    max_relinearizations: int
+    restart_at_backup: bool
+    time_budget: float | None
+
+
+@dataclass(slots=True)
+class EngineRun:
+    """What the loop did for k commands (the caller's row i is index i)."""
+
+    U: np.ndarray
+    """(k, n) the answers (meaningful where ``projected``)."""
+    projected: np.ndarray
+    """(k,) bool: verified answers."""
+    h_next: np.ndarray
+    """(m, k) ``h_next`` at the answers (where projected)."""
+    active: np.ndarray
+    """(m, k) bool: tight barrier rows at the projected answers."""
+    solver_status: np.ndarray
+    """(k,) object: each command's last QP status."""
+    n_lin: np.ndarray
+    """(k,) int: linearizations used."""
+    A_last: np.ndarray
+    """(k, m, n) each command's latest linearization."""
+    b_last: np.ndarray
+    """(k, m)"""
+    policy_rows: list = field(default_factory=list)
+    """Indices of the commands that need the policy, in order."""
+    reasons: list = field(default_factory=list)
+    """Why, one per policy row."""
+    cuts: list = field(default_factory=list)
+    """Every cut (A (r, n), b (r,)) of each policy row, in the order of ``policy_rows``."""
+    over_budget: bool = False
+    qp_s: float = 0.0
+
+
+def _budget_spent(settings: EngineSettings, t_start: float) -> bool:
+    return settings.time_budget is not None and perf_counter() - t_start > settings.time_budget
+
+
+def run_cuts(
+    ev: Evaluator,
+    solver: FilterSolver,
+    settings: EngineSettings,
+    Q: np.ndarray,
+    thr: np.ndarray,
+    U0: np.ndarray,
+    V0: np.ndarray,
+    G0: np.ndarray,
+    t_start: float,
+    *,
+    vectorized: bool,
+) -> EngineRun:
+    """Run the cutting-plane loop for k commands (see the module notes).
+
+    Parameters
+    ----------
+    ev : Evaluator
+    solver : FilterSolver
+    settings : EngineSettings
+    Q : ndarray, shape (k, n)
+        Linear costs ``−W u_nom``.
+    thr : ndarray, shape (m, k)
+        ``(1 − γ) h_now`` per barrier and command.
+    U0, V0, G0 : ndarrays (k, n), (m, k), (m, k, n)
+        The first linearization: points, values, gradients.
+    t_start : float
+        ``perf_counter()`` at the start of the filter call (for the time budget).
+    vectorized : bool
+        Whether the QPs may be solved as one batch.
+    """
+    k, n = U0.shape
+    m = thr.shape[0]
+    tol, maxr, backup, budget = settings.tol, settings.max_relinearizations, settings.backup, settings.time_budget
+    P, lb, ub = settings.P, settings.lb, settings.ub
+    ntol = -tol
+    run = EngineRun(
+        U=U0.copy(), projected=np.zeros(k, dtype=bool), h_next=np.full((m, k), np.nan),
+        active=np.zeros((m, k), dtype=bool), solver_status=np.full(k, None, dtype=object),
+        n_lin=np.ones(k, dtype=np.int64), A_last=np.zeros((k, m, n)), b_last=np.zeros((k, m)),
+    )
+    Ap, bp = cut_rows(V0, G0, thr, U0)
+    run.A_last[:], run.b_last[:] = Ap, bp
+    lin_pt, lin_V = U0.copy(), V0.copy()
+    restarted = np.zeros(k, dtype=bool)
+    pending = np.arange(k)
+    n_lin = run.n_lin
+
+    def to_policy(rows: np.ndarray, A: np.ndarray, b: np.ndarray, reasons: list) -> None:
+        run.policy_rows += rows.tolist()
+        run.reasons += reasons
+        run.cuts += [(A[i], b[i]) for i in range(rows.size)]
+
+    def out_of_time(rows: np.ndarray, A: np.ndarray, b: np.ndarray) -> None:
+        run.over_budget = True
+        to_policy(rows, A, b, [
+            f"time budget of {budget:g} s exhausted after {c} linearization(s)" for c in n_lin[rows].tolist()
+        ])
+
+    while pending.size:
+        if _budget_spent(settings, t_start):
+            out_of_time(pending, Ap, bp)
+            break
+        t = perf_counter()
+        X, st, why = solver.solve(P, Q[pending], Ap, bp, lb, ub, vectorized=vectorized)
+        run.qp_s += perf_counter() - t
+        run.solver_status[pending] = st
+        good = ~np.isnan(X[:, 0])
+        restart = pending[:0]
+        Ar = br = None
+        if not good.all():
+            bad_i = np.flatnonzero(~good)
+            bad = pending[bad_i]
+            cand = np.zeros(bad.size, dtype=bool)
+            if settings.restart_at_backup:
+                cand = (
+                    np.array([st[i] is _INFEASIBLE for i in bad_i.tolist()], dtype=bool)
+                    & ~restarted[bad] & (n_lin[bad] <= maxr) & (lin_pt[bad] != backup).any(axis=1)
+                )
+            if cand.any():
+                # the cuts exclude every command in the box; for an h_next that is not concave in u
+                # they may also exclude safe ones: start again from the backup command
+                rr = bad[cand]
+                Vb, Gb = ev.linearize(rr, np.tile(backup, (rr.size, 1)))
+                n_lin[rr] += 1
+                restarted[rr] = True
+                safe = (Vb - thr[:, rr] >= ntol).all(axis=0)
+                restart = rr[safe]
+                Ar, br = cut_rows(Vb[:, safe], Gb[:, safe], thr[:, restart], backup)
+                lin_pt[restart], lin_V[:, restart] = backup, Vb[:, safe]
+                run.A_last[restart], run.b_last[restart] = Ar, br
+                unsafe_i = bad_i[cand][~safe]
+                to_policy(rr[~safe], Ap[unsafe_i], bp[unsafe_i], [
+                    f"{why[i]}; the backup command violates the condition as well" for i in unsafe_i.tolist()
+                ])
+            other_i = bad_i[~cand]
+            to_policy(bad[~cand], Ap[other_i], bp[other_i], [why[i] for i in other_i.tolist()])
+            Ap, bp, X = Ap[good], bp[good], X[good]
+        rows = pending[good]
+        still = rows[:0]
+        Hx = np.empty((m, 0))
+        if rows.size:
+            run.U[rows] = X
+            at_lin = (X == lin_pt[rows]).all(axis=1)  # the QP returned the linearization point
+            Hx = np.empty((m, rows.size))
+            Hx[:, at_lin] = lin_V[:, rows[at_lin]]
+            if not at_lin.all():
+                Hx[:, ~at_lin] = ev.evaluate(rows[~at_lin], X[~at_lin])
+            run.h_next[:, rows] = Hx
+            verified = (Hx - thr[:, rows] >= ntol).all(axis=0)
+            done = rows[verified]
+            if done.size:
+                run.projected[done] = True
+                run.active[:, done] = tight_barriers(Ap[verified], bp[verified], X[verified], m, tol).T
+            still = rows[~verified]
+            Ap, bp, Hx = Ap[~verified], bp[~verified], Hx[:, ~verified]
+        if still.size:
+            exhausted = n_lin[still] > maxr
+            if exhausted.any():
+                worst = (Hx[:, exhausted] - thr[:, still[exhausted]]).min(axis=0)
+                to_policy(still[exhausted], Ap[exhausted], bp[exhausted], [
+                    f"the true condition is still violated (worst margin {w:.3g}) after {c} linearization(s)"
+                    for w, c in zip(worst.tolist(), n_lin[still[exhausted]].tolist())
+                ])
+                still, Ap, bp = still[~exhausted], Ap[~exhausted], bp[~exhausted]
+        if still.size == 0 and restart.size == 0:
+            break
+        if still.size and _budget_spent(settings, t_start):
+            out_of_time(still, Ap, bp)
+            if restart.size:
+                out_of_time(restart, Ar, br)
+            break
+        if still.size:
+            Vn, Gn = ev.linearize(still, run.U[still])
+            An, bn = cut_rows(Vn, Gn, thr[:, still], run.U[still])
+            Ap, bp = np.concatenate([Ap, An], axis=1), np.concatenate([bp, bn], axis=1)
+            run.A_last[still], run.b_last[still] = An, bn
+            n_lin[still] += 1
+            lin_pt[still], lin_V[:, still] = run.U[still], Vn
+        if restart.size:
+            # one cut array per pass: the restarted commands' m cuts are repeated to the others'
+            # count (duplicate rows change neither the feasible set nor the solution)
+            reps = Ap.shape[1] // m if still.size else 1
+            Ar, br = np.tile(Ar, (1, reps, 1)), np.tile(br, (1, reps))
+            Ap = np.concatenate([Ap, Ar]) if still.size else Ar
+            bp = np.concatenate([bp, br]) if still.size else br
+        pending = np.concatenate([still, restart])
+    return run

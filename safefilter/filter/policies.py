@@ -1,0 +1,239 @@
+"""Infeasibility policies: what the filter does when no verified command was found.
+
+A policy is a function ``policy(ctx: PolicyContext) -> PolicyOutcome`` kept in the
+registry :data:`INFEASIBILITY_POLICIES` (add one with :func:`register_policy`).
+It sees only its :class:`PolicyContext` — the nominal commands, the linearized
+rows, the backup and last commands, the metric, and a ``solve`` callback for
+any QP it wants — never the filter itself.
+
+Whatever a policy returns, the filter clips it into the box, replaces
+non-finite rows by the backup command, and **verifies the true condition of
+every hard barrier** (``relaxable = False``) at it: a command that breaks one
+(or that cannot be checked, after the time budget) becomes the backup command,
+status ``FALLBACK_BRAKE``, and the message says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from time import perf_counter
+from typing import Callable
+
+import numpy as np
+
+from safefilter.errors import ConfigError, InfeasibleError
+from safefilter.filter.results import FilterStatus
+
+__all__ = [
+    "PolicyContext",
+    "PolicyOutcome",
+    "Policy",
+    "INFEASIBILITY_POLICIES",
+    "register_policy",
+]
+
+
+SolveFn = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, list]
+]
+
+
+@dataclass(slots=True)
+class PolicyContext:
+    """What a policy may use to decide for k commands the QP could not handle.
+
+    Attributes
+    ----------
+    u_nom : ndarray, shape (k, n)
+        The nominal commands (finite; possibly outside the box).
+    A, b : ndarray, shapes (k, m, n) and (k, m)
+        The latest linearization's rows ``A u ≥ b`` (row j: barrier j).
+    cuts_A, cuts_b : ndarray, shapes (k, r, n) and (k, r)
+        Every cut of the call (r = m·linearizations; cut i belongs to barrier ``i % m``).
+    rows : ndarray of int, shape (k,)
+        Row indices in the batch (``[0]`` for :meth:`SafetyFilter.filter`).
+    batch_size : int or None
+        B for :meth:`SafetyFilter.filter_batch`, None for a single call.
+    reasons : list of str
+        Why each command needs the policy.
+    backup : ndarray, shape (n,)
+        The filter's backup command (inside the box).
+    last_u : ndarray (k, n) or None
+        The last commands the filter returned for these rows (None when unknown).
+    weights : ndarray, shape (n, n)
+        The metric W of the projection ``½‖u − u_nom‖²_W``.
+    u_min, u_max : ndarray, shape (n,)
+        The actuator box.
+    tol : float
+        Tolerance of the margins.
+    slack_weight : float
+        ρ of the slack QP's ``½ρs²``.
+    relaxable : ndarray of bool, shape (m,)
+        Whether each barrier may be relaxed (False: a hard barrier).
+    barrier_names : tuple of str
+    solve : callable ``(P, q, A, b, lb, ub) -> (X, statuses)``
+        Solves k QPs (q (k, nv), A (k, r, nv), b (k, r); P (nv, nv), lb, ub (nv,))
+        with the filter's backend for nv variables; ``X`` (k, nv) has NaN rows
+        where the answer is unusable (checked like every filter solve),
+        ``statuses`` a list of k :class:`QPStatus`.
+    """
+
+    u_nom: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    cuts_A: np.ndarray
+    cuts_b: np.ndarray
+    rows: np.ndarray
+    batch_size: int | None
+    reasons: list
+    backup: np.ndarray
+    last_u: np.ndarray | None
+    weights: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    tol: float
+    slack_weight: float
+    relaxable: np.ndarray
+    barrier_names: tuple
+    solve: SolveFn
+
+    @property
+    def k(self) -> int:
+        """Number of commands."""
+        return int(self.u_nom.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Number of barriers."""
+        return int(self.A.shape[1])
+
+
+@dataclass(slots=True)
+class PolicyOutcome:
+    """A policy's answer for the k commands of a :class:`PolicyContext`.
+
+    Attributes
+    ----------
+    u : ndarray, shape (k, n)
+        Commands (clipped into the box by the filter; non-finite rows become the backup).
+    status : list of FilterStatus, length k
+    message : str
+        What the policy did.
+    slack : ndarray (k,), optional
+        Slack of a relaxed QP (default zeros).
+    solver_status : list of (QPStatus or None), optional
+        Status of the policy's own QP per command (default None: no QP).
+    active : ndarray of bool (k, m), optional
+        Active barrier rows of the policy's QP (default all False).
+    qp_s : float
+        Time the policy spent in QP solves [s].
+    """
+
+    u: np.ndarray
+    status: list
+    message: str
+    slack: np.ndarray | None = None
+    solver_status: list | None = None
+    active: np.ndarray | None = None
+    qp_s: float = 0.0
+
+
+Policy = Callable[[PolicyContext], PolicyOutcome]
+
+
+def _brake(ctx: PolicyContext) -> PolicyOutcome:
+    """The backup command (the paper pauses the robot)."""
+    return PolicyOutcome(
+        u=np.tile(ctx.backup, (ctx.k, 1)),
+        status=[FilterStatus.FALLBACK_BRAKE] * ctx.k,
+        message="braking to the backup command",
+    )
+
+
+def _hold(ctx: PolicyContext) -> PolicyOutcome:
+    """The last returned command(s), or the backup command when there is none."""
+    if ctx.last_u is not None:
+        u = np.array(ctx.last_u, dtype=np.float64)
+        what = "holding the last command" if ctx.batch_size is None else "holding the last batch's commands"
+    else:
+        u = np.tile(ctx.backup, (ctx.k, 1))
+        what = "no last command yet: backup command" if ctx.batch_size is None else (
+            "no last batch of this size: backup command"
+        )
+    return PolicyOutcome(u=u, status=[FilterStatus.FALLBACK_HOLD] * ctx.k, message=what)
+
+
+def _raise(ctx: PolicyContext) -> PolicyOutcome:
+    """:class:`~safefilter.errors.InfeasibleError`."""
+    if ctx.batch_size is None:
+        raise InfeasibleError(f"no safe command: {ctx.reasons[0]}")
+    shown = "; ".join(f"row {r}: {why}" for r, why in zip(ctx.rows[:5].tolist(), ctx.reasons[:5]))
+    more = f" (and {len(ctx.reasons) - 5} more)" if len(ctx.reasons) > 5 else ""
+    raise InfeasibleError(f"no safe command for {len(ctx.reasons)} of {ctx.batch_size} rows: {shown}{more}")
+
+
+def _slack(ctx: PolicyContext) -> PolicyOutcome:
+    """Minimum-violation QP: one shared slack ``s ≥ 0`` on every relaxable barrier row.
+
+    ``A u + s ≥ b`` on the latest linearization of the relaxable barriers, cost
+    ``½‖u − u_nom‖²_W + ½·slack_weight·s²``; always feasible when every barrier
+    is relaxable (the box is not empty). A hard barrier's rows carry no slack,
+    and *every* cut of the call is kept for it (not only the latest
+    linearization); when they cannot be met the answer is the backup command.
+    """
+    k, m, n = ctx.A.shape
+    t = perf_counter()
+    hard = ~np.asarray(ctx.relaxable, dtype=bool)
+    if hard.any():
+        cut_bar = np.arange(ctx.cuts_A.shape[1]) % m
+        keep = hard[cut_bar]
+        A_rows = np.concatenate([ctx.A[:, ~hard], ctx.cuts_A[:, keep]], axis=1)
+        b_rows = np.concatenate([ctx.b[:, ~hard], ctx.cuts_b[:, keep]], axis=1)
+        soft = np.concatenate([np.ones(int((~hard).sum())), np.zeros(int(keep.sum()))])
+        owner = np.concatenate([np.flatnonzero(~hard), cut_bar[keep]])
+    else:
+        A_rows, b_rows, soft, owner = ctx.A, ctx.b, np.ones(m), np.arange(m)
+    A_slack = np.concatenate([A_rows, np.broadcast_to(soft[None, :, None], (k, soft.size, 1))], axis=2)
+    P = np.zeros((n + 1, n + 1))
+    P[:n, :n] = ctx.weights
+    P[n, n] = ctx.slack_weight
+    q = np.concatenate([-ctx.u_nom @ ctx.weights, np.zeros((k, 1))], axis=1)
+    lb, ub = np.append(ctx.u_min, 0.0), np.append(ctx.u_max, np.inf)
+    X, statuses = ctx.solve(P, q, A_slack, b_rows, lb, ub)
+    qp_s = perf_counter() - t
+    ok = ~np.isnan(X[:, 0])
+    u = np.where(ok[:, None], X[:, :n], ctx.backup)
+    slack = np.where(ok, np.maximum(np.nan_to_num(X[:, n]), 0.0), 0.0)
+    active = np.zeros((k, m), dtype=bool)
+    if ok.any():
+        res = np.einsum("kmn,kn->km", A_slack[ok], X[ok]) - b_rows[ok]
+        tight = res <= ctx.tol * (1.0 + np.abs(b_rows[ok]))
+        for j in range(m):
+            active[ok, j] = tight[:, owner == j].any(axis=1)
+    status = [FilterStatus.RELAXED if o else FilterStatus.FALLBACK_BRAKE for o in ok.tolist()]
+    msg = "minimum-violation slack QP"
+    if not ok.all():
+        first = statuses[int(np.argmin(ok))]
+        msg += f"; the slack QP failed for {int((~ok).sum())} command(s) ({first.value}): backup command"
+    return PolicyOutcome(
+        u=u, status=status, message=msg, slack=slack, solver_status=list(statuses), active=active, qp_s=qp_s
+    )
+
+
+#: Registry of infeasibility policies: name → ``policy(PolicyContext) -> PolicyOutcome``.
+INFEASIBILITY_POLICIES: dict[str, Policy] = {
+    "brake": _brake,
+    "slack": _slack,
+    "hold": _hold,
+    "raise": _raise,
+}
+
+
+def register_policy(name: str, policy: Policy) -> None:
+    """Add an infeasibility policy to :data:`INFEASIBILITY_POLICIES` (``on_infeasible=name``)."""
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"a policy needs a non-empty string name, got {name!r}")
+    if not callable(policy):
+        raise ConfigError(f"policy {name!r} must be callable")
+    INFEASIBILITY_POLICIES[name] = policy
+

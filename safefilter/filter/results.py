@@ -1,0 +1,129 @@
+"""What the filter returns: statuses, timings and results for one command or a batch."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from safefilter.qp.problem import QPStatus
+
+__all__ = ["FilterStatus", "FilterTimings", "FilterResult", "BatchFilterResult"]
+
+
+class FilterStatus(enum.Enum):
+    """What the filter did with a command."""
+
+    PASSED = "passed"
+    """``ū`` (``u_nom`` clipped into the box) already satisfied every condition; returned as is (no QP)."""
+    PROJECTED = "projected"
+    """A QP solution whose true (nonlinear) conditions were verified within ``tol``."""
+    RELAXED = "relaxed"
+    """The slack policy's minimum-violation QP answered; margins show any violation."""
+    FALLBACK_BRAKE = "fallback_brake"
+    """The backup command: policy ``"brake"``, the slack QP failed, or a policy's command
+    broke a hard (non-relaxable) barrier."""
+    FALLBACK_HOLD = "fallback_hold"
+    """The last returned command (policy ``"hold"``)."""
+
+
+@dataclass(slots=True)
+class FilterTimings:
+    """Wall time of one filter call [s]."""
+
+    barrier_s: float
+    """In barrier calls (h_now, linearizations, checks)."""
+    qp_s: float
+    """In QP solves (the backend's ``solve``, policies' solves included)."""
+    total_s: float
+    """The whole call."""
+
+
+@dataclass(slots=True)
+class FilterResult:
+    """Outcome of :meth:`SafetyFilter.filter`.
+
+    Attributes
+    ----------
+    u : ndarray, shape (n,), float64
+        The command to apply: inside the box, never NaN.
+    status : FilterStatus
+    h_now : dict[str, float]
+        ``h_now`` per barrier name.
+    h_next : dict[str, float]
+        ``h_next`` at the returned ``u`` per barrier (NaN when the time budget
+        ran out before it could be evaluated).
+    margin : dict[str, float]
+        ``h_next − (1 − γ) h_now`` per barrier (≥ −tol means satisfied; NaN as ``h_next``).
+    active : dict[str, bool]
+        Whether the barrier's row is active (tight) in the QP that produced ``u``
+        (all False for PASSED and fallbacks without a QP).
+    slack : float
+        Slack of the relaxed QP (0 unless RELAXED).
+    n_linearizations : int
+        Linearizations (gradients) used in this call: 0 for PASSED, ≥ 1 once a
+        QP was built (the restart at the backup counts as one).
+    solver_status : QPStatus or None
+        Status of the last QP solved (None when none was solved).
+    timings : FilterTimings
+    message : str
+        Human-readable account (why a fallback happened, clipping ...).
+    clipped : bool
+        ``u_nom`` lay outside the box and was clipped before filtering.
+    """
+
+    u: np.ndarray
+    status: FilterStatus
+    h_now: dict
+    h_next: dict
+    margin: dict
+    active: dict
+    slack: float
+    n_linearizations: int
+    solver_status: QPStatus | None
+    timings: FilterTimings
+    message: str
+    clipped: bool
+
+    @property
+    def min_margin(self) -> float:
+        """Smallest margin over the barriers (``inf`` without barriers)."""
+        return min(self.margin.values(), default=math.inf)
+
+
+@dataclass(slots=True)
+class BatchFilterResult:
+    """Outcome of :meth:`SafetyFilter.filter_batch` for B commands.
+
+    Attributes
+    ----------
+    u : ndarray, shape (B, n)
+    status : ndarray of object, shape (B,)
+        :class:`FilterStatus` per row (``result.status == FilterStatus.PASSED`` is a mask).
+    h_now, h_next, margin : dict[str, ndarray (B,)]
+    active : dict[str, ndarray of bool (B,)]
+    slack : ndarray, shape (B,)
+    n_linearizations : ndarray of int, shape (B,)
+    solver_status : ndarray of object, shape (B,)
+        :class:`QPStatus` of each row's last QP, or None.
+    timings : FilterTimings
+        For the whole batch.
+    message : str
+        Counts per status and the reasons of any fallbacks.
+    clipped : ndarray of bool, shape (B,)
+    """
+
+    u: np.ndarray
+    status: np.ndarray
+    h_now: dict
+    h_next: dict
+    margin: dict
+    active: dict
+    slack: np.ndarray
+    n_linearizations: np.ndarray
+    solver_status: np.ndarray
+    timings: FilterTimings
+    message: str
+    clipped: np.ndarray

@@ -1,0 +1,640 @@
+"""The safety filter: barrier rows → QP → solve → verify → policy.
+
+For a nominal command ``u_nom`` (shape (n,)) and an observation ``obs`` the
+filter returns the command closest to ``u_nom`` (in the metric of ``weights``)
+that satisfies, for every barrier, the discrete-time condition (see
+:mod:`safefilter.barriers.base`)::
+
+    h_next(obs, u) ≥ (1 − γ) · h_now(obs)
+
+and the actuator box ``u_min ≤ u ≤ u_max``. Steps of :meth:`SafetyFilter.filter`:
+
+1. ``u_nom`` is checked (finite, numeric, shape (n,)) and clipped into the box,
+   giving ``ū`` (``FilterResult.clipped`` says whether clipping changed it).
+   Barriers are only ever evaluated at commands inside the box.
+2. ``h_now`` of every barrier and the value of ``h_next(ū)`` (with
+   ``linearize_at="last"``: at ū without gradient; the linearization is then
+   made at the previously returned command). The value comes from a *lazy*
+   linearization (:meth:`Barrier.begin_linearize`): the autograd forward pass
+   keeps its graph and the backward pass runs only if a QP is needed, so a
+   command that passes costs one forward per barrier, not forward + backward.
+3. If ``ū`` satisfies every true (nonlinear) condition within ``tol``, return it:
+   status ``PASSED``, no QP solved, no gradient computed (``n_linearizations``
+   is 0; ``ū = u_nom`` unless clipped). With a
+   diagonal metric the clip is the exact projection of ``u_nom`` onto the box,
+   so this is the QP's answer; with a full weight matrix it is not, and a
+   clipped ``u_nom`` always goes to the QP.
+4. Otherwise solve ``min ½‖u − u_nom‖²_W  s.t.  ∇h(u0)·u ≥ (1−γ)h_now − h(u0) + ∇h(u0)·u0,
+   u_min ≤ u ≤ u_max`` (the distance is to the *unclipped* ``u_nom``: closest to
+   what the controller asked for; it also keeps a saturated nominal from sitting
+   exactly on the box boundary with a zero multiplier, a degenerate point where
+   interior-point solvers lose accuracy) and check the true condition at the
+   solution. If it holds within ``tol``: status ``PROJECTED``. If not,
+   re-linearize there and solve again, at most ``max_relinearizations`` times.
+   The rows of earlier linearizations of the same call are kept (cutting
+   planes): where ``h_next`` is concave in ``u`` (a convex set of safe commands)
+   every linearization over-approximates that set, so the cuts close in on the
+   true projection, whereas replacing the rows can oscillate and diverge (seen
+   for a disk constraint linearized at the last command). Where ``h_next`` is
+   convex in ``u`` the first linearization under-approximates the safe set and
+   its solution verifies at once. (Each re-linearization adds m rows, so an
+   OSQP/Clarabel backend sees a new shape and sets up anew for that solve.)
+   When the QP returned the linearization point itself, its known values are
+   used instead of evaluating the barriers again.
+   **Restart at the backup** (``restart_at_backup=True``, default): where
+   ``h_next`` is not concave (terrain barriers, networks), a linearization far
+   from the safe set can exclude *every* command of the box although safe ones
+   exist — e.g. a barrier that saturates, whose gradient at ``u_nom`` is nearly
+   zero. When the QP is INFEASIBLE, the filter linearizes once at the backup
+   command and, if the backup satisfies the true condition, starts the cuts
+   again from there (this counts as a linearization). Seen on generated rock
+   testbeds with :class:`~safefilter.barriers.terrain.RollPitchBarrier`.
+5. A solver status other than OPTIMAL, an unusable solution (NaN, wrong shape,
+   outside the box, or violating its own rows: :mod:`safefilter.qp.validate`), a
+   backend that raises or returns something else than a ``QPSolution``, a loop
+   that did not converge, or an exhausted ``time_budget`` hands over to the
+   infeasibility policy (:data:`INFEASIBILITY_POLICIES`): ``"brake"`` (the
+   backup command — the paper pauses the robot —), ``"slack"`` (minimum-violation
+   QP), ``"hold"`` (the last returned command) or ``"raise"``
+   (:class:`InfeasibleError`). ``FilterResult.message`` says why and what the
+   policy did; ``solver_status`` is the last status a QP solve returned
+   (SOLVER_ERROR for a backend that raised; None when no QP was solved).
+6. **Hard barriers stay hard.** Whatever a policy returns, the true condition
+   of every barrier with ``relaxable = False`` (e.g. the
+   :class:`~safefilter.barriers.WorkspaceBarrier` geofence) is checked at it; a
+   command that breaks one becomes the backup command (``FALLBACK_BRAKE``, the
+   message names the barrier and its margin). After an exhausted time budget
+   the check cannot be made, so a policy's command other than the backup is
+   replaced by the backup when the filter has hard barriers. (The backup itself
+   may still break a hard barrier — nothing known is safer; the message says so.)
+
+Time budget: ``time_budget`` [s] is soft. The elapsed time is checked after
+the first linearization (before the first QP) and before every
+re-linearization; once it is exceeded the policy decides, and no further
+barrier call is made (``h_next`` and ``margin`` of the returned command are
+NaN, the message says so). A barrier call or a solve in progress is not
+interrupted, and a command that already passed (verified) is returned whatever
+the time.
+
+The returned command always lies in the box and is never NaN; ``FilterResult``
+reports ``h_next`` and the margin at the command actually returned, whatever
+the status. A fallback command is only as safe as the policy makes it.
+
+Solvers: the filter owns one backend instance from the registry per number of
+variables (kept alive between calls, so OSQP and Clarabel are updated rather
+than set up anew): n for the projection, n + 1 for the slack QP. A backend
+that declares a ``max_variables`` (``"closed_form"``: 3) smaller than the
+filter needs makes the filter refuse to build (:class:`ConfigError` naming the
+solvers that work) rather than switching solver silently.
+:meth:`SafetyFilter.filter_batch` solves its QPs with one vectorized call of a
+backend that declares ``batch`` (its own, else the first registered one that
+fits: ``closed_form`` for ≤ 3 variables), and otherwise row by row with the
+filter's own backend (:mod:`safefilter.filter.solving`).
+
+The loop of steps 4–5 is written once (:mod:`safefilter.filter.engine`) and
+runs for one command and for batches alike.
+"""
+
+from __future__ import annotations
+
+import math
+from time import perf_counter
+from typing import Any, Sequence
+
+import numpy as np
+
+from safefilter.barriers.base import Barrier, check_gamma
+from safefilter.barriers.checked import (
+    checked_begin_linearize_batch,
+    checked_begin_linearize_with_now,
+    checked_gradient,
+    checked_h_now,
+    checked_h_now_batch,
+    checked_linearize,
+    checked_next,
+)
+from safefilter.errors import ConfigError, InputError
+from safefilter.filter.config import check_backup, check_barriers, check_box, check_weights
+from safefilter.filter.engine import BatchEvaluator, EngineRun, EngineSettings, SingleEvaluator, run_cuts
+from safefilter.filter.policies import INFEASIBILITY_POLICIES, PolicyContext, PolicyOutcome
+from safefilter.filter.results import BatchFilterResult, FilterResult, FilterStatus, FilterTimings
+from safefilter.filter.solving import FilterSolver
+from safefilter.validation import check_positive
+
+__all__ = ["SafetyFilter"]
+
+_LINEARIZE_AT = ("nominal", "last")
+
+
+class SafetyFilter:
+    """Minimally modify commands so that every barrier's discrete-time condition holds.
+
+    Parameters
+    ----------
+    barriers : Barrier or sequence of Barrier
+        Each with a unique ``name`` and its own ``gamma``. May be empty.
+    u_min, u_max : array_like, shape (n,)
+        Actuator box [command units]; ``u_min ≤ u_max`` element-wise (±inf allowed).
+    solver : str
+        Registry name of the QP backend: ``"closed_form"`` (n ≤ 3 variables
+        including a slack), ``"osqp"``, ``"clarabel"``, ``"cvxpy"``.
+    weights : array_like, optional
+        Metric of the projection: None = identity (Euclidean), a (n,) vector of
+        positive weights (diagonal) or an (n, n) symmetric positive definite matrix.
+    on_infeasible : str
+        Key of :data:`~safefilter.filter.INFEASIBILITY_POLICIES`: ``"brake"``,
+        ``"slack"``, ``"hold"``, ``"raise"``, or one added by ``register_policy``.
+    backup : array_like, shape (n,), optional
+        Command of the ``"brake"`` policy (default zeros clipped into the box); must lie in the box.
+    linearize_at : {"nominal", "last"}
+        First linearization point: the clipped nominal, or the last returned command.
+    max_relinearizations : int
+        Re-linearizations after the first solve before giving up (≥ 0).
+    tol : float
+        Tolerance on the true condition margin ``h_next − (1 − γ) h_now ≥ −tol`` [h units].
+    slack_weight : float
+        Weight ρ of ``½ρs²`` in the slack QP (> 0).
+    time_budget : float, optional
+        [s] Soft per-call budget: once exceeded (checked before every QP and
+        before every re-linearization) the policy decides and no further barrier
+        call is made (see the module notes).
+    restart_at_backup : bool
+        When a QP is infeasible, linearize once at the backup command and, if it
+        is safe, start again from there (see the module notes).
+    solver_options : dict, optional
+        Keyword arguments of the backend factory.
+
+    Raises
+    ------
+    ConfigError
+        On any invalid argument (empty box, bad weights, unknown policy or
+        solver option, a solver with too few variables, duplicate names ...).
+    SolverNotFoundError
+        If the solver's package is not installed.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from safefilter import FunctionBarrier, SafetyFilter
+    >>> wall = FunctionBarrier(h_now=lambda x: 1.0 - x[0], h_next=lambda x, u: 1.0 - (x[0] + 0.1 * u[..., 0]),
+    ...                        gamma=0.5, name="wall")
+    >>> flt = SafetyFilter([wall], u_min=[-1.0, -1.0], u_max=[1.0, 1.0])
+    >>> res = flt.filter([1.0, 0.2], obs=np.array([0.96, 0.0]))
+    >>> res.status.value, [round(v, 6) for v in res.u]       # at most 0.2 m/s towards the wall
+    ('projected', [0.2, 0.2])
+    """
+
+    def __init__(
+        self,
+        barriers: Barrier | Sequence[Barrier],
+        u_min: Any,
+        u_max: Any,
+        *,
+        solver: str = "closed_form",
+        weights: Any = None,
+        on_infeasible: str = "brake",
+        backup: Any = None,
+        linearize_at: str = "nominal",
+        max_relinearizations: int = 3,
+        tol: float = 1e-6,
+        slack_weight: float = 1e3,
+        time_budget: float | None = None,
+        restart_at_backup: bool = True,
+        solver_options: dict | None = None,
+    ) -> None:
+        self._barriers = check_barriers(barriers)
+        self._names = tuple(b.name for b in self._barriers)
+        self._gammas = tuple(check_gamma(b.gamma, b.name) for b in self._barriers)
+        self._lb, self._ub = check_box(u_min, u_max)
+        n = self._lb.shape[0]
+        self.n = n
+        self._W, self._weights_kind = check_weights(weights, n)
+        if on_infeasible not in INFEASIBILITY_POLICIES:
+            raise ConfigError(
+                f"unknown on_infeasible {on_infeasible!r}; choose from {sorted(INFEASIBILITY_POLICIES)}"
+            )
+        self.on_infeasible = on_infeasible
+        self._policy = INFEASIBILITY_POLICIES[on_infeasible]
+        if linearize_at not in _LINEARIZE_AT:
+            raise ConfigError(f"linearize_at must be one of {_LINEARIZE_AT}, got {linearize_at!r}")
+        self.linearize_at = linearize_at
+        if (
+            isinstance(max_relinearizations, bool)
+            or not isinstance(max_relinearizations, (int, np.integer))
+            or max_relinearizations < 0
+        ):
+            raise ConfigError(f"max_relinearizations must be an integer ≥ 0, got {max_relinearizations!r}")
+        self.max_relinearizations = int(max_relinearizations)
+        self.tol = check_positive(tol, "tol")
+        self.slack_weight = check_positive(slack_weight, "slack_weight")
+        self.time_budget = None if time_budget is None else check_positive(time_budget, "time_budget")
+        self.backup = check_backup(backup, self._lb, self._ub)
+        if not isinstance(restart_at_backup, bool):
+            raise ConfigError(f"restart_at_backup must be True or False, got {restart_at_backup!r}")
+        self.restart_at_backup = restart_at_backup
+
+        self.solver_name = solver
+        slack = on_infeasible == "slack"
+        self._solver = FilterSolver(solver, solver_options or {}, n + 1 if slack else n, slack=slack)
+        self._settings = EngineSettings(
+            P=np.ascontiguousarray(self._W), lb=self._lb, ub=self._ub, backup=self.backup, tol=self.tol,
+            max_relinearizations=self.max_relinearizations, restart_at_backup=restart_at_backup,
+            time_budget=self.time_budget,
+        )
+        self._relaxable = np.array([bool(getattr(b, "relaxable", True)) for b in self._barriers], dtype=bool)
+        self._hard = np.flatnonzero(~self._relaxable)
+        # constant pieces of the single-command fast path (plain lists: no numpy round trip)
+        self._shape = (n,)
+        self._lb_list, self._ub_list = self._lb.tolist(), self._ub.tolist()
+        self._at_nominal = linearize_at == "nominal"
+        self._thr_factor = np.array([1.0 - g for g in self._gammas])
+        self._thr_list = self._thr_factor.tolist()
+        self._no_active = dict.fromkeys(self._names, False)
+        self._last_u: np.ndarray | None = None
+        self._last_batch_u: np.ndarray | None = None
+
+    # -- small properties -------------------------------------------------------------
+    @property
+    def barriers(self) -> tuple[Barrier, ...]:
+        """The barriers, in row order."""
+        return self._barriers
+
+    @property
+    def u_min(self) -> np.ndarray:
+        """Lower corner of the actuator box, shape (n,)."""
+        return self._lb.copy()
+
+    @property
+    def u_max(self) -> np.ndarray:
+        """Upper corner of the actuator box, shape (n,)."""
+        return self._ub.copy()
+
+    @property
+    def weights(self) -> np.ndarray:
+        """The (n, n) weight matrix W of ``½‖u − ū‖²_W``."""
+        return self._W.copy()
+
+    def reset(self) -> None:
+        """Forget the last returned command(s) (used by ``linearize_at="last"`` and ``"hold"``)."""
+        self._last_u = None
+        self._last_batch_u = None
+
+    # -- input checks -------------------------------------------------------------------
+    def _prepare(self, u_nom: Any) -> tuple[np.ndarray, list, np.ndarray, bool]:
+        """Check ``u_nom`` and clip it into the box: (u_nom array, ū as a list, ū array, clipped)."""
+        if type(u_nom) is np.ndarray and u_nom.dtype == np.float64:
+            a = u_nom
+        else:
+            a = _as_real_array(u_nom, "u_nom")
+        if a.shape != self._shape:
+            raise InputError(f"u_nom must have shape ({self.n},), got {a.shape}")
+        vals = a.tolist()
+        if not all(map(math.isfinite, vals)):
+            raise InputError(f"u_nom must be finite, got {vals}")
+        ubar = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(vals, self._lb_list, self._ub_list)]
+        return a, ubar, np.array(ubar), ubar != vals
+
+    def _prepare_batch(self, u_nom: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a = _as_real_array(u_nom, "u_nom")
+        if a.ndim != 2 or a.shape[1] != self.n:
+            raise InputError(f"u_nom must have shape (B, {self.n}), got {a.shape}")
+        if not np.isfinite(a).all():
+            rows = np.flatnonzero(~np.isfinite(a).all(axis=1))
+            raise InputError(f"u_nom must be finite; rows {rows[:10].tolist()} are not")
+        ubar = np.minimum(np.maximum(a, self._lb), self._ub)
+        return a, ubar, (ubar != a).any(axis=1)
+
+    # -- one command ----------------------------------------------------------------------
+    def filter(self, u_nom: Any, obs: Any) -> FilterResult:
+        """Filter one command.
+
+        Parameters
+        ----------
+        u_nom : array_like, shape (n,)
+            Nominal command (finite; outside the box it is clipped first).
+        obs : Any
+            Observation handed to every barrier.
+
+        Returns
+        -------
+        FilterResult
+
+        Raises
+        ------
+        InputError
+            If ``u_nom`` is non-numeric, non-finite or of the wrong shape.
+        BarrierError
+            If a barrier raises or returns a non-finite or wrongly shaped value.
+        InfeasibleError
+            With ``on_infeasible="raise"`` when no verified command was found.
+        """
+        t_start = perf_counter()
+        unom, ubar_l, ubar, clipped = self._prepare(u_nom)
+        barriers = self._barriers
+        ntol = -self.tol
+
+        # h_now and h_next(ū); with linearize_at="nominal" the value comes from a lazy
+        # linearization whose backward pass runs only if a QP is needed
+        t = perf_counter()
+        if self._at_nominal or self._last_u is None:
+            h_now, lazies = [], []
+            for bar in barriers:
+                hn, lz = checked_begin_linearize_with_now(bar, obs, ubar)
+                h_now.append(hn)
+                lazies.append(lz)
+            h_bar = [lz.value for lz in lazies]
+        else:
+            h_now = [checked_h_now(bar, obs) for bar in barriers]
+            h_bar = [checked_next(bar, obs, ubar) for bar in barriers]
+            lazies = None
+        thr = [f * h for f, h in zip(self._thr_list, h_now)]
+        barrier_s = perf_counter() - t
+
+        if all(h - r >= ntol for h, r in zip(h_bar, thr)) and not (clipped and self._weights_kind == "matrix"):
+            return self._finish(
+                ubar, FilterStatus.PASSED, h_now, h_bar, thr, self._no_active, 0.0, 0, None,
+                barrier_s, 0.0, t_start, "clipped into the box" if clipped else "", clipped,
+            )
+
+        # the first linearization: at ū (the lazy gradients) or at the last command
+        t = perf_counter()
+        m = len(barriers)
+        if lazies is not None:
+            grads = [checked_gradient(bar, lz, self._shape) for bar, lz in zip(barriers, lazies)]
+            U0, V0 = ubar, h_bar
+        else:
+            U0 = self._last_u
+            lins = [checked_linearize(bar, obs, U0) for bar in barriers]
+            grads, V0 = [g for _, g in lins], [v for v, _ in lins]
+        barrier_s += perf_counter() - t
+        thr_a = np.array(thr).reshape(m, 1)
+        ev = SingleEvaluator(barriers, obs)
+        run = run_cuts(
+            ev, self._solver, self._settings, -(unom @ self._W)[None, :], thr_a, U0[None, :],
+            np.array(V0).reshape(m, 1), np.array(grads).reshape(m, 1, self.n), t_start, vectorized=False,
+        )
+        barrier_s += ev.seconds
+        n_lin = int(run.n_lin[0])
+        if run.projected[0]:
+            return self._finish(
+                run.U[0], FilterStatus.PROJECTED, h_now, run.h_next[:, 0].tolist(), thr,
+                dict(zip(self._names, run.active[:, 0].tolist())), 0.0, n_lin, run.solver_status[0],
+                barrier_s, run.qp_s, t_start, "clipped into the box; projected" if clipped else "", clipped,
+            )
+        ev.seconds = 0.0
+        last = None if self._last_u is None else self._last_u[None, :]
+        pol = self._apply_policy(ev, run, np.zeros(1, dtype=np.int64), unom[None, :], thr_a, last, None)
+        message = f"{run.reasons[0]}; {pol.message}"
+        return self._finish(
+            pol.U[0], pol.status[0], h_now, pol.h_next[:, 0].tolist(), thr,
+            dict(zip(self._names, pol.active[0].tolist())), float(pol.slack[0]), n_lin, pol.solver_status[0],
+            barrier_s + ev.seconds, run.qp_s + pol.qp_s, t_start, message, clipped,
+        )
+
+    def _finish(
+        self, u, status, h_now, h_next, thr, active, slack, n_lin, solver_status, barrier_s, qp_s, t_start,
+        message, clipped,
+    ) -> FilterResult:
+        names = self._names
+        self._last_u = u
+        return FilterResult(
+            u=u.copy(),
+            status=status,
+            h_now=dict(zip(names, h_now)),
+            h_next=dict(zip(names, h_next)),
+            margin={k: h - r for k, h, r in zip(names, h_next, thr)},
+            active=active,
+            slack=slack,
+            n_linearizations=n_lin,
+            solver_status=solver_status,
+            timings=FilterTimings(barrier_s, qp_s, perf_counter() - t_start),
+            message=message,
+            clipped=clipped,
+        )
+
+    # -- the policy, for one command or many ---------------------------------------------
+    def _apply_policy(
+        self,
+        ev: SingleEvaluator | BatchEvaluator,
+        run: EngineRun,
+        rows: np.ndarray,
+        Unom: np.ndarray,
+        thr: np.ndarray,
+        last_u: np.ndarray | None,
+        batch_size: int | None,
+    ) -> _PolicyResult:
+        """Run the policy for the engine's policy rows, then verify the hard barriers at its commands.
+
+        ``rows`` (k,) are the caller's row indices of the engine's ``run.policy_rows``
+        (``[0]`` for one command); ``Unom`` (k, n), ``thr`` (m, k).
+        """
+        local = np.asarray(run.policy_rows, dtype=np.int64)
+        k, m, n = rows.size, len(self._barriers), self.n
+        cuts_A, cuts_b = _pad_cuts(run.cuts, m, n)
+        ctx = PolicyContext(
+            u_nom=Unom, A=run.A_last[local], b=run.b_last[local], cuts_A=cuts_A, cuts_b=cuts_b,
+            rows=rows, batch_size=batch_size, reasons=list(run.reasons), backup=self.backup.copy(),
+            last_u=last_u, weights=self._W.copy(), u_min=self._lb.copy(), u_max=self._ub.copy(), tol=self.tol,
+            slack_weight=self.slack_weight, relaxable=self._relaxable.copy(), barrier_names=self._names,
+            solve=self._solver.callback(vectorized=batch_size is not None),
+        )
+        out = self._policy(ctx)
+        res = _PolicyResult.of(out, k, m, n, self._lb, self._ub, self.backup, run.solver_status[local])
+        if run.over_budget:  # no more barrier calls once the budget is spent
+            res.h_next = np.full((m, k), np.nan)
+            if self._hard.size:
+                moved = (res.U != self.backup).any(axis=1)
+                if moved.any():
+                    res.brake(moved, self.backup)
+                    res.message += (
+                        f"; hard barrier(s) {[self._names[j] for j in self._hard]} cannot be verified "
+                        f"(time budget): backup command for {int(moved.sum())} command(s)"
+                    )
+            res.message += "; h_next at the returned command not evaluated (time budget)"
+            return res
+        res.h_next = ev.evaluate(local, res.U)
+        if self._hard.size:
+            hard_margin = res.h_next[self._hard] - thr[self._hard]
+            broken = (hard_margin < -self.tol).any(axis=0)
+            if broken.any():
+                worst = int(np.argmin(hard_margin.min(axis=0)))
+                name = self._names[int(self._hard[np.argmin(hard_margin[:, worst])])]
+                at_backup = (res.U[broken] == self.backup).all(axis=1).all()
+                res.brake(broken, self.backup)
+                res.h_next[:, broken] = ev.evaluate(local[broken], res.U[broken])
+                res.message += (
+                    f"; the policy's command breaks hard barrier {name!r} (margin "
+                    f"{float(hard_margin[:, worst].min()):.3g}) for {int(broken.sum())} command(s): backup command"
+                )
+                still = (res.h_next[self._hard][:, broken] - thr[self._hard][:, broken] < -self.tol).any(axis=0)
+                if still.any() or at_backup:
+                    res.message += " (which breaks it too: no known command keeps it)"
+        return res
+
+    # -- many commands --------------------------------------------------------------------
+    def filter_batch(self, u_nom: Any, obs: Any) -> BatchFilterResult:
+        """Filter B commands at once (robots, or a planner's candidates).
+
+        Same semantics as :meth:`filter` row by row, vectorized: each barrier is
+        evaluated and linearized once per pass on the whole (B, n) batch
+        (``linearize_batch`` / ``evaluate_next``), and the QPs of the rows that
+        need one are solved together by a backend that declares ``batch``
+        (≤ 3 variables: ``closed_form``; otherwise row by row with the filter's
+        backend). The first linearization is always at ``ū`` (``linearize_at``
+        applies to :meth:`filter` only). ``obs`` is shared by all rows: a barrier whose
+        ``obs`` describes B robots pairs row ``i`` of the commands with robot ``i``
+        and returns (B,) values. The ``"hold"`` policy holds the rows of the
+        previous batch if it had the same B (else the backup command).
+
+        Parameters
+        ----------
+        u_nom : array_like, shape (B, n)
+        obs : Any
+
+        Returns
+        -------
+        BatchFilterResult
+        """
+        t_start = perf_counter()
+        Unom, Ubar, clipped = self._prepare_batch(u_nom)
+        B, n = Ubar.shape
+        barriers = self._barriers
+        m = len(barriers)
+        names = self._names
+
+        t = perf_counter()
+        Hn = np.array([checked_h_now_batch(bar, obs, B) for bar in barriers]).reshape(m, B)
+        Thr = self._thr_factor[:, None] * Hn
+        # values now, gradients (a backward pass) only if some row needs a QP
+        lazies = [checked_begin_linearize_batch(bar, obs, Ubar) for bar in barriers]
+        V = np.array([lz.value for lz in lazies]).reshape(m, B)
+        barrier_s = perf_counter() - t
+        qp_s = 0.0
+
+        U = Ubar.copy()
+        Hnext = V.copy()
+        status = np.full(B, FilterStatus.PASSED, dtype=object)
+        solver_status = np.full(B, None, dtype=object)
+        n_lin = np.zeros(B, dtype=np.int64)
+        slack = np.zeros(B)
+        active = np.zeros((m, B), dtype=bool)
+        message = ""
+
+        passed = (V - Thr >= -self.tol).all(axis=0)
+        if self._weights_kind == "matrix":
+            passed &= ~clipped
+        pending = np.flatnonzero(~passed)
+        if pending.size:
+            t = perf_counter()
+            G = np.empty((m, B, n))
+            for i, (bar, lz) in enumerate(zip(barriers, lazies)):
+                G[i] = checked_gradient(bar, lz, (B, n))
+            barrier_s += perf_counter() - t
+            del lazies  # frees the autograd graphs
+            ev = BatchEvaluator(barriers, obs, Ubar, pending)
+            run = run_cuts(
+                ev, self._solver, self._settings, -(Unom[pending] @ self._W), Thr[:, pending], Ubar[pending],
+                V[:, pending], G[:, pending], t_start, vectorized=True,
+            )
+            qp_s += run.qp_s
+            done = pending[run.projected]
+            U[done] = run.U[run.projected]
+            status[done] = FilterStatus.PROJECTED
+            Hnext[:, done] = run.h_next[:, run.projected]
+            active[:, done] = run.active[:, run.projected]
+            solver_status[pending] = run.solver_status
+            n_lin[pending] = run.n_lin
+            if run.policy_rows:
+                prow = pending[np.asarray(run.policy_rows, dtype=np.int64)]
+                last = self._last_batch_u
+                last_rows = last[prow].copy() if last is not None and last.shape[0] == B else None
+                pol = self._apply_policy(ev, run, prow, Unom[prow], Thr[:, prow], last_rows, B)
+                U[prow], Hnext[:, prow], active[:, prow] = pol.U, pol.h_next, pol.active.T
+                status[prow] = pol.status
+                slack[prow] = pol.slack
+                solver_status[prow] = pol.solver_status
+                qp_s += pol.qp_s
+                message = f"policy {self.on_infeasible!r} for {prow.size} row(s): {run.reasons[0]}; {pol.message}"
+            barrier_s += ev.seconds
+
+        self._last_batch_u = U.copy()
+        counts = {s.value: int((status == s).sum()) for s in FilterStatus}
+        summary = ", ".join(f"{k} {v}" for k, v in counts.items() if v)
+        Margin = Hnext - Thr
+        return BatchFilterResult(
+            u=U,
+            status=status,
+            h_now={k: Hn[i] for i, k in enumerate(names)},
+            h_next={k: Hnext[i] for i, k in enumerate(names)},
+            margin={k: Margin[i] for i, k in enumerate(names)},
+            active={k: active[i] for i, k in enumerate(names)},
+            slack=slack,
+            n_linearizations=n_lin,
+            solver_status=solver_status,
+            timings=FilterTimings(barrier_s, qp_s, perf_counter() - t_start),
+            message=summary + (f"; {message}" if message else ""),
+            clipped=clipped,
+        )
+
+
+class _PolicyResult:
+    """A policy's outcome made safe to use: (k, n) commands in the box, never NaN."""
+
+    __slots__ = ("U", "status", "slack", "solver_status", "active", "message", "qp_s", "h_next")
+
+    def __init__(self, U, status, slack, solver_status, active, message, qp_s) -> None:
+        self.U, self.status, self.slack, self.solver_status = U, status, slack, solver_status
+        self.active, self.message, self.qp_s = active, message, qp_s
+        self.h_next: np.ndarray = np.empty(0)
+
+    @classmethod
+    def of(cls, out: PolicyOutcome, k: int, m: int, n: int, lb, ub, backup, engine_status) -> _PolicyResult:
+        if not isinstance(out, PolicyOutcome):
+            raise ConfigError(f"an infeasibility policy must return a PolicyOutcome, got {type(out).__name__}")
+        U = np.minimum(np.maximum(np.asarray(out.u, dtype=np.float64).reshape(k, n), lb), ub)
+        bad = ~np.isfinite(U).all(axis=1)
+        U[bad] = backup  # a custom policy gone wrong: never return NaN
+        status = np.empty(k, dtype=object)
+        status[:] = list(out.status)
+        slack = np.zeros(k) if out.slack is None else np.asarray(out.slack, dtype=np.float64).reshape(k)
+        active = np.zeros((k, m), dtype=bool) if out.active is None else np.asarray(out.active, dtype=bool).reshape(k, m)
+        own = [None] * k if out.solver_status is None else list(out.solver_status)
+        solver_status = np.array(engine_status, dtype=object).reshape(k)
+        for i, s in enumerate(own):
+            if s is not None:
+                solver_status[i] = s
+        return cls(U, status, slack, solver_status, active, out.message, float(out.qp_s))
+
+    def brake(self, rows: np.ndarray, backup: np.ndarray) -> None:
+        """Replace the commands of ``rows`` (bool mask) by the backup command."""
+        self.U[rows] = backup
+        self.status[rows] = FilterStatus.FALLBACK_BRAKE
+        self.slack[rows] = 0.0
+        self.active[rows] = False
+
+
+def _pad_cuts(cuts: list, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every policy row's cuts in one (k, r, n) / (k, r) array: shorter sets repeat their last
+    block of m rows (duplicates change neither the feasible set nor which barrier a cut is of)."""
+    r = max((A.shape[0] for A, _ in cuts), default=m)
+    As, bs = [], []
+    for A, b in cuts:
+        while A.shape[0] < r:
+            A, b = np.concatenate([A, A[-m:]]), np.concatenate([b, b[-m:]])
+        As.append(A)
+        bs.append(b)
+    if not As:
+        return np.zeros((0, r, n)), np.zeros((0, r))
+    return np.stack(As), np.stack(bs)
+
+
+def _as_real_array(value: Any, what: str) -> np.ndarray:
+    """``value`` as a float64 array, or :class:`InputError` (ragged lists, strings,
+    complex, bool, objects, tensors that need grad ...)."""
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise InputError(f"{what} must be an array of real numbers: {type(exc).__name__}: {exc}") from None
+    if a.dtype.kind not in "iuf":
+        raise InputError(f"{what} must be real numbers, got dtype {a.dtype}")
+    return a.astype(np.float64)
