@@ -3,7 +3,7 @@
 Drives :class:`~safefilter.nominal.GoalStabilityMPC` (K = 800, T = 10 by
 default, planning on the local map) in the MuJoCo world
 (:class:`~safefilter.sim.TerrainEnv`, default 360 × 360 local map) on medium
-testbeds of the eval split, through :func:`~safefilter.eval.episode.run_episode`,
+testbeds of the eval split, through :func:`~safefilter.loop.episode.run_episode`,
 one torch thread (``torch.set_num_threads(1)``). Episodes restart on the next
 testbed until ``--steps`` control steps are collected. Two configurations, in
 the same process:
@@ -31,8 +31,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from safefilter.eval.episode import run_episode
 from safefilter.filter import SafetyFilter
+from safefilter.loop.episode import run_episode
 from safefilter.nominal import GoalStabilityMPC
 from safefilter.sim import TerrainEnv
 from safefilter.terrain.generate import generate, testbed_seeds

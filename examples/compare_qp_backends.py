@@ -29,7 +29,7 @@ import torch
 
 from safefilter import SafetyFilter, SolverNotFoundError
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
-from safefilter.eval.episode import run_episode
+from safefilter.loop.episode import run_episode
 from safefilter.nominal import GoToGoalController
 from safefilter.qp import available_solvers
 from safefilter.sim import TerrainEnv

@@ -22,7 +22,7 @@ import torch
 
 from safefilter import SafetyFilter
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
-from safefilter.eval.episode import EpisodeResult, run_episode
+from safefilter.loop.episode import EpisodeResult, run_episode
 from safefilter.nominal import GoToGoalController
 from safefilter.sim import TerrainEnv
 from safefilter.terrain import generate

@@ -1,6 +1,6 @@
 """Wrap a gymnasium policy with the safety filter: every action it takes is made traversable first.
 
-:class:`safefilter.sim.wrappers.SafetyFilterWrapper` is a
+:class:`safefilter.loop.SafetyFilterWrapper` is a
 :class:`gymnasium.ActionWrapper`: a safe-RL agent (here a random policy that
 mostly drives forward) keeps calling ``env.step(action)``, and the wrapper
 projects each action through a :class:`safefilter.SafetyFilter` with the
@@ -22,8 +22,8 @@ import torch
 
 from safefilter import SafetyFilter
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
+from safefilter.loop import SafetyFilterWrapper
 from safefilter.sim import TerrainEnv
-from safefilter.sim.wrappers import SafetyFilterWrapper
 
 U_MIN = (-0.8, -1.5)  # v [m/s], ω [rad/s]
 U_MAX = (1.0, 1.5)

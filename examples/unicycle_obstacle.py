@@ -18,7 +18,7 @@ import argparse
 from pathlib import Path
 
 from safefilter import SafetyFilter, UnicycleCircleBarrier
-from safefilter.barriers.analytic import UnicycleRun, simulate_unicycle
+from safefilter.loop.unicycle import UnicycleRun, simulate_unicycle
 
 START = (0.0, 0.0, 0.0)  # x [m], y [m], heading [rad]
 GOAL = (4.0, 0.0)  # [m]

@@ -2,36 +2,16 @@
 over pluggable control barrier functions (T-CBF for vertically challenging terrain).
 """
 
-from safefilter.errors import (
-    BarrierError,
-    ConfigError,
-    FileFormatError,
-    InfeasibleError,
-    InputError,
-    SafeFilterError,
-    SimulationError,
-    SolverError,
-    SolverNotFoundError,
-    TerrainError,
-)
+from safefilter import errors
+from safefilter._version import __version__
+from safefilter.errors import *  # noqa: F403
 from safefilter.barriers import Barrier, FunctionBarrier, Linearization, UnicycleCircleBarrier, check_barrier
 from safefilter.filter import BatchFilterResult, FilterResult, FilterStatus, SafetyFilter
-from safefilter.eval.episode import EpisodeResult, run_episode  # MuJoCo-free: the env is imported by the caller
-
-__version__ = "0.1.0"
+from safefilter.loop.episode import EpisodeResult, run_episode  # MuJoCo-free: the env is imported by the caller
 
 __all__ = [
     "__version__",
-    "SafeFilterError",
-    "InputError",
-    "ConfigError",
-    "BarrierError",
-    "SolverError",
-    "SolverNotFoundError",
-    "InfeasibleError",
-    "FileFormatError",
-    "TerrainError",
-    "SimulationError",
+    *errors.__all__,
     "SafetyFilter",
     "FilterResult",
     "BatchFilterResult",

@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from safefilter.errors import ConfigError, SafeFilterError
 
-__all__ = ["check_positive"]
+__all__ = ["check_positive", "check_int"]
 
 
 def check_positive(
@@ -57,3 +59,20 @@ def check_positive(
     if not v < upper:
         raise error(f"{name} must lie in (0, {upper:g}), got {value!r}")
     return v
+
+
+def check_int(value: Any, name: str, minimum: int, *, error: type[SafeFilterError] = ConfigError) -> int:
+    """``value`` as an int ≥ ``minimum`` (a Python or numpy integer, not a bool), else ``error``.
+
+    Examples
+    --------
+    >>> check_int(3, "horizon", 1)
+    3
+    >>> check_int(0, "horizon", 1)
+    Traceback (most recent call last):
+    ...
+    safefilter.errors.ConfigError: horizon must be an integer >= 1, got 0
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise error(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)

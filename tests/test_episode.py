@@ -14,9 +14,9 @@ pytest.importorskip("gymnasium")
 from safefilter.barriers import FunctionBarrier
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.errors import ConfigError, InputError
-from safefilter.eval.episode import EpisodeResult, accepts_obs, run_episode
-from safefilter.eval.observe import EnvObserver, terrain_observation
 from safefilter.filter import SafetyFilter
+from safefilter.loop.episode import EpisodeResult, accepts_obs, run_episode
+from safefilter.loop.observe import EnvObserver, terrain_observation
 from safefilter.nominal import GoToGoalController
 from safefilter.sim import LocalMapConfig, TerrainEnv
 from safefilter.terrain import HeightMap

@@ -24,7 +24,7 @@ from safefilter.nominal import (
     PlanInfo,
     total_cost,
 )
-from safefilter.nominal.base import HeightFieldCache
+from safefilter.nominal.base import terrain_fields
 from safefilter.terrain import HeightMap
 
 DT = 0.1
@@ -408,7 +408,7 @@ def test_bad_gamma_raises():
 
 
 def test_height_field_cache_reuses_per_map(flat):
-    cache = HeightFieldCache()
+    cache = terrain_fields(torch.float32)
     a = cache(flat)
     assert cache(flat) is a
     other = HeightMap(np.zeros((4, 4)), 0.1)

@@ -14,8 +14,8 @@ from safefilter.barriers import FunctionBarrier
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.errors import ConfigError, SimulationError
 from safefilter.filter import SafetyFilter
+from safefilter.loop import SafetyFilterWrapper
 from safefilter.sim import LocalMapConfig, TerrainEnv
-from safefilter.sim.wrappers import SafetyFilterWrapper
 from safefilter.terrain import HeightMap
 
 V_LIM = 0.3  # [m/s]

@@ -149,7 +149,7 @@ class Barrier(ABC):
 
     # -- what a barrier must provide -------------------------------------------------
     @abstractmethod
-    def h_now(self, obs: Any) -> float | torch.Tensor:
+    def h_now(self, obs: Any) -> float | np.ndarray | torch.Tensor:
         """Barrier value at the current state.
 
         Returns a float or a 0-d tensor; for an observation that describes B
@@ -242,7 +242,9 @@ class Barrier(ABC):
 
         return LazyLinearization(value, grad_fn=grad)
 
-    def begin_linearize_with_now(self, obs: Any, u0: np.ndarray) -> tuple[float | torch.Tensor, LazyLinearization]:
+    def begin_linearize_with_now(
+        self, obs: Any, u0: np.ndarray
+    ) -> tuple[float | np.ndarray | torch.Tensor, LazyLinearization]:
         """``(h_now(obs), begin_linearize(obs, u0))``.
 
         Override when the two can share work (e.g. one batched network pass on

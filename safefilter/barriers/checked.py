@@ -11,7 +11,7 @@ passes through unchanged.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -19,8 +19,26 @@ import torch
 from safefilter.barriers.linearization import LazyLinearization
 from safefilter.errors import BarrierError
 
-if TYPE_CHECKING:
-    from safefilter.barriers.base import Barrier
+
+
+class Barrier(Protocol):
+    """What the checked calls use of a barrier (:class:`safefilter.barriers.Barrier` has it all)."""
+
+    name: str
+
+    def h_now(self, obs: Any) -> Any: ...
+
+    def evaluate_next(self, obs: Any, u: np.ndarray) -> Any: ...
+
+    def linearize(self, obs: Any, u0: np.ndarray) -> Any: ...
+
+    def linearize_batch(self, obs: Any, U0: np.ndarray) -> Any: ...
+
+    def begin_linearize(self, obs: Any, u0: np.ndarray) -> Any: ...
+
+    def begin_linearize_with_now(self, obs: Any, u0: np.ndarray) -> Any: ...
+
+    def begin_linearize_batch(self, obs: Any, U0: np.ndarray) -> Any: ...
 
 __all__ = [
     "checked_h_now",

@@ -84,6 +84,6 @@ class FunctionBarrier(Barrier):
     def linearize_batch(self, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._grad is None:
             return super().linearize_batch(obs, U0)
-        values = self.evaluate_next(obs, U0)
+        values = np.asarray(self.evaluate_next(obs, U0), dtype=np.float64)
         grads = np.stack([np.asarray(self._grad(obs, row), dtype=np.float64) for row in np.array(U0, dtype=np.float64)])
         return values, grads

@@ -65,6 +65,7 @@ class LazyLinearization:
     def gradient(self) -> np.ndarray:
         """``∂h_next/∂u`` at ``u0``: shape (n,) for one command, (B, n) for a batch."""
         if self._grad is None:
+            assert self._grad_fn is not None  # __init__ needs one of the two
             self._grad = self._grad_fn()
             self._grad_fn = None  # drop the graph
         return self._grad

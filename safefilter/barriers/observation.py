@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from safefilter.dynamics.heightfield import HeightField
-from safefilter.errors import InputError
+from safefilter.errors import InputError, SafeFilterError
 from safefilter.terrain.heightmap import HeightMap
 
 __all__ = ["TerrainObservation", "HeightFieldCache"]
@@ -71,6 +71,10 @@ class HeightFieldCache:
         Dtype of the fields built here.
     size : int
         Maps kept (≥ 1).
+    error : type
+        The library exception raised for a terrain that is neither a HeightMap
+        nor a HeightField (default :class:`~safefilter.errors.InputError`; the
+        nominal planners, which share this cache, raise :class:`~safefilter.errors.TerrainError`).
 
     Notes
     -----
@@ -79,18 +83,21 @@ class HeightFieldCache:
     :class:`HeightField` passed in is returned as it is.
     """
 
-    def __init__(self, dtype: torch.dtype = torch.float64, size: int = 2) -> None:
+    def __init__(
+        self, dtype: torch.dtype = torch.float64, size: int = 2, *, error: type[SafeFilterError] = InputError
+    ) -> None:
         if isinstance(size, bool) or not isinstance(size, int) or size < 1:
             raise InputError(f"HeightFieldCache size must be a positive integer, got {size!r}")
         self.dtype = dtype
         self.size = size
+        self.error = error
         self._entries: list[tuple[HeightMap, HeightField]] = []
 
     def __call__(self, terrain: HeightMap | HeightField) -> HeightField:
         if isinstance(terrain, HeightField):
             return terrain
         if not isinstance(terrain, HeightMap):
-            raise InputError(f"expected a HeightMap or HeightField, got {type(terrain).__name__}")
+            raise self.error(f"expected a HeightMap or HeightField, got {type(terrain).__name__}")
         entries = self._entries
         for i, (hm, hf) in enumerate(entries):
             if hm is terrain:

@@ -59,6 +59,7 @@ from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
 from safefilter.errors import ConfigError, InputError
 from safefilter.terrain.heightmap import HeightMap
+from safefilter.validation import check_positive
 
 __all__ = ["RollPitchBarrier", "tilt_margin"]
 
@@ -83,12 +84,10 @@ def tilt_margin(roll: Any, pitch: Any, roll_max: float, pitch_max: float, sharpn
 
 
 def _positive(name: str, barrier: str, value: Any, upper: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+    """A configuration number in ``(0, upper)``: a real number, not a string or a bool."""
+    if not isinstance(value, (int, float, np.integer, np.floating)):
         raise ConfigError(f"barrier {barrier!r}: {name} must be a number, got {value!r}")
-    v = float(value)
-    if not (math.isfinite(v) and 0 < v < upper):
-        raise ConfigError(f"barrier {barrier!r}: {name} must lie in (0, {upper:g}), got {value!r}")
-    return v
+    return check_positive(value, f"barrier {barrier!r}: {name}", upper=upper, allow_bool=False)
 
 
 class RollPitchBarrier(Barrier):

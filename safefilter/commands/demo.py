@@ -8,7 +8,7 @@ its straight start–goal line crosses a hazard) in the MuJoCo world
 (:class:`~safefilter.sim.TerrainEnv`). The nominal planner is
 :class:`~safefilter.nominal.GoalStabilityMPC` (goal + stability cost, K
 samples, planning on the robot's local elevation map). It drives the testbed
-twice through :func:`~safefilter.eval.episode.run_episode`:
+twice through :func:`~safefilter.loop.episode.run_episode`:
 
 * **without filter**: the planner's commands go straight to the robot;
 * **with filter**: every command goes through
@@ -100,7 +100,7 @@ def _yes(b: bool) -> str:
 
 
 def format_table(runs: dict[str, Any]) -> str:
-    """The side-by-side table of :class:`~safefilter.eval.episode.EpisodeResult` by label."""
+    """The side-by-side table of :class:`~safefilter.loop.episode.EpisodeResult` by label."""
     labels = list(runs)
     rows = [
         ("reached the goal", lambda r: _yes(r.success)),
@@ -177,8 +177,8 @@ def _terrain(args: argparse.Namespace) -> int:
     from safefilter.barriers.tcbf import load_default
     from safefilter.barriers.tcbf.barrier import TCBFBarrier
     from safefilter.errors import FileFormatError
-    from safefilter.eval.episode import run_episode
     from safefilter.filter import SafetyFilter
+    from safefilter.loop.episode import run_episode
     from safefilter.nominal import GoalStabilityMPC
     from safefilter.sim import TerrainEnv
     from safefilter.terrain.generate import generate, seed_split
@@ -242,8 +242,9 @@ def _terrain(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- the analytic demo
 def _analytic(args: argparse.Namespace) -> int:
-    from safefilter.barriers.analytic import UnicycleCircleBarrier, simulate_unicycle
+    from safefilter.barriers.analytic import UnicycleCircleBarrier
     from safefilter.filter import SafetyFilter
+    from safefilter.loop.unicycle import simulate_unicycle
 
     d = _ANALYTIC
     steps = 600 if args.steps is None else args.steps

@@ -25,8 +25,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from safefilter.errors import SafeFilterError
-    from safefilter.eval.benchmark import PLANNER_ORDER, load_records
     from safefilter.eval.diagnose import cause_table, closed_loop_table, diagnose_record, plot_trace
+    from safefilter.eval.planners import PLANNER_ORDER
+    from safefilter.eval.records import load_records
 
     path = args.dir / "episodes.jsonl"
     if not path.is_file():

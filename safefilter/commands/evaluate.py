@@ -5,7 +5,7 @@ high testbeds from the eval seed split, 60 s each); the episodes go to
 ``DIR/episodes.jsonl`` as they finish (a rerun skips those already there), the
 table to ``DIR/results.md`` (also printed), aggregates to ``DIR/summary.json``
 and the plots to ``DIR/success_by_difficulty.png`` and ``DIR/trajectories/``.
-See :mod:`safefilter.eval.benchmark` for the planners and the record.
+See :mod:`safefilter.eval.planners` for the planners and :mod:`safefilter.eval.runner` for the record.
 """
 
 from __future__ import annotations
@@ -83,8 +83,10 @@ def _fail(msg: str) -> int:
 def _run(args: argparse.Namespace) -> int:
     import torch
 
-    from safefilter.eval import benchmark as bm
+    from safefilter.eval.planners import PLANNER_ORDER, PLANNERS, QUICK_PLANNERS, planner_available
     from safefilter.eval.report import write_report
+    from safefilter.eval.runner import episode_specs, run_benchmark
+    from safefilter.eval.testbeds import generated_testbeds, load_testbed
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -92,10 +94,10 @@ def _run(args: argparse.Namespace) -> int:
     if explicit:
         planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     else:
-        planners = list(bm.QUICK_PLANNERS if args.quick else bm.PLANNER_ORDER)
-    unknown = [p for p in planners if p not in bm.PLANNERS]
+        planners = list(QUICK_PLANNERS if args.quick else PLANNER_ORDER)
+    unknown = [p for p in planners if p not in PLANNERS]
     if unknown or not planners:
-        return _fail(f"unknown planner(s) {unknown}; choose from {sorted(bm.PLANNERS)}")
+        return _fail(f"unknown planner(s) {unknown}; choose from {sorted(PLANNERS)}")
     if len(set(planners)) != len(planners):
         return _fail(f"--planners lists a planner twice: {planners}")
     n_tb = args.testbeds if args.testbeds is not None else (_QUICK["testbeds"] if args.quick else 10)
@@ -115,7 +117,7 @@ def _run(args: argparse.Namespace) -> int:
 
     notes = []
     tcbf_model = None if args.tcbf_model is None else str(args.tcbf_model)
-    unavailable = {p: why for p in planners if (why := bm.planner_available(p, tcbf_model=tcbf_model)) is not None}
+    unavailable = {p: why for p in planners if (why := planner_available(p, tcbf_model=tcbf_model)) is not None}
     if unavailable:
         if explicit:
             return _fail("; ".join(f"planner {p!r} cannot be built: {why}" for p, why in unavailable.items()))
@@ -134,8 +136,8 @@ def _run(args: argparse.Namespace) -> int:
                                 start=args.start, goal=args.goal)
     else:
         diffs = [d.strip() for d in args.difficulties.split(",") if d.strip()]
-        testbeds = bm.generated_testbeds(n_tb, diffs, offset=args.testbed_offset)
-    specs = bm.episode_specs(testbeds, planners, timeout_s=timeout, map=args.map, tcbf_model=tcbf_model)
+        testbeds = generated_testbeds(n_tb, diffs, offset=args.testbed_offset)
+    specs = episode_specs(testbeds, planners, timeout_s=timeout, map=args.map, tcbf_model=tcbf_model)
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -146,14 +148,14 @@ def _run(args: argparse.Namespace) -> int:
     }, indent=1) + "\n", encoding="utf-8")
     print(f"{len(specs)} episodes: {len(planners)} planners × {len(testbeds)} testbeds, timeout {timeout:g} s, "
           f"{args.workers} worker(s); results in {out}")
-    run = bm.run_benchmark(specs, out / "episodes.jsonl", workers=args.workers, progress=not args.no_progress)
+    run = run_benchmark(specs, out / "episodes.jsonl", workers=args.workers, progress=not args.no_progress)
     for label, err in run.errors.items():
         notes.append(f"episode {label} raised (not recorded; a rerun retries it): {err}")
 
     by_id = {t.id: t for t in testbeds}
 
     def load_map(tb_id: str):
-        hm, _, _, hazards = bm.load_testbed(by_id[tb_id])
+        hm, _, _, hazards = load_testbed(by_id[tb_id])
         return hm, hazards
 
     header = (f"# Benchmark results\n\n`{command}`\n\n{len(run.records)} episodes "

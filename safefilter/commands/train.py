@@ -96,7 +96,7 @@ def _run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from safefilter import __version__
+    from safefilter._version import __version__
     from safefilter.barriers.tcbf import LossConfig, TCBFConfig, TrainConfig, evaluate_tcbf, save_model, train_tcbf
     from safefilter.barriers.tcbf.train import SELECTIONS, calibrate_offset, with_offset
     from safefilter.errors import ConfigError

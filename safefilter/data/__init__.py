@@ -7,35 +7,14 @@
 * :mod:`~safefilter.data.collect` — drives → dataset, seeded and parallel (needs the ``sim`` extra to run).
 """
 
+from safefilter.data import dataset
 from safefilter.data.collect import CollectConfig, CollectResult, DriveSpec, DriveStats, collect, plan_drives
-from safefilter.data.dataset import (
-    DIFFICULTY_NAMES,
-    FIELDS,
-    FORMAT,
-    REASON_FLAGS,
-    SCHEMA_VERSION,
-    DatasetMetadata,
-    FieldSpec,
-    TransitionDataset,
-    balance,
-    concat,
-    split_by_testbed,
-)
+from safefilter.data.dataset import *  # noqa: F403
 from safefilter.data.drivers import DRIVERS, DriverConfig
 from safefilter.data.labels import LABEL_CRITERIA, DriveLabels, LabelConfig, label_drive
 
 __all__ = [
-    "SCHEMA_VERSION",
-    "FORMAT",
-    "FIELDS",
-    "REASON_FLAGS",
-    "DIFFICULTY_NAMES",
-    "FieldSpec",
-    "DatasetMetadata",
-    "TransitionDataset",
-    "split_by_testbed",
-    "balance",
-    "concat",
+    *dataset.__all__,
     "LABEL_CRITERIA",
     "LabelConfig",
     "DriveLabels",

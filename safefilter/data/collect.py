@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from safefilter._version import __version__
 from safefilter.criteria import DEFAULT_CRITERIA
 from safefilter.data.dataset import DIFFICULTY_NAMES, FIELDS, DatasetMetadata, TransitionDataset
 from safefilter.data.drivers import DriverConfig, make_driver
@@ -471,8 +472,6 @@ def collect(
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
-    from safefilter import __version__
-
     metadata = DatasetMetadata(
         patch_shape=config.patch.shape,
         patch_resolution=config.patch.resolution,

@@ -77,15 +77,10 @@ for any mismatch, truncation or corruption.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
-import struct
-import tempfile
 import warnings
-import zipfile
-import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -94,6 +89,7 @@ from typing import Any
 import numpy as np
 
 from safefilter.errors import ConfigError, FileFormatError, InputError
+from safefilter.fileio import NPZ_READ_ERRORS, check_format, open_atomic, read_npz
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -255,17 +251,7 @@ class DatasetMetadata:
         """
         if not isinstance(data, dict):
             raise FileFormatError(f"dataset metadata must be a JSON object, got {type(data).__name__}")
-        if data.get("format") != FORMAT:
-            raise FileFormatError(
-                f"not a safefilter transition dataset (format tag {data.get('format')!r}, expected {FORMAT!r})"
-            )
-        version = data.get("schema_version")
-        if version != SCHEMA_VERSION or isinstance(version, bool):
-            newer = isinstance(version, int) and not isinstance(version, bool) and version > SCHEMA_VERSION
-            hint = " (written by a newer safefilter; upgrade)" if newer else ""
-            raise FileFormatError(
-                f"dataset schema version {version!r} is not supported (expected {SCHEMA_VERSION}){hint}"
-            )
+        check_format(data, FORMAT, SCHEMA_VERSION, where="dataset metadata", kind="safefilter transition dataset")
         keys = {f.name for f in fields(cls)}
         body = {k: v for k, v in data.items() if k not in ("format", "schema_version")}
         missing = sorted(keys - set(body))
@@ -415,15 +401,8 @@ class TransitionDataset:
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
         meta = np.array(json.dumps(self.metadata.to_dict(), sort_keys=True, allow_nan=False))
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, metadata=meta, **self.arrays())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with open_atomic(path) as fh:
+            np.savez_compressed(fh, metadata=meta, **self.arrays())
         return path
 
     @classmethod
@@ -439,12 +418,12 @@ class TransitionDataset:
         """
         path = Path(path)
         try:
-            members = _read_npz(path)
+            members = read_npz(path, "dataset file")
         except FileFormatError:
             raise
         except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
             raise FileFormatError(f"cannot read dataset file {path}: {exc}") from exc
-        except _READ_ERRORS as exc:
+        except NPZ_READ_ERRORS as exc:
             raise FileFormatError(
                 f"dataset file {path} is corrupted or truncated: {type(exc).__name__}: {exc}"
             ) from exc
@@ -482,64 +461,6 @@ def _check_single_valued(keys: np.ndarray, values: np.ndarray, key_name: str, va
     if len(np.unique(pairs[:, 0])) != len(pairs):
         bad = pairs[np.r_[False, pairs[1:, 0] == pairs[:-1, 0]], 0][0]
         raise InputError(f"{key_name} {int(bad)} has more than one {value_name}; each {key_name} must have exactly one")
-
-
-# ------------------------------------------------------------------ npz parsing
-_READ_ERRORS: tuple[type[BaseException], ...] = (
-    zipfile.BadZipFile,
-    zipfile.LargeZipFile,
-    zlib.error,
-    EOFError,
-    OSError,
-    ValueError,
-    KeyError,
-    IndexError,
-    struct.error,
-    OverflowError,
-    NotImplementedError,  # unsupported compression method (corrupted header)
-    RuntimeError,  # "encrypted" flag set (corrupted header)
-    UnicodeError,
-    TypeError,
-)
-
-
-def _read_npz(path: Path) -> dict[str, np.ndarray]:
-    """Every ``.npy`` member of an ``.npz``, read fully (so every CRC is checked), without pickle."""
-    out: dict[str, np.ndarray] = {}
-    with zipfile.ZipFile(path) as zf:
-        for info in zf.infolist():
-            if not info.filename.endswith(".npy"):
-                raise FileFormatError(f"dataset file {path}: unexpected member {info.filename!r}")
-            name = info.filename[: -len(".npy")]
-            if name in out:
-                raise FileFormatError(f"dataset file {path}: duplicate member {info.filename!r}")
-            try:
-                out[name] = _parse_npy(zf.read(info), info.filename)
-            except FileFormatError as exc:
-                raise FileFormatError(f"dataset file {path}: {exc}") from exc
-    return out
-
-
-def _parse_npy(data: bytes, member: str) -> np.ndarray:
-    """Parse one ``.npy`` blob; refuses object dtypes and a size that does not match the header."""
-    buf = io.BytesIO(data)
-    version = np.lib.format.read_magic(buf)
-    if version == (1, 0):
-        shape, fortran, dtype = np.lib.format.read_array_header_1_0(buf)
-    elif version == (2, 0):
-        shape, fortran, dtype = np.lib.format.read_array_header_2_0(buf)
-    else:
-        raise FileFormatError(f"member {member}: unsupported .npy version {version}")
-    if dtype.hasobject:
-        raise FileFormatError(f"member {member}: object arrays are refused (no pickle)")
-    count = math.prod(shape)
-    offset = buf.tell()
-    if len(data) - offset != count * dtype.itemsize:
-        raise FileFormatError(
-            f"member {member}: header says {count * dtype.itemsize} data bytes, found {len(data) - offset}"
-        )
-    arr = np.frombuffer(data, dtype=dtype, count=count, offset=offset)
-    return arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)
 
 
 # ------------------------------------------------------------------ operations

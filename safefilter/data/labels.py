@@ -264,12 +264,9 @@ def label_drive(times, states, commands, config: LabelConfig | None = None) -> D
 
     Parameters
     ----------
-    times : array_like, shape (T,)
-        Increasing instants [s].
-    states : array_like, shape (T, ≥6)
-        (x, y, z, roll, pitch, yaw, ...) [m, rad].
-    commands : array_like, shape (T, 2)
-        Command in effect at each instant (v [m/s], ω [rad/s]).
+    times, states, commands : array_like
+        The drive, as in :func:`criteria_reasons`: instants (T,) [s], states
+        (T, ≥6) [m, rad], commands in effect (T, 2) (v [m/s], ω [rad/s]).
     config : LabelConfig, optional
 
     Returns

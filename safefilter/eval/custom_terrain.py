@@ -1,19 +1,14 @@
-"""A user's own DEM as benchmark terrain: load, scale, and pick start/goal pairs on safe ground.
+"""A user's own DEM as benchmark terrain: start/goal pairs on safe ground, and the testbeds.
 
-* :func:`load_terrain` reads a ``.npz`` (arrays ``heights`` [m] and
-  ``resolution`` [m/cell]) or GeoTIFF through :func:`safefilter.terrain.load_dem`,
-  multiplies lengths by ``scale`` (heights by ``vertical_scale``, default the
-  same, so slopes are kept), shifts the lowest cell to 0, resamples to the
-  physics grid (``resolution``, 0.02 m like the generated testbeds) and fills
-  unknown cells with the nearest known height (the physics world needs a
-  complete terrain; the fill is logged).
+* :func:`~safefilter.eval.testbeds.load_terrain` (re-exported here) reads the
+  DEM into the robot's world (see :mod:`safefilter.eval.testbeds`).
 * :func:`choose_pairs` draws start/goal pairs with
   :func:`safefilter.terrain.analyze`: both on **free** cells (the robot's
   footprint on safe ground: footprint slope ≤ 25°, steps ≤ one wheel radius),
   at least ``edge_margin`` inside the map, connected by free cells, at least
   ``min_distance`` apart; the start faces the goal. Seeded
   (``numpy.random.Generator``).
-* :func:`dem_testbeds` turns them into :class:`~safefilter.eval.benchmark.TestbedSpec`\\ s
+* :func:`dem_testbeds` turns them into :class:`~safefilter.eval.testbeds.TestbedSpec`\\ s
   (difficulty ``"custom"``).
 """
 
@@ -28,43 +23,12 @@ from typing import Sequence
 import numpy as np
 
 from safefilter.errors import ConfigError, InputError, TerrainError
+from safefilter.eval.testbeds import DEFAULT_RESOLUTION, TestbedSpec, load_terrain
 from safefilter.terrain.heightmap import HeightMap
 
 __all__ = ["DEFAULT_RESOLUTION", "load_terrain", "choose_pairs", "dem_testbeds", "check_pair"]
 
 logger = logging.getLogger(__name__)
-
-DEFAULT_RESOLUTION = 0.02
-"""Cell size of the physics terrain [m] (that of the generated testbeds)."""
-
-
-def load_terrain(
-    path: str | os.PathLike,
-    *,
-    scale: float = 1.0,
-    vertical_scale: float | None = None,
-    resolution: float = DEFAULT_RESOLUTION,
-) -> HeightMap:
-    """The DEM at ``path`` in the robot's world (see the module docstring).
-
-    Raises
-    ------
-    FileFormatError
-        Missing or malformed file.
-    TerrainError
-        Bad scale or resolution, or a DEM without any known cell.
-    """
-    from safefilter.terrain.dem import load_dem
-
-    hm = load_dem(path, horizontal_scale=scale, vertical_scale=vertical_scale, target_resolution=resolution,
-                  subtract_min=True)
-    known = hm.known
-    if not known.any():
-        raise TerrainError(f"{path}: the DEM has no known cell")
-    if not known.all():
-        logger.info("%s: filling %d unknown cells with the nearest known height", path, int((~known).sum()))
-        hm = hm.with_heights(hm.filled("nearest"))
-    return hm
 
 
 def check_pair(heightmap: HeightMap, start: Sequence[float], goal: Sequence[float]) -> tuple[tuple, tuple]:
@@ -178,7 +142,7 @@ def dem_testbeds(
     start: Sequence[float] | None = None,
     goal: Sequence[float] | None = None,
     min_distance: float | None = None,
-) -> list:
+) -> list[TestbedSpec]:
     """Benchmark testbeds on a DEM: the given start/goal, or ``n_pairs`` chosen on safe ground.
 
     Returns
@@ -186,8 +150,6 @@ def dem_testbeds(
     list[TestbedSpec]
         Ids ``"<file stem>-<k>"``, difficulty ``"custom"``, seed k.
     """
-    from safefilter.eval.benchmark import TestbedSpec
-
     if (start is None) != (goal is None):
         raise ConfigError("give both start and goal, or neither (pairs are then chosen on safe ground)")
     p = Path(path).resolve()

@@ -1,6 +1,6 @@
 """Why did an episode fail? Closed-loop diagnosis of benchmark records.
 
-Each benchmark record carries a per-step ``trace`` (:mod:`safefilter.eval.benchmark`):
+Each benchmark record carries a per-step ``trace`` (:mod:`safefilter.eval.runner`):
 roll, pitch, the nominal and the sent command, the filter's status, every
 barrier's ``h_now`` and margin, and the planner's own barrier margin. From it,
 for one episode:

@@ -1,6 +1,6 @@
 """Aggregates of benchmark episodes: the T-CBF paper's Table I and what it leaves out.
 
-Input: episode records, plain dicts as written by :mod:`safefilter.eval.benchmark`
+Input: episode records, plain dicts as written by :mod:`safefilter.eval.runner`
 (one per episode; the keys used here are listed in :data:`RECORD_KEYS`). Output:
 one :class:`GroupStats` per (planner, difficulty) and per (planner, ``"overall"``).
 
@@ -57,7 +57,7 @@ RECORD_KEYS: tuple[str, ...] = (
     "interventions",
     "steps",
 )
-"""Keys every episode record must have (see :mod:`safefilter.eval.benchmark` for their meaning)."""
+"""Keys every episode record must have (see :mod:`safefilter.eval.runner` for their meaning)."""
 
 DIFFICULTY_ORDER: tuple[str, ...] = ("low", "medium", "high")
 """Order of the generated difficulties in tables; other groups (custom terrain) follow, then overall."""

@@ -44,6 +44,8 @@ from safefilter.qp.problem import QPStatus
 __all__ = ["Evaluator", "SingleEvaluator", "BatchEvaluator", "EngineSettings", "EngineRun", "run_cuts"]
 
 _INFEASIBLE = QPStatus.INFEASIBLE
+_EMPTY = np.empty((0, 0))
+_ALL = slice(None)
 
 
 class Evaluator(Protocol):
@@ -161,7 +163,7 @@ class EngineRun:
     reasons: list = field(default_factory=list)
     """Why, one per policy row."""
     cuts: list = field(default_factory=list)
-    """Every cut (A (r, n), b (r,)) of each policy row, in the order of ``policy_rows``."""
+    """Every cut of the policy rows, in groups (A (g, r, n), b (g, r)) in the order of ``policy_rows``."""
     over_budget: bool = False
     qp_s: float = 0.0
 
@@ -216,12 +218,14 @@ def run_cuts(
     lin_pt, lin_V = U0.copy(), V0.copy()
     restarted = np.zeros(k, dtype=bool)
     pending = np.arange(k)
+    whole = True  # pending is every command, in order: index with views, not copies
     n_lin = run.n_lin
 
     def to_policy(rows: np.ndarray, A: np.ndarray, b: np.ndarray, reasons: list) -> None:
         run.policy_rows += rows.tolist()
         run.reasons += reasons
-        run.cuts += [(A[i], b[i]) for i in range(rows.size)]
+        if rows.size:
+            run.cuts.append((A, b))
 
     def out_of_time(rows: np.ndarray, A: np.ndarray, b: np.ndarray) -> None:
         run.over_budget = True
@@ -233,14 +237,16 @@ def run_cuts(
         if _budget_spent(settings, t_start):
             out_of_time(pending, Ap, bp)
             break
+        sel = _ALL if whole else pending
         t = perf_counter()
-        X, st, why = solver.solve(P, Q[pending], Ap, bp, lb, ub, vectorized=vectorized)
+        X, st, why = solver.solve(P, Q[sel], Ap, bp, lb, ub, vectorized=vectorized)
         run.qp_s += perf_counter() - t
-        run.solver_status[pending] = st
+        run.solver_status[sel] = st
         good = ~np.isnan(X[:, 0])
         restart = pending[:0]
-        Ar = br = None
-        if not good.all():
+        Ar, br = Ap[:0], bp[:0]  # the restarted commands' cuts
+        all_good = bool(good.all())
+        if not all_good:
             bad_i = np.flatnonzero(~good)
             bad = pending[bad_i]
             cand = np.zeros(bad.size, dtype=bool)
@@ -268,24 +274,32 @@ def run_cuts(
             other_i = bad_i[~cand]
             to_policy(bad[~cand], Ap[other_i], bp[other_i], [why[i] for i in other_i.tolist()])
             Ap, bp, X = Ap[good], bp[good], X[good]
-        rows = pending[good]
+            whole = False
+        rows = pending[good] if not all_good else pending
+        rsel = _ALL if whole else rows
         still = rows[:0]
-        Hx = np.empty((m, 0))
+        Hx = _EMPTY
         if rows.size:
-            run.U[rows] = X
-            at_lin = (X == lin_pt[rows]).all(axis=1)  # the QP returned the linearization point
-            Hx = np.empty((m, rows.size))
-            Hx[:, at_lin] = lin_V[:, rows[at_lin]]
-            if not at_lin.all():
-                Hx[:, ~at_lin] = ev.evaluate(rows[~at_lin], X[~at_lin])
-            run.h_next[:, rows] = Hx
-            verified = (Hx - thr[:, rows] >= ntol).all(axis=0)
-            done = rows[verified]
-            if done.size:
-                run.projected[done] = True
-                run.active[:, done] = tight_barriers(Ap[verified], bp[verified], X[verified], m, tol).T
-            still = rows[~verified]
-            Ap, bp, Hx = Ap[~verified], bp[~verified], Hx[:, ~verified]
+            run.U[rsel] = X
+            at_lin = (X == lin_pt[rsel]).all(axis=1)  # the QP returned the linearization point
+            if at_lin.any():
+                Hx = lin_V[:, rsel].copy()
+                if not at_lin.all():
+                    Hx[:, ~at_lin] = ev.evaluate(rows[~at_lin], X[~at_lin])
+            else:
+                Hx = ev.evaluate(rows, X)
+            run.h_next[:, rsel] = Hx
+            verified = (Hx - thr[:, rsel] >= ntol).all(axis=0)
+            if verified.all():
+                run.projected[rsel] = True
+                run.active[:, rsel] = tight_barriers(Ap, bp, X, m, tol).T
+            else:
+                done = rows[verified]
+                if done.size:
+                    run.projected[done] = True
+                    run.active[:, done] = tight_barriers(Ap[verified], bp[verified], X[verified], m, tol).T
+                still = rows[~verified]
+                Ap, bp, Hx = Ap[~verified], bp[~verified], Hx[:, ~verified]
         if still.size:
             exhausted = n_lin[still] > maxr
             if exhausted.any():
@@ -317,4 +331,5 @@ def run_cuts(
             Ap = np.concatenate([Ap, Ar]) if still.size else Ar
             bp = np.concatenate([bp, br]) if still.size else br
         pending = np.concatenate([still, restart])
+        whole = restart.size == 0 and still.size == k  # every command still pending, in order
     return run

@@ -40,9 +40,9 @@ def cut_rows(values: np.ndarray, grads: np.ndarray, thresholds: np.ndarray, poin
     >>> A.tolist(), b.tolist()          # −v ≥ −1.5, i.e. v ≤ 1.5
     ([[[-1.0, 0.0]]], [[-1.5]])
     """
-    A = np.ascontiguousarray(grads.transpose(1, 0, 2))
-    U = np.broadcast_to(points, (A.shape[0], A.shape[2]))
-    b = (thresholds - values).T + np.einsum("kmn,kn->km", A, U)
+    A = grads.transpose(1, 0, 2).copy()
+    U = points[None, None, :] if points.ndim == 1 else points[:, None, :]
+    b = (thresholds - values).T + (A * U).sum(axis=2)
     return A, b
 
 
@@ -53,6 +53,6 @@ def tight_barriers(A: np.ndarray, b: np.ndarray, X: np.ndarray, m: int, tol: flo
     to barrier ``i % m``); a barrier is active when any of its cuts satisfies
     ``a·x − b ≤ tol·(1 + |b|)``. Returns a bool array (k, m).
     """
-    res = np.einsum("krn,kn->kr", A, X) - b
+    res = (A * X[:, None, :]).sum(axis=2) - b
     tight = res <= tol * (1.0 + np.abs(b))
     return tight.reshape(X.shape[0], -1, m).any(axis=1)

@@ -180,7 +180,7 @@ class SafetyFilter:
     ...                        gamma=0.5, name="wall")
     >>> flt = SafetyFilter([wall], u_min=[-1.0, -1.0], u_max=[1.0, 1.0])
     >>> res = flt.filter([1.0, 0.2], obs=np.array([0.96, 0.0]))
-    >>> res.status.value, [round(v, 6) for v in res.u]       # at most 0.2 m/s towards the wall
+    >>> res.status.value, res.u.round(6).tolist()       # at most 0.2 m/s towards the wall
     ('projected', [0.2, 0.2])
     """
 
@@ -363,7 +363,7 @@ class SafetyFilter:
             grads = [checked_gradient(bar, lz, self._shape) for bar, lz in zip(barriers, lazies)]
             U0, V0 = ubar, h_bar
         else:
-            U0 = self._last_u
+            U0 = ubar if self._last_u is None else self._last_u
             lins = [checked_linearize(bar, obs, U0) for bar in barriers]
             grads, V0 = [g for _, g in lins], [v for v, _ in lins]
         barrier_s += perf_counter() - t
@@ -613,19 +613,20 @@ class _PolicyResult:
         self.active[rows] = False
 
 
-def _pad_cuts(cuts: list, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every policy row's cuts in one (k, r, n) / (k, r) array: shorter sets repeat their last
-    block of m rows (duplicates change neither the feasible set nor which barrier a cut is of)."""
-    r = max((A.shape[0] for A, _ in cuts), default=m)
+def _pad_cuts(groups: list, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The policy rows' cuts, given in groups (A (g, r, n), b (g, r)), as one (k, r_max, n) / (k, r_max)
+    array: a shorter group repeats its last block of m rows (duplicate cuts change neither the
+    feasible set nor which barrier a cut belongs to)."""
+    r = max((A.shape[1] for A, _ in groups), default=m)
     As, bs = [], []
-    for A, b in cuts:
-        while A.shape[0] < r:
-            A, b = np.concatenate([A, A[-m:]]), np.concatenate([b, b[-m:]])
+    for A, b in groups:
+        while A.shape[1] < r:
+            A, b = np.concatenate([A, A[:, -m:]], axis=1), np.concatenate([b, b[:, -m:]], axis=1)
         As.append(A)
         bs.append(b)
     if not As:
         return np.zeros((0, r, n)), np.zeros((0, r))
-    return np.stack(As), np.stack(bs)
+    return np.concatenate(As), np.concatenate(bs)
 
 
 def _as_real_array(value: Any, what: str) -> np.ndarray:

@@ -50,6 +50,7 @@ class FilterSolver:
         self._options = dict(options)
         self._backends: dict[int, Any] = {}
         self._batch_backends: dict[int, Any] = {}
+        self._lists: dict[int, tuple] = {}  # id(P) -> (P, lb, ub, their lists): the list path's constants
         caps = capabilities_of(SOLVERS[name].factory) if name in SOLVERS else None
         if caps is not None and not caps.fits(n_variables):
             extra = " (n commands + 1 slack)" if slack else ""
@@ -114,16 +115,20 @@ class FilterSolver:
             "" for a usable row, else why not.
         """
         k, nv = q.shape
-        backend = self.backend(nv)
+        backend = self._backends.get(nv) or self.backend(nv)
         name = self.name
-        caps = capabilities_of(backend)
         if vectorized and k:
             bb = self._batch_backend(nv)
             if bb is not None:
                 return self._solve_batch(bb[0], bb[1], P, q, A, b, lb, ub)
-        if k == 1 and caps.lists:
-            x, status, msg = backend.solve_lists(P.tolist(), q[0].tolist(), A[0].tolist(), b[0].tolist(),
-                                                 lb.tolist(), ub.tolist())
+        const = self._lists.get(id(P)) if k == 1 else None
+        if const is None or const[0] is not P or const[1] is not lb or const[2] is not ub:
+            const = None
+            if k == 1 and capabilities_of(backend).lists:
+                const = self._lists[id(P)] = (P, lb, ub, P.tolist(), lb.tolist(), ub.tolist())
+        if const is not None:
+            x, status, msg = backend.solve_lists(const[3], q[0].tolist(), A[0].tolist(), b[0].tolist(),
+                                                 const[4], const[5])
             if x is None:
                 why = f"QP solver {name!r} returned {status.value}" + (f" ({msg})" if msg else "")
                 return np.full((1, nv), np.nan), [status], [why]
@@ -149,15 +154,15 @@ class FilterSolver:
         except Exception as exc:  # noqa: BLE001 - a failing backend is a status
             why = f"QP solver {name!r} raised {type(exc).__name__}: {exc}"
             return np.full((k, nv), np.nan), [QPStatus.SOLVER_ERROR] * k, [why] * k
-        optimal = np.array([s is QPStatus.OPTIMAL for s in statuses], dtype=bool)
+        optimal = np.asarray(sol.ok, dtype=bool).reshape(k)
         X[~optimal] = np.nan
         X, bad = validate_points(X, A, b, lb, ub)
-        reasons = [
-            "" if not w and o else
-            f"QP solver {name!r} returned {s.value}" if not o else
-            f"QP solver {name!r} returned optimal with an unusable solution {w}"
-            for s, o, w in zip(statuses, optimal.tolist(), bad)
-        ]
+        reasons = [""] * k
+        for i in np.flatnonzero(~optimal).tolist():
+            reasons[i] = f"QP solver {name!r} returned {statuses[i].value}"
+        for i, w in bad.items():
+            if optimal[i]:
+                reasons[i] = f"QP solver {name!r} returned optimal with an unusable solution {w}"
         return X, list(statuses), reasons
 
     def callback(self, *, vectorized: bool):

@@ -20,11 +20,13 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from safefilter.barriers.observation import HeightFieldCache
 from safefilter.dynamics.heightfield import HeightField
-from safefilter.errors import ConfigError, InputError, TerrainError
+from safefilter.errors import InputError, TerrainError
 from safefilter.terrain.heightmap import HeightMap
+from safefilter.validation import check_positive
 
-__all__ = ["Controller", "PlanInfo", "goal_distance", "as_state", "as_goal", "HeightFieldCache"]
+__all__ = ["Controller", "PlanInfo", "goal_distance", "as_state", "as_goal", "terrain_fields", "check_positive"]
 
 
 @runtime_checkable
@@ -127,37 +129,10 @@ def goal_distance(state: np.ndarray, goal: np.ndarray) -> float:
     return math.hypot(float(goal[0] - state[0]), float(goal[1] - state[1]))
 
 
-def check_positive(value: Any, name: str) -> float:
-    """``value`` as a positive finite float, else :class:`ConfigError`."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a positive number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
-    return v
+def terrain_fields(dtype: torch.dtype) -> HeightFieldCache:
+    """The planners' terrain cache: the :class:`HeightField` of the last map, rebuilt when a new map comes.
 
-
-class HeightFieldCache:
-    """Turns the terrain argument into a :class:`HeightField`, building one per map only once.
-
-    A :class:`HeightField` is used as given; a :class:`HeightMap` (immutable) is
-    converted on first sight and the result reused while the same map object
-    comes back.
+    A :class:`HeightField` is used as given; anything but a HeightMap or a
+    HeightField raises :class:`~safefilter.errors.TerrainError`.
     """
-
-    def __init__(self, dtype: torch.dtype = torch.float32) -> None:
-        self.dtype = dtype
-        self._map: HeightMap | None = None
-        self._field: HeightField | None = None
-
-    def __call__(self, terrain: HeightField | HeightMap) -> HeightField:
-        if isinstance(terrain, HeightField):
-            return terrain
-        if isinstance(terrain, HeightMap):
-            if terrain is not self._map:
-                self._field = HeightField(terrain, dtype=self.dtype)
-                self._map = terrain
-            assert self._field is not None
-            return self._field
-        raise TerrainError(f"terrain must be a HeightField or HeightMap, got {type(terrain).__name__}")
+    return HeightFieldCache(dtype, size=1, error=TerrainError)

@@ -87,13 +87,15 @@ import numpy as np
 import torch
 
 from safefilter.barriers.base import check_gamma
+from safefilter.barriers.checked import checked_h_now
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
 from safefilter.dynamics.rollout import rollout
 from safefilter.errors import BarrierError, ConfigError
-from safefilter.nominal.base import HeightFieldCache, PlanInfo, as_goal, as_state, check_positive, goal_distance
+from safefilter.nominal.base import PlanInfo, as_goal, as_state, goal_distance, terrain_fields
 from safefilter.nominal.costs import COST_TERMS, CostContext, CostTerm, CostWeights, total_cost
 from safefilter.terrain.heightmap import HeightMap
+from safefilter.validation import check_int, check_positive
 
 __all__ = ["GoalStabilityMPC", "BARRIER_MODES", "ALL_REJECTED_POLICIES"]
 
@@ -130,9 +132,10 @@ class GoalStabilityMPC:
     goal_tolerance : float
         Distance [m] below which the robot stops and reports done (paper: 0.1 m).
     barrier : object, optional
-        Anything with ``h_now(obs)``, ``h_next(obs, u: Tensor (..., 2)) -> Tensor (...)``
-        and ``gamma``; a :class:`safefilter.barriers.Barrier`'s ``evaluate_next`` is used
-        when present.
+        Anything with ``h_now(obs)``, ``h_next(obs, u: Tensor (..., 2)) -> Tensor (...)``,
+        ``gamma`` and a ``name`` (errors name the barrier); a
+        :class:`safefilter.barriers.Barrier`'s ``evaluate_next`` is used when present.
+        ``h_now`` goes through :func:`~safefilter.barriers.checked.checked_h_now`.
     barrier_mode : {"reject", "penalty"}
     barrier_penalty : float
         Cost added to a violating sample in ``"penalty"`` mode, per unit of violation plus one.
@@ -181,8 +184,8 @@ class GoalStabilityMPC:
         self.model = KinodynamicModel() if model is None else model
         if not isinstance(self.model, KinodynamicModel):
             raise ConfigError(f"model must be a KinodynamicModel, got {type(self.model).__name__}")
-        self.horizon = _check_int(horizon, "horizon", 1)
-        self.samples = _check_int(samples, "samples", 3)
+        self.horizon = check_int(horizon, "horizon", 1)
+        self.samples = check_int(samples, "samples", 3)
         self.dt = check_positive(dt, "dt")
         self.temperature = check_positive(temperature, "temperature")
         self.goal_tolerance = check_positive(goal_tolerance, "goal_tolerance")
@@ -218,7 +221,7 @@ class GoalStabilityMPC:
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
             raise ConfigError(f"dtype must be a floating torch dtype, got {dtype!r}")
         self.barrier = barrier
-        self.barrier_samples = None if barrier_samples is None else _check_int(barrier_samples, "barrier_samples", 1)
+        self.barrier_samples = None if barrier_samples is None else check_int(barrier_samples, "barrier_samples", 1)
         self.barrier_mode = barrier_mode
         self.on_all_rejected = on_all_rejected
         self.barrier_obs = barrier_obs
@@ -235,7 +238,7 @@ class GoalStabilityMPC:
         self._control_scale = torch.tensor(scale, dtype=dtype)
         gs = self.weights.goal_scale
         self._goal_scale = float(gs) if gs is not None else float(scale[0]) * self.horizon * self.dt
-        self._fields = HeightFieldCache(dtype)
+        self._fields = terrain_fields(dtype)
         self._generator = torch.Generator()
         self._plan = torch.zeros(self.horizon, 2, dtype=dtype)
         self.last_info: PlanInfo | None = None
@@ -316,7 +319,7 @@ class GoalStabilityMPC:
         if self.barrier is not None:
             if obs is None:
                 obs = self.barrier_obs(s, hf) if self.barrier_obs is not None else s.copy()
-            h_now = self._h_now(obs)
+            h_now = checked_h_now(self.barrier, obs)
             first = U[:, 0].to(torch.float64).numpy()
             if self.barrier_samples is None or self.barrier_samples + 2 >= K:
                 margins = self._h_next(obs, first) - (1.0 - self._gamma) * h_now
@@ -409,26 +412,13 @@ class GoalStabilityMPC:
     def _barrier_name(self) -> str:
         return str(getattr(self.barrier, "name", type(self.barrier).__name__))
 
-    def _h_now(self, obs: Any) -> float:
-        try:
-            v = self.barrier.h_now(obs)
-            if isinstance(v, torch.Tensor):
-                v = v.detach().to(torch.float64)
-            h = np.asarray(v, dtype=np.float64)
-        except BarrierError:
-            raise
-        except Exception as exc:
-            raise BarrierError(
-                f"barrier {self._barrier_name()!r} raised in h_now: {type(exc).__name__}: {exc}"
-            ) from exc
-        if h.shape != ():
-            raise BarrierError(f"barrier {self._barrier_name()!r}: h_now returned shape {h.shape}, expected a scalar")
-        if not np.isfinite(h):
-            raise BarrierError(f"barrier {self._barrier_name()!r}: h_now returned a non-finite value ({float(h)})")
-        return float(h)
-
     def _h_next(self, obs: Any, U0: np.ndarray) -> np.ndarray:
-        """h_next at the commands U0 (B, 2) as float64 (B,); non-finite values stay (they count as violations)."""
+        """h_next at the commands U0 (B, 2) as float64 (B,); non-finite values stay (they count as violations).
+
+        Not :func:`~safefilter.barriers.checked.checked_next_batch`: that one
+        refuses non-finite values, and a duck-typed barrier without
+        ``evaluate_next`` is called through ``h_next`` here.
+        """
         try:
             if callable(getattr(self.barrier, "evaluate_next", None)):
                 h = self.barrier.evaluate_next(obs, U0)
@@ -451,12 +441,6 @@ class GoalStabilityMPC:
                 f"expected ({U0.shape[0]},)"
             )
         return h
-
-
-def _check_int(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 def _pair(value: Any, name: str) -> tuple[float, float]:

@@ -31,9 +31,10 @@ import numpy as np
 
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.errors import ConfigError
-from safefilter.nominal.base import PlanInfo, as_goal, as_state, check_positive
+from safefilter.nominal.base import PlanInfo, as_goal, as_state
 from safefilter.robot import V4W, RobotSpec
 from safefilter.terrain.heightmap import HeightMap
+from safefilter.validation import check_positive
 
 __all__ = ["GoToGoalController"]
 

@@ -62,8 +62,9 @@ import torch
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
 from safefilter.errors import ConfigError
-from safefilter.nominal.base import HeightFieldCache, PlanInfo, as_goal, as_state, check_positive, goal_distance
+from safefilter.nominal.base import PlanInfo, as_goal, as_state, goal_distance, terrain_fields
 from safefilter.terrain.heightmap import HeightMap
+from safefilter.validation import check_int, check_positive
 
 __all__ = ["WMVCTPlanner"]
 
@@ -124,9 +125,9 @@ class WMVCTPlanner:
         self.model = KinodynamicModel() if model is None else model
         if not isinstance(self.model, KinodynamicModel):
             raise ConfigError(f"model must be a KinodynamicModel, got {type(self.model).__name__}")
-        self.n_steering = _check_int(n_steering, "n_steering", 2)
-        self.depth = _check_int(depth, "depth", 1)
-        self.substeps = _check_int(substeps, "substeps", 1)
+        self.n_steering = check_int(n_steering, "n_steering", 2)
+        self.depth = check_int(depth, "depth", 1)
+        self.substeps = check_int(substeps, "substeps", 1)
         if self.n_steering**self.depth > _MAX_LEAVES:
             raise ConfigError(
                 f"a tree of {self.n_steering}^{self.depth} leaves is too large (at most {_MAX_LEAVES:,}); "
@@ -156,7 +157,7 @@ class WMVCTPlanner:
         )
         # tie-break order: smallest |δ| first
         self._preference = np.argsort(np.abs(self.steering), kind="stable")
-        self._fields = HeightFieldCache(dtype)
+        self._fields = terrain_fields(dtype)
         self.last_info: PlanInfo | None = None
 
     # ------------------------------------------------------------------ public API
@@ -297,12 +298,6 @@ class WMVCTPlanner:
                     st = self.model._step(st, self._commands[i], hf, dt)
                 out.append(st.to(torch.float64).numpy().copy())
         return np.stack(out)
-
-
-def _check_int(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 def _check_nonneg(value: Any, name: str) -> float:

@@ -66,14 +66,14 @@ def solve_checked(backend: Any, qp: QP, *, name: str | None = None) -> tuple[np.
             f"QP solver {name!r} returned optimal with an unusable solution (not {n} finite numbers inside the box)"
         )
     X, why = validate_points(x[None, :], qp.A[None], qp.b[None], qp.lb, qp.ub)
-    if why[0]:
+    if why:
         return None, status, f"QP solver {name!r} returned optimal with an unusable solution {why[0]}"
     return X[0], status, ""
 
 
 def validate_points(
     X: np.ndarray, A: np.ndarray, b: np.ndarray, lb: np.ndarray, ub: np.ndarray
-) -> tuple[np.ndarray, list[str]]:
+) -> tuple[np.ndarray, dict[int, str]]:
     """Check k candidate points against their box and rows, vectorized.
 
     Parameters
@@ -89,29 +89,28 @@ def validate_points(
     -------
     X : ndarray, shape (k, n)
         The points clipped into the box, NaN rows where unusable.
-    reasons : list of str
-        "" for a usable point, else why not (the wording of :func:`solve_checked`).
+    reasons : dict of int → str
+        Why each unusable row is unusable (the wording of :func:`solve_checked`); usable rows are absent.
     """
     X = np.asarray(X, dtype=np.float64)
     k = X.shape[0]
-    finite = np.isfinite(X).all(axis=1)
-    in_box = (X >= lb - BOX_TOL * (1 + np.abs(lb))).all(axis=1) & (X <= ub + BOX_TOL * (1 + np.abs(ub))).all(axis=1)
-    ok = finite & in_box
+    ok = np.isfinite(X).all(axis=1)
+    ok &= (X >= lb - BOX_TOL * (1 + np.abs(lb))).all(axis=1) & (X <= ub + BOX_TOL * (1 + np.abs(ub))).all(axis=1)
     rows_ok = np.ones(k, dtype=bool)
-    worst = np.zeros(k)
+    res = None
     if k and A.shape[1]:
         Xs = np.where(np.isfinite(X), X, 0.0)
-        res = np.einsum("kmn,kn->km", A, Xs) - b
-        scale = 1.0 + np.abs(b) + np.einsum("kmn,kn->km", np.abs(A), np.abs(Xs))
-        slack = res + ROW_TOL * scale
-        rows_ok = (slack >= 0).all(axis=1)
-        worst = -res.min(axis=1)
-    reasons = [
-        "" if o and r else
-        f"(not {X.shape[1]} finite numbers inside the box)" if not o else
-        f"that violates its linearized rows (by {w:.3g})"
-        for o, r, w in zip(ok.tolist(), rows_ok.tolist(), worst.tolist())
-    ]
+        res = (A * Xs[:, None, :]).sum(axis=2) - b
+        scale = 1.0 + np.abs(b) + (np.abs(A) * np.abs(Xs)[:, None, :]).sum(axis=2)
+        rows_ok = (res + ROW_TOL * scale >= 0).all(axis=1)
+    usable = ok & rows_ok
+    reasons: dict[int, str] = {}
+    for i in np.flatnonzero(~usable).tolist():
+        if not ok[i]:
+            reasons[i] = f"(not {X.shape[1]} finite numbers inside the box)"
+        else:
+            assert res is not None
+            reasons[i] = f"that violates its linearized rows (by {-float(res[i].min()):.3g})"
     X = np.minimum(np.maximum(X, lb), ub)
-    X[~(ok & rows_ok)] = np.nan
+    X[~usable] = np.nan
     return X, reasons

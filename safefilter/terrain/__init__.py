@@ -8,67 +8,15 @@
 * :mod:`~safefilter.terrain.dem` — real DEMs from arrays, ``.npz`` and GeoTIFF, rescaled.
 """
 
-from safefilter.terrain.analysis import (
-    LineProfile,
-    TerrainAnalysis,
-    TraversabilityLimits,
-    analyze,
-    line_profile,
-)
-from safefilter.terrain.dem import LAYOUTS, from_array, load_dem, resample, save_dem
-from safefilter.terrain.generate import (
-    DIFFICULTIES,
-    EVAL_SEEDS,
-    TRAIN_SEEDS,
-    DifficultyParams,
-    Hazard,
-    Testbed,
-    TestbedLayout,
-    generate,
-    seed_split,
-    testbed_seeds,
-)
-from safefilter.terrain.heightmap import HeightMap, bilinear
-from safefilter.terrain.patches import (
-    NORMALIZE_CLIP,
-    MapTensor,
-    Patches,
-    PatchSpec,
-    extract_patches,
-    extract_patches_torch,
-    normalize_heights,
-    patch_points,
-)
+from safefilter.terrain import analysis as _analysis
+from safefilter.terrain import dem as _dem
+from safefilter.terrain import generate as _generate
+from safefilter.terrain import heightmap as _heightmap
+from safefilter.terrain import patches as _patches
+from safefilter.terrain.analysis import *  # noqa: F403
+from safefilter.terrain.dem import *  # noqa: F403
+from safefilter.terrain.generate import *  # noqa: F403
+from safefilter.terrain.heightmap import *  # noqa: F403
+from safefilter.terrain.patches import *  # noqa: F403
 
-__all__ = [
-    "HeightMap",
-    "bilinear",
-    "PatchSpec",
-    "Patches",
-    "MapTensor",
-    "patch_points",
-    "extract_patches",
-    "extract_patches_torch",
-    "normalize_heights",
-    "NORMALIZE_CLIP",
-    "TraversabilityLimits",
-    "TerrainAnalysis",
-    "LineProfile",
-    "analyze",
-    "line_profile",
-    "DifficultyParams",
-    "TestbedLayout",
-    "Hazard",
-    "Testbed",
-    "DIFFICULTIES",
-    "generate",
-    "testbed_seeds",
-    "seed_split",
-    "TRAIN_SEEDS",
-    "EVAL_SEEDS",
-    "from_array",
-    "load_dem",
-    "save_dem",
-    "resample",
-    "LAYOUTS",
-]
+__all__ = [*_heightmap.__all__, *_patches.__all__, *_analysis.__all__, *_generate.__all__, *_dem.__all__]

@@ -40,6 +40,7 @@ import numpy as np
 
 from safefilter.errors import FileFormatError, TerrainError
 from safefilter.terrain.heightmap import HeightMap, bilinear
+from safefilter.validation import check_positive
 
 __all__ = ["from_array", "load_dem", "save_dem", "resample", "LAYOUTS"]
 
@@ -55,16 +56,6 @@ _PROJ_LINEAR_UNITS = 3076
 _LINEAR_UNITS_M = {9001: 1.0, 9002: 0.3048, 9003: 1200.0 / 3937.0}  # metre, foot, US survey foot
 
 
-def _positive(value, name: str, err=TerrainError) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise err(f"{name} must be a positive number, got {value!r}") from None
-    if not np.isfinite(v) or v <= 0:
-        raise err(f"{name} must be a positive number, got {value!r}")
-    return v
-
-
 def _cell_size(resolution, err=TerrainError) -> tuple[float, float]:
     """(res_x, res_y) [m] from a number or a pair."""
     try:
@@ -74,7 +65,7 @@ def _cell_size(resolution, err=TerrainError) -> tuple[float, float]:
     if r.ndim > 1 or r.size not in (1, 2):
         raise err(f"resolution must be a cell size [m] or a pair (res_x, res_y), got {resolution!r}")
     vals = r.reshape(-1)
-    return _positive(vals[0], "resolution", err), _positive(vals[-1], "resolution", err)
+    return check_positive(vals[0], "resolution", error=err), check_positive(vals[-1], "resolution", error=err)
 
 
 def _nodata_mask(a: np.ndarray, nodata: float) -> np.ndarray:
@@ -162,12 +153,12 @@ def from_array(
         raise TerrainError("heights contain ±inf; use NaN or nodata for unknown cells")
     h = LAYOUTS[layout](h)
     rx, ry = _cell_size(resolution)
-    hs = _positive(horizontal_scale, "horizontal_scale")
-    vs = hs if vertical_scale is None else _positive(vertical_scale, "vertical_scale")
+    hs = check_positive(horizontal_scale, "horizontal_scale", error=TerrainError)
+    vs = hs if vertical_scale is None else check_positive(vertical_scale, "vertical_scale", error=TerrainError)
     h = h * vs
     rx, ry = rx * hs, ry * hs
     if target_resolution is not None:
-        res = _positive(target_resolution, "target_resolution")
+        res = check_positive(target_resolution, "target_resolution", error=TerrainError)
         h = h if (rx == ry == res) else _to_square(h, rx, ry, res)
     elif rx != ry:
         res = min(rx, ry)

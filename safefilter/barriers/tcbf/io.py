@@ -35,6 +35,7 @@ import torch
 
 from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
 from safefilter.errors import ConfigError, FileFormatError, InputError
+from safefilter.fileio import check_format
 from safefilter.fileio import write_atomic as _write_atomic
 
 __all__ = [
@@ -246,15 +247,7 @@ def read_model_info(path: str | os.PathLike) -> ModelInfo:
     doc = _read_json(json_path, "model file")
     if not isinstance(doc, dict):
         raise FileFormatError(f"model file {json_path} must hold a JSON object")
-    if doc.get("format") != MODEL_FORMAT:
-        raise FileFormatError(
-            f"{json_path} is not a T-CBF model file (format {doc.get('format')!r}, expected {MODEL_FORMAT!r})"
-        )
-    version = doc.get("schema_version")
-    if version != MODEL_SCHEMA_VERSION or isinstance(version, bool):
-        raise FileFormatError(
-            f"model file {json_path}: schema version {version!r} is not supported (expected {MODEL_SCHEMA_VERSION})"
-        )
+    check_format(doc, MODEL_FORMAT, MODEL_SCHEMA_VERSION, where=f"model file {json_path}", kind="T-CBF model file")
     required = {"config", "weights_file", "weights_sha256", "tensors", "metrics_file", "provenance"}
     missing = sorted(required - set(doc))
     if missing:
@@ -314,11 +307,7 @@ def _safetensors_metadata(blob: bytes, path: Path) -> dict[str, str]:
 def load_model(path: str | os.PathLike) -> TCBF:
     """Load a model written by :func:`save_model` (in eval mode, on the CPU).
 
-    Parameters
-    ----------
-    path : path
-        ``<name>.json``, ``<name>.safetensors``, the prefix ``<name>``, or a
-        directory holding ``tcbf.json``.
+    ``path`` names the model as in :func:`read_model_info`.
 
     Raises
     ------

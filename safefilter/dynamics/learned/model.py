@@ -46,38 +46,24 @@ One control period only: ``dt`` must equal the training period
 no velocity, so the model cannot know the speed the robot actually has
 (inertia); it learns the average response to a command.
 
-Files
------
-``<name>.safetensors`` (weights; config JSON in the header) and
-``<name>.json`` (format ``safefilter.dynamics``, schema version, config,
-sha256 of the weights, tensors, metrics, provenance), written by
-:func:`save_learned_dynamics`, read by :func:`load_learned_dynamics`
-(never a pickle; any mismatch is a :class:`FileFormatError`).
+Training (:func:`~safefilter.dynamics.learned.train.train_learned_dynamics`)
+and files (:mod:`safefilter.dynamics.learned.io`) live beside this module.
 """
+
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import os
-import time
-from dataclasses import asdict, dataclass, field, fields
-from datetime import datetime, timezone
-from importlib import resources
-from pathlib import Path
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
-import safetensors
-import safetensors.torch
 import torch
 from torch import nn
 
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel, _check_dt, _wrap_angle
-from safefilter.errors import ConfigError, FileFormatError, InputError
-from safefilter.fileio import write_atomic as _write_atomic
+from safefilter.errors import ConfigError, InputError
 from safefilter.terrain.heightmap import HeightMap
 from safefilter.terrain.patches import MapTensor, PatchSpec, extract_patches_torch
 
@@ -85,30 +71,13 @@ __all__ = [
     "LearnedDynamicsConfig",
     "ForwardDynamicsNet",
     "LearnedKinodynamicModel",
-    "DynamicsTrainConfig",
-    "DynamicsMetrics",
-    "DynamicsTrainResult",
     "OUTPUT_NAMES",
     "dynamics_targets",
     "analytic_on_patch",
-    "train_learned_dynamics",
-    "evaluate_dynamics",
-    "save_learned_dynamics",
-    "load_learned_dynamics",
-    "DYNAMICS_FORMAT",
-    "DYNAMICS_SCHEMA_VERSION",
-    "DEFAULT_DYNAMICS_NAME",
-    "default_dynamics_path",
-    "load_default_dynamics",
 ]
 
 OUTPUT_NAMES = ("dx_body", "dy_body", "dyaw", "roll_next", "pitch_next", "dz")
 """The six predicted quantities, in order (metres and radians)."""
-
-DYNAMICS_FORMAT = "safefilter.dynamics"
-DYNAMICS_SCHEMA_VERSION = 1
-DEFAULT_DYNAMICS_NAME = "dynamics_default"
-
 
 def _ints(value: Any, name: str) -> tuple[int, ...]:
     try:
@@ -415,308 +384,3 @@ class LearnedKinodynamicModel:
         except (TypeError, ValueError) as exc:
             raise InputError(f"state and u must be numeric arrays: {exc}") from exc
         return self.step(st.to(dtype), ut.to(dtype), terrain, dt)
-
-
-# ---------------------------------------------------------------------- training
-@dataclass(frozen=True)
-class DynamicsTrainConfig:
-    """Training of the learned model.
-
-    Attributes
-    ----------
-    epochs, batch_size : int
-    lr, weight_decay : float
-    seed : int
-    model : LearnedDynamicsConfig
-        Architecture (``output_scale`` is replaced by the training targets' standard deviations).
-    num_threads : int or None
-    """
-
-    epochs: int = 40
-    batch_size: int = 128
-    lr: float = 2e-3
-    weight_decay: float = 1e-5
-    seed: int = 0
-    model: LearnedDynamicsConfig = field(default_factory=LearnedDynamicsConfig)
-    num_threads: int | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        out = {k: v for k, v in asdict(self).items() if k != "model"}
-        out["model"] = self.model.to_dict()
-        return out
-
-
-@dataclass(frozen=True)
-class DynamicsMetrics:
-    """One-step errors on a dataset (RMSE), learned model vs the analytic model on the same patch.
-
-    Attributes
-    ----------
-    n : int
-    position_rmse, roll_rmse, pitch_rmse, yaw_rmse, z_rmse : float
-        The learned model [m, rad, rad, rad, m].
-    analytic_position_rmse, analytic_roll_rmse, analytic_pitch_rmse, analytic_yaw_rmse, analytic_z_rmse : float
-        The analytic :class:`KinodynamicModel` (evaluated on the patch).
-    """
-
-    n: int
-    position_rmse: float
-    roll_rmse: float
-    pitch_rmse: float
-    yaw_rmse: float
-    z_rmse: float
-    analytic_position_rmse: float
-    analytic_roll_rmse: float
-    analytic_pitch_rmse: float
-    analytic_yaw_rmse: float
-    analytic_z_rmse: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-@dataclass(frozen=True)
-class DynamicsTrainResult:
-    model: LearnedKinodynamicModel
-    config: DynamicsTrainConfig
-    history: list[dict[str, float]]
-    metrics: DynamicsMetrics | None
-    train_metrics: DynamicsMetrics
-    seconds: float
-
-
-def _tensors(ds: Any, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
-    patch = torch.tensor(np.asarray(ds.patch_t), dtype=dtype)
-    rp = torch.tensor(np.asarray(ds.state_t)[:, 3:5], dtype=dtype)
-    u = torch.tensor(np.asarray(ds.u_next), dtype=dtype)
-    y = torch.tensor(dynamics_targets(ds.state_t, ds.state_next), dtype=dtype)
-    return patch, rp, u, y
-
-
-def _rmse(pred: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
-    e = (pred - y).double()
-    e[:, 2] = torch.remainder(e[:, 2] + math.pi, 2 * math.pi) - math.pi
-    f = lambda v: float(torch.sqrt(torch.mean(v * v))) if v.numel() else math.nan  # noqa: E731
-    return {
-        "position": float(torch.sqrt(torch.mean(e[:, 0] ** 2 + e[:, 1] ** 2))) if len(e) else math.nan,
-        "roll": f(e[:, 3]), "pitch": f(e[:, 4]), "yaw": f(e[:, 2]), "z": f(e[:, 5]),
-    }
-
-
-@torch.no_grad()
-def evaluate_dynamics(model: LearnedKinodynamicModel, dataset: Any, *, batch_size: int = 512) -> DynamicsMetrics:
-    """One-step RMSE of ``model`` and of the analytic model on ``dataset`` (a TransitionDataset)."""
-    patch, rp, u, y = _tensors(dataset, model.dtype)
-    preds, bases = [], []
-    for i in range(0, len(y), batch_size):
-        sl = slice(i, i + batch_size)
-        preds.append(model.predict(patch[sl], rp[sl], u[sl]))
-        bases.append(analytic_on_patch(model.kinematics, patch[sl], rp[sl, 1], u[sl], model.config.dt, model.patch_spec))
-    cat = lambda xs: torch.cat(xs) if xs else torch.zeros(0, 6, dtype=model.dtype)  # noqa: E731
-    m, a = _rmse(cat(preds), y), _rmse(cat(bases), y)
-    return DynamicsMetrics(
-        n=len(y), position_rmse=m["position"], roll_rmse=m["roll"], pitch_rmse=m["pitch"], yaw_rmse=m["yaw"],
-        z_rmse=m["z"], analytic_position_rmse=a["position"], analytic_roll_rmse=a["roll"],
-        analytic_pitch_rmse=a["pitch"], analytic_yaw_rmse=a["yaw"], analytic_z_rmse=a["z"],
-    )
-
-
-def train_learned_dynamics(
-    train_ds: Any, val_ds: Any | None, config: DynamicsTrainConfig | None = None, *, progress: bool = True
-) -> DynamicsTrainResult:
-    """Train a :class:`LearnedKinodynamicModel` on logged transitions (MSE of the scaled outputs, Adam).
-
-    The command of a transition is ``u_next`` (the one executed from t to t+1) and the
-    input patch ``patch_t``; everything random is drawn from ``config.seed`` inside
-    :func:`torch.random.fork_rng`.
-    """
-    from tqdm.auto import tqdm
-
-    config = DynamicsTrainConfig() if config is None else config
-    if not isinstance(config, DynamicsTrainConfig):
-        raise ConfigError(f"config must be a DynamicsTrainConfig, got {type(config).__name__}")
-    if len(train_ds) == 0:
-        raise InputError("train_ds is empty")
-    spec = config.model.patch_spec()
-    if tuple(train_ds.metadata.patch_shape) != spec.shape:
-        raise InputError(f"the dataset has patches of {train_ds.metadata.patch_shape}, the model takes {spec.shape}")
-    if abs(float(train_ds.metadata.control_dt) - config.model.dt) > 1e-9:
-        raise InputError(f"the dataset's control_dt {train_ds.metadata.control_dt} differs from the model's dt")
-    threads = torch.get_num_threads()
-    if config.num_threads is not None:
-        torch.set_num_threads(config.num_threads)
-    t0 = time.perf_counter()
-    try:
-        patch, rp, u, y = _tensors(train_ds, torch.float32)
-        kin = KinodynamicModel()
-        with torch.no_grad():
-            base = torch.cat([analytic_on_patch(kin, patch[i:i + 1024], rp[i:i + 1024, 1], u[i:i + 1024],
-                                                config.model.dt, spec) for i in range(0, len(y), 1024)])
-        resid = (y - base) if config.model.residual else y
-        e = resid.clone()
-        e[:, 2] = torch.remainder(e[:, 2] + math.pi, 2 * math.pi) - math.pi
-        scale = tuple(max(float(v), 1e-4) for v in e.std(dim=0))
-        model_cfg = LearnedDynamicsConfig(**{**config.model.to_dict(), "output_scale": scale})
-        history: list[dict[str, float]] = []
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(config.seed)
-            gen = torch.Generator().manual_seed(config.seed)
-            net = ForwardDynamicsNet(model_cfg)
-            opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.epochs)
-            sc = net.output_scale
-            n = len(y)
-            bar = tqdm(range(config.epochs), desc="train dynamics", unit="epoch", disable=not progress)
-            for _ in bar:
-                net.train()
-                perm = torch.randperm(n, generator=gen)
-                total = 0.0
-                for i in range(0, n, config.batch_size):
-                    idx = perm[i:i + config.batch_size]
-                    p, r, c, b, t = patch[idx], rp[idx], u[idx], base[idx], resid[idx]
-                    pred = net(p, r, c, b if model_cfg.residual else torch.zeros_like(b))
-                    err = (pred - t) / sc
-                    err = torch.cat([err[:, :2], ((torch.remainder(pred[:, 2:3] - t[:, 2:3] + math.pi, 2 * math.pi)
-                                                   - math.pi) / sc[2]), err[:, 3:]], dim=1)
-                    loss = (err * err).mean()
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    total += float(loss.detach()) * len(idx)
-                sched.step()
-                history.append({"train_loss": total / n})
-                bar.set_postfix(loss=f"{total / n:.4f}")
-            bar.close()
-        model = LearnedKinodynamicModel(net, kin)
-        train_metrics = evaluate_dynamics(model, train_ds)
-        metrics = evaluate_dynamics(model, val_ds) if val_ds is not None and len(val_ds) else None
-    finally:
-        torch.set_num_threads(threads)
-    return DynamicsTrainResult(model, config, history, metrics, train_metrics, time.perf_counter() - t0)
-
-
-# ---------------------------------------------------------------------- files
-def _json_path(path: str | os.PathLike) -> Path:
-    p = Path(path)
-    if p.suffix == ".safetensors":
-        return p.with_suffix(".json")
-    if p.suffix == ".json":
-        return p
-    return p.with_name(p.name + ".json")
-
-
-def save_learned_dynamics(
-    model: LearnedKinodynamicModel,
-    prefix: str | os.PathLike,
-    *,
-    metrics: Any = None,
-    provenance: dict[str, Any] | None = None,
-) -> tuple[Path, Path]:
-    """Write ``<prefix>.safetensors`` and ``<prefix>.json`` (metrics inside the JSON); returns both paths."""
-    if not isinstance(model, LearnedKinodynamicModel):
-        raise InputError(f"model must be a LearnedKinodynamicModel, got {type(model).__name__}")
-    p = Path(prefix)
-    if p.suffix in (".json", ".safetensors"):
-        p = p.with_suffix("")
-    p.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous().float() for k, v in model.net.state_dict().items()}
-    cfg_json = json.dumps(model.config.to_dict(), sort_keys=True)
-    blob = safetensors.torch.save(
-        state, metadata={"format": DYNAMICS_FORMAT, "schema_version": str(DYNAMICS_SCHEMA_VERSION), "config": cfg_json}
-    )
-    if hasattr(metrics, "to_dict"):
-        metrics = metrics.to_dict()
-    try:
-        extra = json.loads(json.dumps({"metrics": metrics, "provenance": provenance}, allow_nan=False))
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"metrics and provenance must be JSON-serializable with finite numbers: {exc}") from exc
-    weights = p.with_name(p.name + ".safetensors")
-    doc = {
-        "format": DYNAMICS_FORMAT,
-        "schema_version": DYNAMICS_SCHEMA_VERSION,
-        "config": model.config.to_dict(),
-        "weights_file": weights.name,
-        "weights_sha256": hashlib.sha256(blob).hexdigest(),
-        "tensors": {k: {"shape": list(v.shape), "dtype": "float32"} for k, v in state.items()},
-        "num_parameters": sum(v.numel() for v in state.values()),
-        "outputs": list(OUTPUT_NAMES),
-        "metrics": extra["metrics"],
-        "provenance": extra["provenance"],
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-    }
-    _write_atomic(weights, blob)
-    json_path = p.with_name(p.name + ".json")
-    _write_atomic(json_path, (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
-    return weights, json_path
-
-
-def load_learned_dynamics(path: str | os.PathLike) -> LearnedKinodynamicModel:
-    """Load a model written by :func:`save_learned_dynamics` (``.json``, ``.safetensors`` or the prefix).
-
-    Raises
-    ------
-    FileFormatError
-        Missing or corrupted files, wrong format or schema version, sha256 or config
-        mismatch, missing / extra tensors, wrong shapes, non-finite weights.
-    """
-    jpath = _json_path(path)
-    try:
-        doc = json.loads(jpath.read_bytes().decode("utf-8"))
-    except FileNotFoundError as exc:
-        raise FileFormatError(f"dynamics model file {jpath} does not exist") from exc
-    except (OSError, UnicodeError, ValueError) as exc:
-        raise FileFormatError(f"dynamics model file {jpath} cannot be read as JSON: {exc}") from exc
-    if not isinstance(doc, dict) or doc.get("format") != DYNAMICS_FORMAT:
-        raise FileFormatError(f"{jpath} is not a learned dynamics model file (format {DYNAMICS_FORMAT!r})")
-    if doc.get("schema_version") != DYNAMICS_SCHEMA_VERSION:
-        raise FileFormatError(f"{jpath}: schema version {doc.get('schema_version')!r} is not {DYNAMICS_SCHEMA_VERSION}")
-    try:
-        config = LearnedDynamicsConfig.from_dict(doc["config"])
-        wname = doc["weights_file"]
-        sha = doc["weights_sha256"]
-    except (KeyError, TypeError, ConfigError) as exc:
-        raise FileFormatError(f"{jpath}: invalid model description: {exc}") from exc
-    if not isinstance(wname, str) or Path(wname).name != wname:
-        raise FileFormatError(f"{jpath}: 'weights_file' must be a plain file name, got {wname!r}")
-    wpath = jpath.parent / wname
-    try:
-        blob = wpath.read_bytes()
-    except OSError as exc:
-        raise FileFormatError(f"cannot read weights file {wpath}: {exc}") from exc
-    if hashlib.sha256(blob).hexdigest() != sha:
-        raise FileFormatError(f"weights file {wpath} does not match the sha256 in {jpath} (corrupted or replaced)")
-    try:
-        n = int.from_bytes(blob[:8], "little")
-        meta = json.loads(blob[8:8 + n].decode("utf-8")).get("__metadata__") or {}
-        state = safetensors.torch.load(blob)
-    except Exception as exc:  # the safetensors parser's errors are all format errors
-        raise FileFormatError(f"weights file {wpath} cannot be parsed: {type(exc).__name__}: {exc}") from exc
-    if meta.get("format") != DYNAMICS_FORMAT or meta.get("config") != json.dumps(config.to_dict(), sort_keys=True):
-        raise FileFormatError(f"weights file {wpath} does not belong to the config in {jpath}")
-    net = ForwardDynamicsNet(config)
-    expected = net.state_dict()
-    if set(state) != set(expected):
-        raise FileFormatError(
-            f"{wpath}: tensors {sorted(set(expected) ^ set(state))} are missing or unknown for this architecture"
-        )
-    for name, ref in expected.items():
-        t = state[name]
-        if t.shape != ref.shape or t.dtype != torch.float32:
-            raise FileFormatError(f"{wpath}: tensor {name!r} is {tuple(t.shape)} {t.dtype}, expected {tuple(ref.shape)}")
-        if not bool(torch.isfinite(t).all()):
-            raise FileFormatError(f"{wpath}: tensor {name!r} has non-finite values")
-    net.load_state_dict(state, strict=True)
-    return LearnedKinodynamicModel(net)
-
-
-def default_dynamics_path() -> Path:
-    """``safefilter/models/dynamics_default.json`` (shipped with the package)."""
-    return Path(str(resources.files("safefilter"))) / "models" / f"{DEFAULT_DYNAMICS_NAME}.json"
-
-
-def load_default_dynamics() -> LearnedKinodynamicModel:
-    """The learned dynamics model shipped with the package (FileFormatError if absent or invalid)."""
-    path = default_dynamics_path()
-    if not path.is_file():
-        raise FileFormatError(f"no default learned dynamics model is shipped in this installation (expected {path})")
-    return load_learned_dynamics(path)

@@ -17,7 +17,7 @@ and :meth:`step`: after each it turns the ``(obs, info)`` just returned into
 the barriers' observation with ``make_obs(obs, info)`` and keeps it;
 :meth:`action` filters against that kept observation (the one the policy
 acted on). The default ``make_obs`` is
-:class:`~safefilter.eval.observe.EnvObserver` (a
+:class:`~safefilter.loop.observe.EnvObserver` (a
 :class:`~safefilter.barriers.observation.TerrainObservation` on the local map
 of a :class:`~safefilter.sim.TerrainEnv`); for other environments pass a
 callable that builds whatever your barriers read (e.g. ``lambda obs, info: obs``).
@@ -45,6 +45,7 @@ from typing import Any, Callable
 import numpy as np
 
 from safefilter.errors import ConfigError, SimulationError
+from safefilter.loop.observe import EnvObserver
 from safefilter.sim._deps import require
 
 gym = require("gymnasium")
@@ -78,7 +79,7 @@ class SafetyFilterWrapper(gym.ActionWrapper):
     safety_filter : SafetyFilter
         Anything with ``filter(u_nom, obs) -> FilterResult`` and ``reset()``.
     make_obs : callable ``(obs, info) -> barrier observation``, optional
-        Default: :class:`~safefilter.eval.observe.EnvObserver` ``(env)`` (TerrainEnv layout).
+        Default: :class:`~safefilter.loop.observe.EnvObserver` ``(env)`` (TerrainEnv layout).
     info_key : str
         Key of the filter summary in ``info``.
 
@@ -100,8 +101,6 @@ class SafetyFilterWrapper(gym.ActionWrapper):
         if not callable(getattr(safety_filter, "filter", None)):
             raise ConfigError(f"safety_filter must have filter(u_nom, obs), got {type(safety_filter).__name__}")
         if make_obs is None:
-            from safefilter.eval.observe import EnvObserver
-
             make_obs = EnvObserver(env)
         elif not callable(make_obs):
             raise ConfigError(f"make_obs must be callable (obs, info) -> observation, got {make_obs!r}")

@@ -1,0 +1,409 @@
+"""The benchmark's episodes: testbeds × planners → one episode record each, in parallel, resumable.
+
+Episodes
+--------
+An :class:`EpisodeSpec` names the planner (:mod:`safefilter.eval.planners`),
+the testbed (:class:`~safefilter.eval.testbeds.TestbedSpec`: a generated
+testbed by difficulty and seed, or a pair on a user's DEM), the timeout and
+the maps planners and barriers read. :func:`run_episode_spec` runs it in a
+:class:`~safefilter.sim.TerrainEnv` through
+:func:`~safefilter.loop.episode.run_episode` and returns a plain JSON record.
+
+Seeds: every planner meets the same testbeds (same terrain, start and goal:
+the testbed seed fixes them); the episode seed — env reset, controller
+sampling, torch's global generator (inside a forked RNG state, so the caller's
+is untouched) — is :func:`episode_seed` (testbed seed, planner). The physics
+and the planners run on one thread, so a record is a function of its spec:
+everything but the wall-time fields (:data:`~safefilter.eval.records.TIMING_KEYS`) repeats exactly.
+
+The record (one per episode)
+----------------------------
+``planner``, ``testbed``, ``difficulty``, ``seed`` (testbed seed),
+``episode_seed``, ``key`` (hash of the spec: what resuming matches on),
+``timeout_s``, ``map``, ``tcbf_model``, ``start``, ``goal``, ``event``, ``success``, ``time_s``
+(simulated), ``steps``, ``mean_roll``, ``mean_pitch`` (mean |roll|, |pitch|
+over the episode [rad]), ``max_roll``, ``max_pitch``, ``rollover``,
+``immobilized``, ``timeout``, ``off_map`` (bools: how it ended),
+``filtered``, ``interventions`` (steps where the filter changed the
+command), ``plan_rejected_steps`` (steps where the planner's own barrier
+rejected every sample), ``path_length``, ``final_distance``, ``trajectory``
+([[x, y], …] per step [m]), ``trace`` (per step: ``t`` [s], ``roll``,
+``pitch`` [rad], ``nominal`` and ``command`` [[v, ω]], filter ``status``,
+``h_now`` and ``margin`` per barrier, the planner's own ``plan_margin`` and
+``plan_rejected``; what :mod:`safefilter.eval.diagnose` reads); timing: ``wall_s`` and ``step_ms``
+(``{"planner": [...], "filter": [...]}`` per step [ms]).
+
+Running many: :func:`run_benchmark`
+-----------------------------------
+Skips the specs whose ``key`` is already in the results file (:mod:`safefilter.eval.records`), runs
+the rest in-process (``workers=1``) or over a spawn-context
+``ProcessPoolExecutor`` (torch set to one thread per worker), and appends each
+record to the file as soon as it finishes, so an interrupted run resumes where
+it stopped. An episode that raises is not recorded (a rerun retries it); the
+errors come back in :class:`BenchmarkRun`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import multiprocessing
+import os
+import time
+import zlib
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from safefilter.errors import ConfigError, InputError, SafeFilterError
+from safefilter.eval.planners import FILTER_POLICY, PLANNERS, TCBF_PLANNERS, PlannerContext, build_planner
+from safefilter.eval.records import append_record, load_records
+from safefilter.eval.testbeds import TestbedSpec, load_testbed
+
+__all__ = [
+    "MAPS",
+    "EpisodeSpec",
+    "episode_seed",
+    "episode_specs",
+    "run_episode_spec",
+    "trace_episode_spec",
+    "BenchmarkRun",
+    "run_benchmark",
+]
+
+logger = logging.getLogger(__name__)
+
+
+def episode_seed(testbed_seed: int, planner: str) -> int:
+    """The episode seed of (testbed seed, planner): 32 bits from a ``numpy.random.SeedSequence``."""
+    if isinstance(testbed_seed, bool) or not isinstance(testbed_seed, (int, np.integer)) or testbed_seed < 0:
+        raise ConfigError(f"testbed seed must be a non-negative integer, got {testbed_seed!r}")
+    ss = np.random.SeedSequence([int(testbed_seed), zlib.crc32(planner.encode("utf-8"))])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+MAPS = ("local", "full")
+"""What planners and barriers read: the robot's local map (default) or the whole testbed (privileged)."""
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One (planner, testbed) episode.
+
+    Attributes
+    ----------
+    planner : str
+    testbed : TestbedSpec
+    timeout_s : float
+        Simulated time limit [s].
+    map : {"local", "full"}
+        The map the planner and the barriers read (see :data:`MAPS`).
+    tcbf_model : str, optional
+        Saved T-CBF model for the T-CBF planners (None: the shipped one).
+    """
+
+    planner: str
+    testbed: TestbedSpec
+    timeout_s: float = 60.0
+    map: str = "local"
+    tcbf_model: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNERS:
+            raise ConfigError(f"unknown planner {self.planner!r}; choose from {sorted(PLANNERS)}")
+        if not (isinstance(self.timeout_s, (int, float)) and math.isfinite(self.timeout_s) and self.timeout_s > 0):
+            raise ConfigError(f"timeout_s must be a positive number of seconds, got {self.timeout_s!r}")
+        if self.map not in MAPS:
+            raise ConfigError(f"unknown map {self.map!r}; choose from {MAPS}")
+
+    @property
+    def seed(self) -> int:
+        """The episode seed (:func:`episode_seed`)."""
+        return episode_seed(self.testbed.seed, self.planner)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (what crosses to a worker process)."""
+        d = asdict(self)
+        d["timeout_s"] = float(self.timeout_s)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "EpisodeSpec":
+        tb = dict(d["testbed"])
+        for k in ("start", "goal"):
+            if tb.get(k) is not None:
+                tb[k] = tuple(float(v) for v in tb[k])
+        return cls(d["planner"], TestbedSpec(**tb), float(d["timeout_s"]), d.get("map", "local"), d.get("tcbf_model"))
+
+    @property
+    def key(self) -> str:
+        """Hash of everything that determines the episode (what resuming matches on).
+
+        Besides the spec's fields: the filters' :data:`FILTER_POLICY` and, for
+        the T-CBF planners, the sha256 of the model's weights, so replacing the
+        shipped model (or the file a path names) never reuses stale records.
+        """
+        d = self.to_dict()
+        d["filter_policy"] = FILTER_POLICY
+        if self.planner in TCBF_PLANNERS:
+            d["tcbf_weights_sha256"] = _model_weights_sha256(self.tcbf_model)
+        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha1(blob.encode("utf-8")).hexdigest()[:16]
+
+
+def _model_weights_sha256(model: str | None) -> str | None:
+    """sha256 of a T-CBF model's ``.safetensors`` (None when there is no such file)."""
+    from safefilter.barriers.tcbf.io import default_model_path
+
+    path = default_model_path() if model is None else Path(model)
+    weights = path if path.suffix == ".safetensors" else path.with_suffix(".safetensors")
+    if not weights.is_file():
+        return None
+    return hashlib.sha256(weights.read_bytes()).hexdigest()
+
+
+def episode_specs(
+    testbeds: Iterable[TestbedSpec],
+    planners: Sequence[str],
+    *,
+    timeout_s: float = 60.0,
+    map: str = "local",
+    tcbf_model: str | os.PathLike | None = None,
+) -> list[EpisodeSpec]:
+    """Every planner on every testbed (testbed-major order); ``tcbf_model`` only enters the T-CBF planners' specs."""
+    model = None if tcbf_model is None else str(Path(tcbf_model).resolve())
+    return [EpisodeSpec(p, tb, timeout_s, map, model if p in TCBF_PLANNERS else None)
+            for tb in testbeds for p in planners]
+
+
+def _map_bounds(hm: Any) -> tuple[float, float, float, float]:
+    """The area [m] a height map covers, between its outer cell centres (the env's off-map test)."""
+    return tuple(float(v) for v in hm.extent)
+
+
+def _r(a: Any, nd: int = 4) -> list:
+    """Rounded nested list of finite floats (NaN → None, so the record stays valid JSON)."""
+    arr = np.asarray(a, dtype=np.float64)
+    out = np.round(arr, nd).tolist()
+    if np.isnan(arr).any():
+        def fix(x: Any) -> Any:
+            return [fix(v) for v in x] if isinstance(x, list) else (None if x != x else x)
+
+        out = fix(out)
+    return out
+
+
+def _trace(res: Any) -> dict[str, Any]:
+    """Per-step series a diagnosis reads (:mod:`safefilter.eval.diagnose`): N steps each, roll/pitch N + 1."""
+    return {
+        "t": _r(res.time, 3),
+        "roll": _r(res.states[:, 3]),
+        "pitch": _r(res.states[:, 4]),
+        "nominal": _r(res.nominal, 3),
+        "command": _r(res.command, 3),
+        "status": list(res.status),
+        "h_now": {k: _r(v) for k, v in res.h_now.items()},
+        "margin": {k: _r(v) for k, v in res.margin.items()},
+        "plan_margin": _r(res.plan_margin),
+        "plan_rejected": [int(v) for v in np.asarray(res.plan_rejected)],
+    }
+
+
+def _ms(a: np.ndarray) -> list[float]:
+    return [round(float(x) * 1e3, 4) for x in np.asarray(a, dtype=np.float64)]
+
+
+def run_episode_spec(spec: EpisodeSpec | dict) -> dict[str, Any]:
+    """Run one episode and return its record (see the module docstring)."""
+    return trace_episode_spec(spec)[0]
+
+
+def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
+    """Run one episode; return its record and the step-by-step :class:`~safefilter.loop.episode.EpisodeResult`.
+
+    The record is the one :func:`run_episode_spec` returns; the result holds
+    every step's state, nominal and filtered command, filter status and barrier
+    values (what a diagnosis of a failed episode reads).
+    """
+    import torch
+
+    from safefilter.loop.episode import run_episode
+    from safefilter.sim.env import TerrainEnv
+
+    if isinstance(spec, dict):
+        spec = EpisodeSpec.from_dict(spec)
+    t0 = time.perf_counter()
+    hm, start, goal, _ = load_testbed(spec.testbed)
+    seed = spec.seed
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        env = TerrainEnv(heightmap=hm, start=start, goal=goal, timeout=spec.timeout_s)
+        try:
+            ctx = PlannerContext(seed=seed, dt=1.0 / env.control_rate, tcbf_model=spec.tcbf_model,
+                                 bounds=_map_bounds(hm))
+            controller, safety_filter = build_planner(spec.planner, ctx)
+            res = run_episode(
+                env,
+                controller,
+                safety_filter,
+                seed=seed,
+                options={"heightmap": hm, "start": start, "goal": goal},
+                observe=spec.map,
+                planner_map="observed",
+                meta={"planner": spec.planner, "testbed": spec.testbed.id},
+            )
+        finally:
+            env.close()
+    event = res.event
+    plan_rej = np.asarray(res.plan_rejected) > 0
+    return ({
+        "planner": spec.planner,
+        "testbed": spec.testbed.id,
+        "difficulty": spec.testbed.difficulty,
+        "seed": int(spec.testbed.seed),
+        "episode_seed": int(seed),
+        "key": spec.key,
+        "timeout_s": float(spec.timeout_s),
+        "map": spec.map,
+        "tcbf_model": spec.tcbf_model,
+        "start": [float(v) for v in start],
+        "goal": [float(v) for v in goal],
+        "event": event,
+        "success": event == "goal",
+        "time_s": float(res.time_s),
+        "steps": int(res.n_steps),
+        "mean_roll": float(res.mean_abs_roll),
+        "mean_pitch": float(res.mean_abs_pitch),
+        "max_roll": float(res.max_abs_roll),
+        "max_pitch": float(res.max_abs_pitch),
+        "rollover": event == "rollover",
+        "immobilized": event == "immobilized",
+        "timeout": event == "timeout",
+        "off_map": event == "off_map",
+        "filtered": bool(safety_filter is not None),
+        "interventions": int(res.n_interventions),
+        "plan_rejected_steps": int(plan_rej.sum()),
+        "path_length": float(res.path_length),
+        "final_distance": float(res.final_distance),
+        "trajectory": [[round(float(x), 4), round(float(y), 4)] for x, y in res.states[:, :2]],
+        "trace": _trace(res),
+        "wall_s": time.perf_counter() - t0,
+        "step_ms": {"planner": _ms(res.planner_s), "filter": _ms(res.filter_s) if safety_filter is not None else []},
+    }, res)
+
+
+@dataclass
+class BenchmarkRun:
+    """What :func:`run_benchmark` did.
+
+    Attributes
+    ----------
+    records : list[dict]
+        Every record of the requested specs (resumed and new), in spec order.
+    ran, skipped : int
+        Episodes run now, and found in the results file.
+    errors : dict[str, str]
+        ``"<planner> on <testbed>"`` → error message, for episodes that raised (not recorded).
+    wall_s : float
+    """
+
+    records: list[dict[str, Any]]
+    ran: int
+    skipped: int
+    errors: dict[str, str] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:  # already set in this process
+        pass
+
+
+def run_benchmark(
+    specs: Sequence[EpisodeSpec],
+    results_path: str | os.PathLike,
+    *,
+    workers: int = 1,
+    progress: bool = True,
+    runner: Callable[[dict], dict] = run_episode_spec,
+) -> BenchmarkRun:
+    """Run the specs not yet in ``results_path``, appending each record as it finishes.
+
+    Parameters
+    ----------
+    specs : sequence of EpisodeSpec
+    results_path : path
+        JSON Lines file of records (created if missing).
+    workers : int
+        1: in this process; more: a spawn-context process pool of that size.
+    progress : bool
+        tqdm bar over the episodes to run.
+    runner : callable ``(spec dict) -> record``
+        The episode function (a module-level function when ``workers > 1``).
+    """
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ConfigError(f"workers must be a positive integer, got {workers!r}")
+    keys = [s.key for s in specs]
+    if len(set(keys)) != len(keys):
+        raise InputError("the episode specs contain duplicates")
+    t0 = time.perf_counter()
+    path = Path(results_path)
+    done = {r["key"]: r for r in load_records(path)}
+    todo = [s for s in specs if s.key not in done]
+    skipped = len(specs) - len(todo)
+    errors: dict[str, str] = {}
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc="episodes", unit="ep")
+
+    def finish(spec: EpisodeSpec, record: dict | None, error: BaseException | None) -> None:
+        label = f"{spec.planner} on {spec.testbed.id}"
+        if error is not None:
+            errors[label] = f"{type(error).__name__}: {error}"
+            logger.error("episode %s raised %s", label, errors[label])
+        else:
+            assert record is not None
+            append_record(path, record)
+            done[spec.key] = record
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{label}: {record['event'] if record else 'error'}", refresh=False)
+
+    try:
+        if workers == 1 or len(todo) <= 1:
+            for spec in todo:
+                try:
+                    finish(spec, runner(spec.to_dict()), None)
+                except SafeFilterError as exc:
+                    finish(spec, None, exc)
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init) as pool:
+                pending = {pool.submit(runner, s.to_dict()): s for s in todo}
+                while pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        spec = pending.pop(fut)
+                        exc = fut.exception()
+                        if exc is not None and not isinstance(exc, SafeFilterError):
+                            for other in pending:
+                                other.cancel()
+                            raise exc
+                        finish(spec, None if exc else fut.result(), exc)
+    finally:
+        if bar is not None:
+            bar.close()
+    records = [done[k] for k in keys if k in done]
+    return BenchmarkRun(records, len(todo) - len(errors), skipped, errors, time.perf_counter() - t0)

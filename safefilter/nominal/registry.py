@@ -1,0 +1,127 @@
+"""The planner registry: planner name → a factory of ``(controller, safety_filter or None)``.
+
+Every factory builds a fresh pair for one episode from a :class:`PlannerContext`
+(the episode seed, the control period, the T-CBF model, the map's area).
+The plain nominal planners register themselves here, without a filter:
+
+===============  ===============================================================================
+``wmvct``        :class:`~safefilter.nominal.WMVCTPlanner`: tree search over 11 steering angles,
+                 depth 5, roll/pitch cost above 10°, 0.4 m/s; no filter
+``mppi``         :class:`~safefilter.nominal.GoalStabilityMPC` (goal + stability cost, no
+                 barrier — the role TAL plays in the paper) in :data:`COMMAND_BOX`; no filter
+===============  ===============================================================================
+
+The benchmark's planners that pair a nominal controller with a safety filter
+(``tcbf``, ``rollpitch``, the ablations) sit above the filter, in
+:mod:`safefilter.eval.planners`, and register into the same :data:`PLANNERS`
+when that module is imported (:mod:`safefilter.eval.runner` and
+:mod:`safefilter.eval.benchmark` do).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from safefilter.errors import ConfigError, FileFormatError
+
+__all__ = [
+    "PlannerContext",
+    "PlannerSpec",
+    "PlannerFactory",
+    "PLANNERS",
+    "COMMAND_BOX",
+    "register_planner",
+    "build_planner",
+    "planner_available",
+    "mppi_controller",
+]
+
+COMMAND_BOX: tuple[tuple[float, float], tuple[float, float]] = ((-0.8, -1.5), (1.0, 1.5))
+"""(u_min, u_max) = ((v [m/s], ω [rad/s]), …): the MPPI planner's box, shared by the benchmark's filters."""
+
+
+@dataclass(frozen=True)
+class PlannerContext:
+    """What a planner factory gets for one episode.
+
+    Attributes
+    ----------
+    seed : int
+        The episode seed (seed the controller's sampler with it).
+    dt : float
+        Control period [s].
+    tcbf_model : str, optional
+        Path of a saved T-CBF model (:func:`~safefilter.barriers.tcbf.save_model`);
+        None: the model shipped with the package.
+    bounds : (x_min, x_max, y_min, y_max), optional
+        The testbed map's area [m] (for a geofence); None where unknown.
+    """
+
+    seed: int
+    dt: float = 0.1
+    tcbf_model: str | None = None
+    bounds: tuple[float, float, float, float] | None = None
+
+
+PlannerFactory = Callable[[PlannerContext], tuple[Any, Any]]
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """A registered planner: a factory of ``(controller, safety_filter or None)``."""
+
+    name: str
+    description: str
+    factory: PlannerFactory
+
+
+PLANNERS: dict[str, PlannerSpec] = {}
+"""Registry: planner name → :class:`PlannerSpec` (see the module docstring)."""
+
+
+def register_planner(name: str, factory: PlannerFactory, description: str = "") -> None:
+    """Add (or replace) a planner: ``factory(PlannerContext) -> (controller, safety_filter or None)``."""
+    if not isinstance(name, str) or not name or "," in name or name.strip() != name:
+        raise ConfigError(f"planner name must be a non-empty string without commas or spaces, got {name!r}")
+    if not callable(factory):
+        raise ConfigError(f"planner {name!r}: factory must be callable")
+    PLANNERS[name] = PlannerSpec(name, description, factory)
+
+
+def build_planner(name: str, ctx: PlannerContext) -> tuple[Any, Any]:
+    """``(controller, safety_filter or None)`` of a registered planner."""
+    try:
+        spec = PLANNERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown planner {name!r}; choose from {sorted(PLANNERS)}") from None
+    return spec.factory(ctx)
+
+
+def planner_available(name: str, *, tcbf_model: str | None = None) -> str | None:
+    """``None`` when the planner can be built here, else why not (e.g. no shipped T-CBF model)."""
+    try:
+        # any area will do: only whether the planner can be built is asked
+        build_planner(name, PlannerContext(seed=0, tcbf_model=tcbf_model, bounds=(0.0, 1.0, 0.0, 1.0)))
+    except (ConfigError, FileFormatError) as exc:
+        return str(exc)
+    return None
+
+
+# ---------------------------------------------------------------------- the plain planners
+def mppi_controller(ctx: PlannerContext, **kwargs: Any) -> Any:
+    """The benchmark's :class:`~safefilter.nominal.GoalStabilityMPC` in :data:`COMMAND_BOX` (``kwargs`` passed on)."""
+    from safefilter.nominal.mppi import GoalStabilityMPC
+
+    lo, hi = COMMAND_BOX
+    return GoalStabilityMPC(dt=ctx.dt, u_min=lo, u_max=hi, seed=ctx.seed, **kwargs)
+
+
+def _make_wmvct(ctx: PlannerContext) -> tuple[Any, Any]:
+    from safefilter.nominal.wmvct import WMVCTPlanner
+
+    return WMVCTPlanner(), None
+
+
+register_planner("wmvct", _make_wmvct, "WM-VCT-style tree search: 11 steering angles, depth 5, tilt cost above 10°")
+register_planner("mppi", lambda ctx: (mppi_controller(ctx), None), "MPPI, goal + stability cost, no barrier (TAL's role)")
