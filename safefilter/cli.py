@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Callable
 
 __all__ = ["Subcommand", "SUBCOMMANDS", "register_subcommand", "build_parser", "main"]
 

@@ -6,8 +6,13 @@ local runs see the same examples and a failure reproduces exactly. Set
 """
 
 import os
+import sys
+from pathlib import Path
 
 from hypothesis import settings
+
+# shared test helpers (tests/synthetic_data.py) import by name under --import-mode=importlib
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 settings.register_profile("deterministic", derandomize=True, database=None)
 settings.register_profile("explore", derandomize=False)

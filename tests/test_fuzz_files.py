@@ -1,8 +1,8 @@
 """Hostile files: no loader executes code, and corrupted DEM files give FileFormatError.
 
 Already covered elsewhere (not repeated): byte-flip fuzzing, truncation, wrong versions and
-shapes of dataset files (tests/test_dataset.py) and of model files (tests/test_tcbf_network.py);
-DEM files with missing or misshapen arrays and an object-array ``heights`` (tests/test_dem.py).
+shapes of dataset files (tests/data/test_dataset.py) and of model files (tests/barriers/tcbf/test_network.py);
+DEM files with missing or misshapen arrays and an object-array ``heights`` (tests/terrain/test_dem.py).
 Added here: a scan of the package for unpickling calls; pickles whose loading would run
 code (a marker file is created if it runs) fed to every loader; byte-flip and truncation
 fuzzing of DEM files (.npz and GeoTIFF).

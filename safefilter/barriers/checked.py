@@ -11,6 +11,7 @@ passes through unchanged.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -18,7 +19,6 @@ import torch
 
 from safefilter.barriers.linearization import LazyLinearization
 from safefilter.errors import BarrierError
-
 
 
 class Barrier(Protocol):
@@ -40,6 +40,7 @@ class Barrier(Protocol):
 
     def begin_linearize_batch(self, obs: Any, U0: np.ndarray) -> Any: ...
 
+
 __all__ = [
     "checked_h_now",
     "checked_h_now_batch",
@@ -58,17 +59,24 @@ __all__ = [
 # ----------------------------------------------------------------------------------
 def check_tensor_shape(barrier: Barrier, what: str, h: Any, shape: tuple[int, ...]) -> None:
     if not isinstance(h, torch.Tensor):
-        raise BarrierError(
-            f"barrier {barrier.name!r}: {what} must return a torch tensor, got {type(h).__name__}"
-        )
+        raise BarrierError(f"barrier {barrier.name!r}: {what} must return a torch tensor, got {type(h).__name__}")
     if tuple(h.shape) != shape:
-        raise BarrierError(
-            f"barrier {barrier.name!r}: {what} returned shape {tuple(h.shape)}, expected {shape}"
-        )
+        raise BarrierError(f"barrier {barrier.name!r}: {what} returned shape {tuple(h.shape)}, expected {shape}")
 
 
-def _wrap(barrier: Barrier, what: str, exc: Exception) -> BarrierError:
-    return BarrierError(f"barrier {barrier.name!r} raised in {what}: {type(exc).__name__}: {exc}")
+def _call(barrier: Barrier, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)``; any exception but a BarrierError becomes a BarrierError naming ``what``."""
+    try:
+        return fn(*args)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise BarrierError(f"barrier {barrier.name!r} raised in {what}: {type(exc).__name__}: {exc}") from exc
+
+
+def _value_and_grad(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[Any, Any]:
+    lin = barrier.linearize(obs, u0)
+    return lin.value, lin.grad
 
 
 def _scalar(barrier: Barrier, what: str, v: Any) -> float:
@@ -78,15 +86,11 @@ def _scalar(barrier: Barrier, what: str, v: Any) -> float:
     else:
         shape = getattr(v, "shape", ())
         if tuple(shape) != ():
-            raise BarrierError(
-                f"barrier {barrier.name!r}: {what} returned shape {tuple(shape)}, expected a scalar"
-            )
+            raise BarrierError(f"barrier {barrier.name!r}: {what} returned shape {tuple(shape)}, expected a scalar")
         try:
             x = float(v)
         except (TypeError, ValueError) as exc:
-            raise BarrierError(
-                f"barrier {barrier.name!r}: {what} returned {type(v).__name__}, not a number"
-            ) from exc
+            raise BarrierError(f"barrier {barrier.name!r}: {what} returned {type(v).__name__}, not a number") from exc
     if not math.isfinite(x):
         raise BarrierError(f"barrier {barrier.name!r}: {what} returned a non-finite value ({x})")
     return x
@@ -99,9 +103,7 @@ def _vector(barrier: Barrier, what: str, v: Any, shape: tuple[int, ...], *, broa
     try:
         a = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise BarrierError(
-            f"barrier {barrier.name!r}: {what} returned {type(v).__name__}, not numbers"
-        ) from exc
+        raise BarrierError(f"barrier {barrier.name!r}: {what} returned {type(v).__name__}, not numbers") from exc
     if broadcast and a.shape == ():
         a = np.full(shape, float(a))
     if a.shape != shape:
@@ -113,35 +115,19 @@ def _vector(barrier: Barrier, what: str, v: Any, shape: tuple[int, ...], *, broa
 
 def checked_h_now(barrier: Barrier, obs: Any) -> float:
     """``barrier.h_now(obs)`` as a finite float."""
-    try:
-        v = barrier.h_now(obs)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "h_now", exc) from exc
+    v = _call(barrier, "h_now", barrier.h_now, obs)
     return _scalar(barrier, "h_now", v)
 
 
 def checked_h_now_batch(barrier: Barrier, obs: Any, batch: int) -> np.ndarray:
     """``barrier.h_now(obs)`` as a finite (B,) array (a scalar is shared by every row)."""
-    try:
-        v = barrier.h_now(obs)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "h_now", exc) from exc
+    v = _call(barrier, "h_now", barrier.h_now, obs)
     return _vector(barrier, "h_now", v, (batch,), broadcast=True)
 
 
 def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float, np.ndarray]:
     """``barrier.linearize(obs, u0)`` as (finite float, finite float64 (n,) gradient)."""
-    try:
-        lin = barrier.linearize(obs, u0)
-        value, grad = lin.value, lin.grad
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "linearize", exc) from exc
+    value, grad = _call(barrier, "linearize", _value_and_grad, barrier, obs, u0)
     value = _scalar(barrier, "linearize (value)", value)
     if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != u0.shape:
         grad = _vector(barrier, "linearize (gradient)", grad, u0.shape)
@@ -152,12 +138,7 @@ def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float
 
 def checked_begin_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> LazyLinearization:
     """``barrier.begin_linearize(obs, u0)`` with a finite float value (the gradient: :func:`checked_gradient`)."""
-    try:
-        lazy = barrier.begin_linearize(obs, u0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "h_next (begin_linearize)", exc) from exc
+    lazy = _call(barrier, "h_next (begin_linearize)", barrier.begin_linearize, obs, u0)
     _check_lazy(barrier, lazy)
     lazy.value = _scalar(barrier, "h_next", lazy.value)
     return lazy
@@ -169,12 +150,7 @@ def checked_begin_linearize_with_now(barrier: Barrier, obs: Any, u0: np.ndarray)
     The default :meth:`~safefilter.barriers.Barrier.begin_linearize_with_now` makes two
     checked calls itself (h_now, then the lazy linearization), so its errors name those.
     """
-    try:
-        now, lazy = barrier.begin_linearize_with_now(obs, u0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "begin_linearize_with_now", exc) from exc
+    now, lazy = _call(barrier, "begin_linearize_with_now", barrier.begin_linearize_with_now, obs, u0)
     _check_lazy(barrier, lazy)
     lazy.value = _scalar(barrier, "h_next", lazy.value)
     return _scalar(barrier, "h_now", now), lazy
@@ -182,12 +158,7 @@ def checked_begin_linearize_with_now(barrier: Barrier, obs: Any, u0: np.ndarray)
 
 def checked_begin_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> LazyLinearization:
     """``barrier.begin_linearize_batch(obs, U0)`` with finite (B,) values."""
-    try:
-        lazy = barrier.begin_linearize_batch(obs, U0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "begin_linearize_batch", exc) from exc
+    lazy = _call(barrier, "begin_linearize_batch", barrier.begin_linearize_batch, obs, U0)
     _check_lazy(barrier, lazy)
     lazy.value = _vector(barrier, "h_next (batch values)", lazy.value, (U0.shape[0],))
     return lazy
@@ -195,12 +166,7 @@ def checked_begin_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) ->
 
 def checked_gradient(barrier: Barrier, lazy: LazyLinearization, shape: tuple[int, ...]) -> np.ndarray:
     """The gradient of a lazy linearization as a finite float64 array of ``shape``."""
-    try:
-        grad = lazy.gradient()
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "the gradient of h_next", exc) from exc
+    grad = _call(barrier, "the gradient of h_next", lazy.gradient)
     if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != shape:
         return _vector(barrier, "gradient", grad, shape)
     if len(shape) == 1:
@@ -220,12 +186,7 @@ def _check_lazy(barrier: Barrier, lazy: Any) -> None:
 
 def checked_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``barrier.linearize_batch(obs, U0)`` as finite (B,) values and (B, n) gradients."""
-    try:
-        values, grads = barrier.linearize_batch(obs, U0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "linearize_batch", exc) from exc
+    values, grads = _call(barrier, "linearize_batch", barrier.linearize_batch, obs, U0)
     values = _vector(barrier, "linearize_batch (values)", values, (U0.shape[0],))
     grads = _vector(barrier, "linearize_batch (gradients)", grads, U0.shape)
     return values, grads
@@ -233,21 +194,11 @@ def checked_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> tuple
 
 def checked_next(barrier: Barrier, obs: Any, u: np.ndarray) -> float:
     """``barrier.evaluate_next(obs, u)`` for one command (n,) as a finite float."""
-    try:
-        v = barrier.evaluate_next(obs, u)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "evaluate_next", exc) from exc
+    v = _call(barrier, "evaluate_next", barrier.evaluate_next, obs, u)
     return _scalar(barrier, "evaluate_next", v)
 
 
 def checked_next_batch(barrier: Barrier, obs: Any, U: np.ndarray) -> np.ndarray:
     """``barrier.evaluate_next(obs, U)`` for commands (B, n) as a finite (B,) array."""
-    try:
-        v = barrier.evaluate_next(obs, U)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _wrap(barrier, "evaluate_next", exc) from exc
+    v = _call(barrier, "evaluate_next", barrier.evaluate_next, obs, U)
     return _vector(barrier, "evaluate_next", v, (U.shape[0],))

@@ -75,9 +75,7 @@ def check_barrier(
     value = checked_next(barrier, obs, u)
     lin_value, grad = checked_linearize(barrier, obs, u)
     if not math.isclose(lin_value, value, rel_tol=rtol, abs_tol=atol):
-        raise BarrierError(
-            f"barrier {barrier.name!r}: linearize value {lin_value} != evaluate_next {value}"
-        )
+        raise BarrierError(f"barrier {barrier.name!r}: linearize value {lin_value} != evaluate_next {value}")
     now, lazy = checked_begin_linearize_with_now(barrier, obs, u)
     lazy_grad = checked_gradient(barrier, lazy, u.shape)
     if not (
@@ -95,9 +93,7 @@ def check_barrier(
         du[k] = eps
         fd[k] = (checked_next(barrier, obs, u + du) - checked_next(barrier, obs, u - du)) / (2 * eps)
     if not np.allclose(grad, fd, rtol=rtol, atol=atol):
-        raise BarrierError(
-            f"barrier {barrier.name!r}: gradient {grad} differs from finite differences {fd}"
-        )
+        raise BarrierError(f"barrier {barrier.name!r}: gradient {grad} differs from finite differences {fd}")
     rng = np.random.default_rng(seed)
     U = u + 0.1 * rng.standard_normal((batch_size, n))
     values, grads = checked_linearize_batch(barrier, obs, U)

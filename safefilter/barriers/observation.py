@@ -26,6 +26,7 @@ builds a new observation every step around the same map does not rebuild it.
 from __future__ import annotations
 
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -138,7 +139,7 @@ class TerrainObservation:
     heightmap: HeightMap
     last_command: np.ndarray = field(default_factory=lambda: np.zeros(2))
     dt: float = 0.1
-    cache: dict[str, Any] = field(default_factory=dict, repr=False)
+    cache: dict[Hashable, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         state = _frozen_vector(self.state, 6, "state (x, y, z, roll, pitch, yaw)")
@@ -158,7 +159,7 @@ class TerrainObservation:
     @classmethod
     def from_env(
         cls, obs: dict, resolution: float, *, last_command: Any = (0.0, 0.0), dt: float = 0.1
-    ) -> "TerrainObservation":
+    ) -> TerrainObservation:
         """From an observation of :class:`safefilter.sim.env.TerrainEnv`.
 
         Parameters

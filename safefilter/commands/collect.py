@@ -15,11 +15,17 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="dataset file to write (.npz)")
     p.add_argument("--drives", type=int, required=True, help="number of drives")
     p.add_argument("--seed", type=int, default=0, help="collection seed (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1; the result does not depend on it)")
+    p.add_argument(
+        "--workers", type=int, default=1, help="worker processes (default 1; the result does not depend on it)"
+    )
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated testbed difficulties")
     p.add_argument("--testbeds", type=int, default=12, help="training testbeds per difficulty (default 12)")
-    p.add_argument("--testbed-offset", type=int, default=0,
-                   help="skip the train split's first seeds (default 0), e.g. for a test set on unused testbeds")
+    p.add_argument(
+        "--testbed-offset",
+        type=int,
+        default=0,
+        help="skip the train split's first seeds (default 0), e.g. for a test set on unused testbeds",
+    )
     p.add_argument("--max-steps", type=int, default=100, help="control steps per drive at most (default 100 = 10 s)")
     p.add_argument("--hazard-share", type=float, default=0.6, help="share of drives aimed at hazards (default 0.6)")
     p.add_argument("--safe-keep", type=float, default=1.0, help="share of safe samples kept (default 1: all)")
@@ -54,7 +60,9 @@ def _run(args: argparse.Namespace) -> int:
     ends = collections.Counter(d.end for d in result.drives)
     kinds = collections.Counter(d.kind for d in result.drives)
     print(f"{len(result.drives)} drives ({dict(kinds)}) in {result.seconds:.1f} s; ends: {dict(ends)}")
-    print(f"{len(ds)} samples: {ds.n_safe} safe, {ds.n_unsafe} unsafe; {int(ds.safe_transition.sum())} safe transitions")
+    print(
+        f"{len(ds)} samples: {ds.n_safe} safe, {ds.n_unsafe} unsafe; {int(ds.safe_transition.sum())} safe transitions"
+    )
     for name, bit in REASON_FLAGS.items():
         print(f"  unsafe by {name:<12} {int(((ds.unsafe_reason & bit) != 0).sum())}")
     for code, name in enumerate(ds.metadata.difficulty_names):
@@ -64,4 +72,6 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-register_subcommand("collect", "drive scripted runs in the MuJoCo world and write a T-CBF dataset", _add_arguments, _run)
+register_subcommand(
+    "collect", "drive scripted runs in the MuJoCo world and write a T-CBF dataset", _add_arguments, _run
+)

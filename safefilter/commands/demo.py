@@ -48,7 +48,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from safefilter.cli import register_subcommand
 
@@ -59,7 +59,18 @@ DEMO_DIFFICULTY = "medium"
 U_MIN = (-0.8, -1.5)  # v [m/s], ω [rad/s]: the planner's box
 U_MAX = (1.0, 1.5)
 
-_ANALYTIC = dict(
+
+class _AnalyticScene(TypedDict):
+    start: tuple[float, float, float]
+    goal: tuple[float, float]
+    obstacle: tuple[float, float]
+    radius: float
+    dt: float
+    u_min: tuple[float, float]
+    u_max: tuple[float, float]
+
+
+_ANALYTIC = _AnalyticScene(
     start=(0.0, 0.0, 0.0),  # x [m], y [m], heading [rad]
     goal=(4.0, 0.0),  # [m]
     obstacle=(2.0, 0.1),  # [m], on the straight start→goal line
@@ -72,18 +83,26 @@ _ANALYTIC = dict(
 
 def _demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
-    p.add_argument("--analytic", action="store_true",
-                   help="run the analytic unicycle demo instead (no physics, no model)")
-    p.add_argument("--seed", type=int, default=DEMO_TESTBED_SEED,
-                   help=f"testbed seed (default {DEMO_TESTBED_SEED}, eval split)")
+    p.add_argument(
+        "--analytic", action="store_true", help="run the analytic unicycle demo instead (no physics, no model)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=DEMO_TESTBED_SEED, help=f"testbed seed (default {DEMO_TESTBED_SEED}, eval split)"
+    )
     p.add_argument("--samples", type=int, default=800, help="planner samples K (default 800)")
     p.add_argument("--timeout", type=float, default=40.0, help="simulated seconds per drive (default 40)")
-    p.add_argument("--steps", type=int, default=None,
-                   help="stop each drive after this many control steps (default: until the episode ends; "
-                        "analytic demo: 600)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="stop each drive after this many control steps (default: until the episode ends; analytic demo: 600)",
+    )
     p.add_argument("--solver", default="closed_form", help="QP backend (default closed_form)")
-    p.add_argument("--on-infeasible", default="slack",
-                   help="the filter's infeasibility policy (default slack; see the module docstring)")
+    p.add_argument(
+        "--on-infeasible",
+        default="slack",
+        help="the filter's infeasibility policy (default slack; see the module docstring)",
+    )
     p.add_argument("--planner-seed", type=int, default=0, help="seed of the planner's sampler (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -114,9 +133,14 @@ def format_table(runs: dict[str, Any]) -> str:
         ("max |pitch| [rad]", lambda r: f"{r.max_abs_pitch:.3f}"),
         ("unsafe event", lambda r: r.event if r.unsafe else "none"),
         ("filter interventions", lambda r: f"{r.n_interventions} / {r.n_steps}" if r.filtered else "-"),
-        ("  relaxed (slack) / braked", lambda r: (f"{r.status.count('relaxed')} / "
-                                               f"{sum(s.startswith('fallback') for s in r.status)}")
-         if r.filtered else "-"),
+        (
+            "  relaxed (slack) / braked",
+            lambda r: (
+                (f"{r.status.count('relaxed')} / {sum(s.startswith('fallback') for s in r.status)}")
+                if r.filtered
+                else "-"
+            ),
+        ),
     ]
     w0 = max(len(name) for name, _ in rows) + 2
     w = max(16, *(len(label) + 2 for label in labels))
@@ -205,11 +229,15 @@ def _terrain(args: argparse.Namespace) -> int:
         env = TerrainEnv(heightmap=testbed.heightmap, start=testbed.start, goal=testbed.goal, timeout=args.timeout)
         split = seed_split(args.seed) or "no"
         start, goal = (tuple(round(float(v), 2) for v in p) for p in (testbed.start[:2], testbed.goal))
-        print(f"T-CBF demo: {DEMO_DIFFICULTY} testbed, seed {args.seed} ({split} split), "
-              f"{testbed.heightmap.size[0]:.1f} m × {testbed.heightmap.size[1]:.1f} m, start {start} → goal {goal}")
-        print(f"planner: GoalStabilityMPC (goal + stability cost, K = {args.samples}, T = 10, local map); "
-              f"filter: SafetyFilter([TCBFBarrier(shipped model, gamma={barrier.gamma:g})], "
-              f"solver={args.solver!r}, on_infeasible={args.on_infeasible!r})")
+        print(
+            f"T-CBF demo: {DEMO_DIFFICULTY} testbed, seed {args.seed} ({split} split), "
+            f"{testbed.heightmap.size[0]:.1f} m × {testbed.heightmap.size[1]:.1f} m, start {start} → goal {goal}"
+        )
+        print(
+            f"planner: GoalStabilityMPC (goal + stability cost, K = {args.samples}, T = 10, local map); "
+            f"filter: SafetyFilter([TCBFBarrier(shipped model, gamma={barrier.gamma:g})], "
+            f"solver={args.solver!r}, on_infeasible={args.on_infeasible!r})"
+        )
         flt = SafetyFilter([barrier], U_MIN, U_MAX, solver=args.solver, on_infeasible=args.on_infeasible)
         runs = {}
         for label, safety_filter in (("without filter", None), ("with T-CBF filter", flt)):
@@ -217,9 +245,15 @@ def _terrain(args: argparse.Namespace) -> int:
             if not args.no_progress:
                 print(f"driving {label} ...", flush=True)
             t0 = time.perf_counter()
-            runs[label] = run_episode(env, planner, safety_filter, seed=args.planner_seed, max_steps=args.steps,
-                                      progress=not args.no_progress,
-                                      meta={"label": label, "testbed_seed": args.seed, "samples": args.samples})
+            runs[label] = run_episode(
+                env,
+                planner,
+                safety_filter,
+                seed=args.planner_seed,
+                max_steps=args.steps,
+                progress=not args.no_progress,
+                meta={"label": label, "testbed_seed": args.seed, "samples": args.samples},
+            )
             runs[label].meta["wall_s"] = time.perf_counter() - t0
     finally:
         torch.set_num_threads(threads)
@@ -228,14 +262,20 @@ def _terrain(args: argparse.Namespace) -> int:
     print(format_table(runs))
     print()
     args.out.mkdir(parents=True, exist_ok=True)
-    png = plot_demo(testbed, runs, args.out / "demo.png",
-                    title=f"{DEMO_DIFFICULTY} testbed {args.seed}: with and without the T-CBF filter")
+    png = plot_demo(
+        testbed,
+        runs,
+        args.out / "demo.png",
+        title=f"{DEMO_DIFFICULTY} testbed {args.seed}: with and without the T-CBF filter",
+    )
     record = {label: r.to_dict(arrays=False) for label, r in runs.items()}
     (args.out / "demo.json").write_text(json.dumps(record, indent=2))
     for label, r in runs.items():
-        print(f"{label}: {r.n_steps} steps in {r.meta['wall_s']:.1f} s wall "
-              f"(median per step: planner {np.median(r.planner_s) * 1e3:.1f} ms, "
-              f"filter {np.median(r.filter_s) * 1e3:.1f} ms, physics {np.median(r.env_s) * 1e3:.1f} ms)")
+        print(
+            f"{label}: {r.n_steps} steps in {r.meta['wall_s']:.1f} s wall "
+            f"(median per step: planner {np.median(r.planner_s) * 1e3:.1f} ms, "
+            f"filter {np.median(r.filter_s) * 1e3:.1f} ms, physics {np.median(r.env_s) * 1e3:.1f} ms)"
+        )
     print(f"wrote {png} and {args.out / 'demo.json'} ({time.perf_counter() - t_start:.0f} s in all)")
     return 0
 
@@ -296,5 +336,6 @@ def _analytic(args: argparse.Namespace) -> int:
     return 0
 
 
-register_subcommand("demo", "drive the crawler over rocks with and without the T-CBF safety filter",
-                    _demo_arguments, _demo_run)
+register_subcommand(
+    "demo", "drive the crawler over rocks with and without the T-CBF safety filter", _demo_arguments, _demo_run
+)

@@ -19,7 +19,9 @@ from safefilter.cli import register_subcommand
 
 def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", type=Path, help="a `safefilter evaluate` output folder (with episodes.jsonl)")
-    p.add_argument("--window", type=float, default=1.0, help="seconds before the end searched for the cause (default 1)")
+    p.add_argument(
+        "--window", type=float, default=1.0, help="seconds before the end searched for the cause (default 1)"
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the barrier-over-time PNGs")
 
 
@@ -43,21 +45,24 @@ def _run(args: argparse.Namespace) -> int:
     skipped = len(records) - len(usable)
     names = [p for p in PLANNER_ORDER if any(d.planner == p for d in diagnoses)]
     names += sorted({d.planner for d in diagnoses} - set(names))
-    text = "\n".join([
-        f"# Diagnosis of {path}",
-        "",
-        f"{len(diagnoses)} episodes" + (f" ({skipped} without a trace skipped)" if skipped else "")
-        + f"; cause searched in the last {args.window:g} s (see `safefilter.eval.diagnose`).",
-        "",
-        "## Cause of each episode's end",
-        "",
-        cause_table(diagnoses, names),
-        "",
-        "## Barrier verdicts against the episodes' own look-ahead labels",
-        "",
-        closed_loop_table(diagnoses, names),
-        "",
-    ])
+    text = "\n".join(
+        [
+            f"# Diagnosis of {path}",
+            "",
+            f"{len(diagnoses)} episodes"
+            + (f" ({skipped} without a trace skipped)" if skipped else "")
+            + f"; cause searched in the last {args.window:g} s (see `safefilter.eval.diagnose`).",
+            "",
+            "## Cause of each episode's end",
+            "",
+            cause_table(diagnoses, names),
+            "",
+            "## Barrier verdicts against the episodes' own look-ahead labels",
+            "",
+            closed_loop_table(diagnoses, names),
+            "",
+        ]
+    )
     out = args.dir / "diagnosis.md"
     out.write_text(text, encoding="utf-8")
     (args.dir / "diagnosis.json").write_text(json.dumps([d.to_dict() for d in diagnoses], indent=1) + "\n")

@@ -16,48 +16,93 @@ import shlex
 import sys
 import time
 from pathlib import Path
+from typing import TypedDict
 
 from safefilter.cli import register_subcommand
 
-_QUICK = dict(testbeds=1, timeout=30.0)
+
+class _QuickPreset(TypedDict):
+    testbeds: int
+    timeout: float
+
+
+_QUICK = _QuickPreset(testbeds=1, timeout=30.0)
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--planners", default=None,
-                   help="comma-separated planners (wmvct, mppi, tcbf, tcbf_planner, rollpitch; default all, "
-                        "or mppi,tcbf,rollpitch with --quick)")
+    p.add_argument(
+        "--planners",
+        default=None,
+        help="comma-separated planners (wmvct, mppi, tcbf, tcbf_planner, rollpitch; default all, "
+        "or mppi,tcbf,rollpitch with --quick)",
+    )
     p.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output folder (default out/evaluate)")
     p.add_argument("--testbeds", type=int, default=None, help="testbeds per difficulty (default 10; 1 with --quick)")
-    p.add_argument("--testbed-offset", type=int, default=0,
-                   help="skip the eval split's first seeds of each difficulty, e.g. 10 for a second, fresh set "
-                        "(default 0: seeds 10000-10009)")
+    p.add_argument(
+        "--testbed-offset",
+        type=int,
+        default=0,
+        help="skip the eval split's first seeds of each difficulty, e.g. 10 for a second, fresh set "
+        "(default 0: seeds 10000-10009)",
+    )
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated (default low,medium,high)")
     p.add_argument("--timeout", type=float, default=None, help="episode time limit [s] (default 60; 30 with --quick)")
     p.add_argument("--workers", type=int, default=1, help="episodes in parallel over processes (default 1)")
-    p.add_argument("--quick", action="store_true",
-                   help="a small subset: 1 testbed per difficulty, 3 planners, 30 s timeout")
-    p.add_argument("--map", choices=("local", "full"), default="local",
-                   help="what planners and barriers read: the robot's local map (default) or the whole testbed")
-    p.add_argument("--terrain", type=Path, default=None,
-                   help="evaluate on your own DEM (.npz with 'heights' [m] and 'resolution' [m/cell], or GeoTIFF)")
+    p.add_argument(
+        "--quick", action="store_true", help="a small subset: 1 testbed per difficulty, 3 planners, 30 s timeout"
+    )
+    p.add_argument(
+        "--map",
+        choices=("local", "full"),
+        default="local",
+        help="what planners and barriers read: the robot's local map (default) or the whole testbed",
+    )
+    p.add_argument(
+        "--terrain",
+        type=Path,
+        default=None,
+        help="evaluate on your own DEM (.npz with 'heights' [m] and 'resolution' [m/cell], or GeoTIFF)",
+    )
     p.add_argument("--scale", type=float, default=1.0, help="factor on the DEM's lengths (default 1)")
     p.add_argument("--vertical-scale", type=float, default=None, help="factor on the DEM's heights (default --scale)")
     p.add_argument("--resolution", type=float, default=0.02, help="physics cell size for the DEM [m] (default 0.02)")
     p.add_argument("--pairs", type=int, default=3, help="start/goal pairs chosen on the DEM's safe ground (default 3)")
     p.add_argument("--pair-seed", type=int, default=0, help="seed of the pair choice (default 0)")
-    p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "YAW"), default=None,
-                   help="start pose on the DEM [m, m, rad] (with --goal)")
+    p.add_argument(
+        "--start",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "YAW"),
+        default=None,
+        help="start pose on the DEM [m, m, rad] (with --goal)",
+    )
     p.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"), default=None, help="goal on the DEM [m]")
-    p.add_argument("--tcbf-model", type=Path, default=None,
-                   help="a saved T-CBF model for tcbf and tcbf_planner (default: the one shipped with the package)")
+    p.add_argument(
+        "--tcbf-model",
+        type=Path,
+        default=None,
+        help="a saved T-CBF model for tcbf and tcbf_planner (default: the one shipped with the package)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _command_line(args: argparse.Namespace, planners: list[str], n_tb: int, timeout: float) -> str:
     """The equivalent command line of this run (for the report)."""
-    parts = ["safefilter", "evaluate", "--planners", ",".join(planners), "--timeout", f"{timeout:g}",
-             "--map", args.map, "--workers", str(args.workers), "--out", str(args.out)]
+    parts = [
+        "safefilter",
+        "evaluate",
+        "--planners",
+        ",".join(planners),
+        "--timeout",
+        f"{timeout:g}",
+        "--map",
+        args.map,
+        "--workers",
+        str(args.workers),
+        "--out",
+        str(args.out),
+    ]
     if args.tcbf_model is not None:
         parts += ["--tcbf-model", str(args.tcbf_model)]
     if args.terrain is not None:
@@ -131,9 +176,16 @@ def _run(args: argparse.Namespace) -> int:
     if args.terrain is not None:
         from safefilter.eval.custom_terrain import dem_testbeds
 
-        testbeds = dem_testbeds(args.terrain, scale=args.scale, vertical_scale=args.vertical_scale,
-                                resolution=args.resolution, n_pairs=args.pairs, seed=args.pair_seed,
-                                start=args.start, goal=args.goal)
+        testbeds = dem_testbeds(
+            args.terrain,
+            scale=args.scale,
+            vertical_scale=args.vertical_scale,
+            resolution=args.resolution,
+            n_pairs=args.pairs,
+            seed=args.pair_seed,
+            start=args.start,
+            goal=args.goal,
+        )
     else:
         diffs = [d.strip() for d in args.difficulties.split(",") if d.strip()]
         testbeds = generated_testbeds(n_tb, diffs, offset=args.testbed_offset)
@@ -142,12 +194,26 @@ def _run(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     command = _command_line(args, planners, n_tb, timeout)
-    (out / "run.json").write_text(json.dumps({
-        "command": command, "planners": planners, "testbeds": [t.id for t in testbeds], "timeout_s": timeout,
-        "map": args.map, "workers": args.workers, "episodes": len(specs),
-    }, indent=1) + "\n", encoding="utf-8")
-    print(f"{len(specs)} episodes: {len(planners)} planners × {len(testbeds)} testbeds, timeout {timeout:g} s, "
-          f"{args.workers} worker(s); results in {out}")
+    (out / "run.json").write_text(
+        json.dumps(
+            {
+                "command": command,
+                "planners": planners,
+                "testbeds": [t.id for t in testbeds],
+                "timeout_s": timeout,
+                "map": args.map,
+                "workers": args.workers,
+                "episodes": len(specs),
+            },
+            indent=1,
+        )
+        + "\n",
+        encoding="utf-8",
+    )
+    print(
+        f"{len(specs)} episodes: {len(planners)} planners × {len(testbeds)} testbeds, timeout {timeout:g} s, "
+        f"{args.workers} worker(s); results in {out}"
+    )
     run = run_benchmark(specs, out / "episodes.jsonl", workers=args.workers, progress=not args.no_progress)
     for label, err in run.errors.items():
         notes.append(f"episode {label} raised (not recorded; a rerun retries it): {err}")
@@ -158,11 +224,14 @@ def _run(args: argparse.Namespace) -> int:
         hm, _, _, hazards = load_testbed(by_id[tb_id])
         return hm, hazards
 
-    header = (f"# Benchmark results\n\n`{command}`\n\n{len(run.records)} episodes "
-              f"({run.ran} run now, {run.skipped} resumed from episodes.jsonl); timeout {timeout:g} s; "
-              f"map: {args.map}; wall time of this run {run.wall_s:.0f} s.")
-    paths = write_report(run.records, out, planners=planners, load_map=None if args.no_plots else load_map,
-                         header=header, notes=notes)
+    header = (
+        f"# Benchmark results\n\n`{command}`\n\n{len(run.records)} episodes "
+        f"({run.ran} run now, {run.skipped} resumed from episodes.jsonl); timeout {timeout:g} s; "
+        f"map: {args.map}; wall time of this run {run.wall_s:.0f} s."
+    )
+    paths = write_report(
+        run.records, out, planners=planners, load_map=None if args.no_plots else load_map, header=header, notes=notes
+    )
     print(paths["markdown"].read_text(encoding="utf-8"))
     print(f"wrote {', '.join(str(p) for p in paths.values())} ({time.perf_counter() - t0:.0f} s)")
     return 1 if run.errors else 0

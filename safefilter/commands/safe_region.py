@@ -21,10 +21,14 @@ import argparse
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from safefilter.cli import register_subcommand
+
+if TYPE_CHECKING:
+    from safefilter.terrain.heightmap import HeightMap
 
 __all__ = ["SafeRegion", "safe_region", "plot_safe_region", "default_pose"]
 
@@ -53,7 +57,7 @@ class SafeRegion:
     next_states: np.ndarray
     h_now: float
     state: np.ndarray
-    heightmap: object
+    heightmap: HeightMap
 
 
 def default_pose(testbed) -> tuple[float, float, float]:
@@ -85,7 +89,9 @@ def _local_map(testbed, pose, lead_in: float = 1.2, step: float = 0.3):
         bx, by = x - k * step * c, y - k * step * s
         if bool(hm.contains(bx, by)):
             ground = float(hm.height_at(bx, by))
-            mapper.observe((bx + cfg.camera_forward * c, by + cfg.camera_forward * s, ground + cfg.camera_height), yaw=yaw)
+            mapper.observe(
+                (bx + cfg.camera_forward * c, by + cfg.camera_forward * s, ground + cfg.camera_height), yaw=yaw
+            )
     R = np.asarray(rotation_matrix_from_rpy(state[3], state[4], state[5]))
     r = kin.robot.wheel_radius
     mapper.observe(state[:3] + R @ np.array([cfg.camera_forward, 0.0, cfg.camera_height - r]), yaw=yaw, pitch=state[4])
@@ -93,8 +99,18 @@ def _local_map(testbed, pose, lead_in: float = 1.2, step: float = 0.3):
     return state, local_heightmap({"elevation": elev, "known": known, "map_origin": origin}, cfg.resolution)
 
 
-def safe_region(barrier, testbed, pose, *, v_range=(-0.8, 2.1), omega_range=(-2.7, 2.7), n_v=30, n_omega=31,
-                last_command=(0.0, 0.0), dt: float = 0.1) -> SafeRegion:
+def safe_region(
+    barrier,
+    testbed,
+    pose,
+    *,
+    v_range: tuple[float, float] = (-0.8, 2.1),
+    omega_range: tuple[float, float] = (-2.7, 2.7),
+    n_v: int = 30,
+    n_omega: int = 31,
+    last_command=(0.0, 0.0),
+    dt: float = 0.1,
+) -> SafeRegion:
     """Evaluate ``barrier.h_next`` on a (v, ω) grid from ``pose`` on ``testbed`` (see the module docstring)."""
     import torch
 
@@ -108,8 +124,9 @@ def safe_region(barrier, testbed, pose, *, v_range=(-0.8, 2.1), omega_range=(-2.
     with torch.no_grad():
         h = barrier.h_next(obs, torch.as_tensor(U, dtype=barrier.dtype)).numpy().astype(np.float64)
     nxt = barrier.predicted_poses(obs, U)
-    return SafeRegion(v, w, h.reshape(n_v, n_omega), nxt.reshape(n_v, n_omega, 6), float(barrier.h_now(obs)),
-                      state, local)
+    return SafeRegion(
+        v, w, h.reshape(n_v, n_omega), nxt.reshape(n_v, n_omega, 6), float(barrier.h_now(obs)), state, local
+    )
 
 
 def _arc(state: np.ndarray, u: np.ndarray, seconds: float, kin, steps: int = 12) -> np.ndarray:
@@ -122,8 +139,10 @@ def _arc(state: np.ndarray, u: np.ndarray, seconds: float, kin, steps: int = 12)
     yaw = state[5] + w * t
     if abs(w) < 1e-9:
         return np.stack([state[0] + v * t * math.cos(state[5]), state[1] + v * t * math.sin(state[5])], axis=1)
-    return np.stack([state[0] + v / w * (np.sin(yaw) - math.sin(state[5])),
-                     state[1] - v / w * (np.cos(yaw) - math.cos(state[5]))], axis=1)
+    return np.stack(
+        [state[0] + v / w * (np.sin(yaw) - math.sin(state[5])), state[1] - v / w * (np.cos(yaw) - math.cos(state[5]))],
+        axis=1,
+    )
 
 
 def plot_safe_region(region: SafeRegion, path, *, arc_seconds: float = 1.0, title: str | None = None, dpi: int = 120):
@@ -146,8 +165,12 @@ def plot_safe_region(region: SafeRegion, path, *, arc_seconds: float = 1.0, titl
     j0 = max(int((st[1] - half - hm.origin[1]) / res), 0)
     j1 = min(int((st[1] + half - hm.origin[1]) / res) + 1, hm.shape[1])
     crop = hm.heights[i0:i1, j0:j1]
-    ext = (hm.origin[0] + (i0 - 0.5) * res, hm.origin[0] + (i1 - 0.5) * res,
-           hm.origin[1] + (j0 - 0.5) * res, hm.origin[1] + (j1 - 0.5) * res)
+    ext = (
+        hm.origin[0] + (i0 - 0.5) * res,
+        hm.origin[0] + (i1 - 0.5) * res,
+        hm.origin[1] + (j0 - 0.5) * res,
+        hm.origin[1] + (j1 - 0.5) * res,
+    )
     cmap = colormaps["terrain"].with_extremes(bad="0.7")
     im = ax.imshow(np.ma.masked_invalid(crop.T), origin="lower", extent=ext, cmap=cmap, interpolation="nearest")
     fig.colorbar(im, ax=ax, label="elevation [m] (grey: unknown)", shrink=0.85)
@@ -171,9 +194,14 @@ def plot_safe_region(region: SafeRegion, path, *, arc_seconds: float = 1.0, titl
     ax.legend(loc="upper left", fontsize=7)
     ax.set_title(f"arcs of (v, ω) held {arc_seconds:g} s; h_now = {region.h_now:.3f}", fontsize=9)
     lim = float(np.max(np.abs(region.h))) or 1.0
-    im2 = ax2.imshow(region.h.T, origin="lower", aspect="auto", cmap=colormaps["RdYlGn"],
-                     norm=colors.TwoSlopeNorm(vcenter=0.0, vmin=-lim, vmax=lim),
-                     extent=(region.v[0], region.v[-1], region.omega[0], region.omega[-1]))
+    im2 = ax2.imshow(
+        region.h.T,
+        origin="lower",
+        aspect="auto",
+        cmap=colormaps["RdYlGn"],
+        norm=colors.TwoSlopeNorm(vcenter=0.0, vmin=-lim, vmax=lim),
+        extent=(region.v[0], region.v[-1], region.omega[0], region.omega[-1]),
+    )
     if region.h.min() < 0 < region.h.max():
         ax2.contour(region.v, region.omega, region.h.T, levels=[0.0], colors="k", linewidths=1.2)
     fig.colorbar(im2, ax=ax2, label="h_next (≥ 0 safe)", shrink=0.85)
@@ -191,10 +219,17 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder for safe_region.png")
     p.add_argument("--testbed", default="medium", help="difficulty of the generated testbed (default medium)")
     p.add_argument("--seed", type=int, default=10_002, help="testbed seed (default 10002, an evaluation testbed)")
-    p.add_argument("--pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
-                   help="robot pose [m, m, rad] (default 0.8 m before the first hazard on the start–goal line)")
+    p.add_argument(
+        "--pose",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "YAW"),
+        help="robot pose [m, m, rad] (default 0.8 m before the first hazard on the start–goal line)",
+    )
     p.add_argument("--model", type=Path, help="T-CBF model JSON (default: the shipped model)")
-    p.add_argument("--grid", type=int, nargs=2, default=(30, 31), metavar=("NV", "NW"), help="grid size (default 30 31)")
+    p.add_argument(
+        "--grid", type=int, nargs=2, default=(30, 31), metavar=("NV", "NW"), help="grid size (default 30 31)"
+    )
     p.add_argument("--arc", type=float, default=1.0, help="arc length in seconds of each drawn command (default 1)")
 
 
@@ -208,14 +243,21 @@ def _run(args: argparse.Namespace) -> int:
     region = safe_region(barrier, testbed, pose, n_v=args.grid[0], n_omega=args.grid[1])
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "safe_region.png"
-    plot_safe_region(region, path, arc_seconds=args.arc,
-                     title=f"T-CBF safe commands, {args.testbed} testbed seed {args.seed}, pose "
-                           f"({pose[0]:.2f}, {pose[1]:.2f}, {pose[2]:.2f})")
-    print(f"h_now {region.h_now:.3f}; h_next ≥ 0 for {(region.h >= 0).mean() * 100:.1f} % of "
-          f"{region.h.size} commands; h_next in [{region.h.min():.3f}, {region.h.max():.3f}]")
+    plot_safe_region(
+        region,
+        path,
+        arc_seconds=args.arc,
+        title=f"T-CBF safe commands, {args.testbed} testbed seed {args.seed}, pose "
+        f"({pose[0]:.2f}, {pose[1]:.2f}, {pose[2]:.2f})",
+    )
+    print(
+        f"h_now {region.h_now:.3f}; h_next ≥ 0 for {(region.h >= 0).mean() * 100:.1f} % of "
+        f"{region.h.size} commands; h_next in [{region.h.min():.3f}, {region.h.max():.3f}]"
+    )
     print(f"wrote {path}")
     return 0
 
 
-register_subcommand("safe-region", "draw the commands T-CBF deems safe from a pose (the paper's Figure 2)",
-                    _add_arguments, _run)
+register_subcommand(
+    "safe-region", "draw the commands T-CBF deems safe from a pose (the paper's Figure 2)", _add_arguments, _run
+)

@@ -20,37 +20,65 @@ import shlex
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from safefilter.cli import register_subcommand
 
 
-def _floats(text: str, n: int, name: str) -> tuple[float, ...]:
+def _three_floats(text: str, name: str) -> tuple[float, float, float]:
     parts = [p for p in text.split(",") if p.strip()]
-    if len(parts) != n:
-        raise argparse.ArgumentTypeError(f"{name} needs {n} comma-separated numbers, got {text!r}")
-    return tuple(float(p) for p in parts)
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"{name} needs 3 comma-separated numbers, got {text!r}")
+    a, b, c = (float(p) for p in parts)
+    return (a, b, c)
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", type=Path, nargs="+", required=True,
-                   help="dataset file(s) written by `safefilter collect` (several are joined)")
+    p.add_argument(
+        "--data",
+        type=Path,
+        nargs="+",
+        required=True,
+        help="dataset file(s) written by `safefilter collect` (several are joined)",
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--test-data", type=Path, nargs="*", default=[],
-                   help="dataset file(s) on testbeds no training run saw, scored at the end (all samples and balanced)")
+    p.add_argument(
+        "--test-data",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="dataset file(s) on testbeds no training run saw, scored at the end (all samples and balanced)",
+    )
     p.add_argument("--epochs", type=int, default=150, help="T-CBF epochs (default 150)")
     p.add_argument("--seed", type=int, default=0, help="seed of the balance, the split and the training (default 0)")
     p.add_argument("--holdout", type=float, default=0.2, help="share held out by testbed (default 0.2)")
-    p.add_argument("--val-fraction", type=float, default=0.0,
-                   help="share of the training testbeds set aside (by testbed) to choose the epoch by; "
-                        "0: none, the last epoch is kept (default 0)")
-    p.add_argument("--select", default=None,
-                   help="epoch selection on that validation set: last, val_loss or val_score "
-                        "(default val_score with --val-fraction, else last)")
-    p.add_argument("--calibrate-false-safe", type=float, default=None, metavar="RATE",
-                   help="raise the model's zero level until the false-safe rate on the selection testbeds "
-                        "is at most RATE (needs --val-fraction > 0)")
-    p.add_argument("--balance", choices=("difficulty", "testbed_id", "global"), default="difficulty",
-                   help="balance safe/unsafe inside each difficulty (default), each testbed, or over the whole set")
+    p.add_argument(
+        "--val-fraction",
+        type=float,
+        default=0.0,
+        help="share of the training testbeds set aside (by testbed) to choose the epoch by; "
+        "0: none, the last epoch is kept (default 0)",
+    )
+    p.add_argument(
+        "--select",
+        default=None,
+        help="epoch selection on that validation set: last, val_loss or val_score "
+        "(default val_score with --val-fraction, else last)",
+    )
+    p.add_argument(
+        "--calibrate-false-safe",
+        type=float,
+        default=None,
+        metavar="RATE",
+        help="raise the model's zero level until the false-safe rate on the selection testbeds "
+        "is at most RATE (needs --val-fraction > 0)",
+    )
+    p.add_argument(
+        "--balance",
+        choices=("difficulty", "testbed_id", "global"),
+        default="difficulty",
+        help="balance safe/unsafe inside each difficulty (default), each testbed, or over the whole set",
+    )
     p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
@@ -58,8 +86,11 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--c", default="1,1,1", help="loss weights c1,c2,c3 (default 1,1,1)")
     p.add_argument("--eps", default="0.1,0.1,0.01", help="loss margins eps1,eps2,eps3 (default 0.1,0.1,0.01)")
     p.add_argument("--gamma", type=float, default=0.1, help="CBF decay rate (default 0.1)")
-    p.add_argument("--model-config", default="{}",
-                   help='JSON of TCBFConfig fields to change, e.g. \'{"feature_dim": 32}\' (default: the defaults)')
+    p.add_argument(
+        "--model-config",
+        default="{}",
+        help="JSON of TCBFConfig fields to change, e.g. '{\"feature_dim\": 32}' (default: the defaults)",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--dynamics-epochs", type=int, default=0, help="epochs of the learned dynamics (0: skip)")
     p.add_argument("--dynamics-name", default="dynamics", help="file name of the learned dynamics (default dynamics)")
@@ -99,12 +130,12 @@ def _run(args: argparse.Namespace) -> int:
     from safefilter._version import __version__
     from safefilter.barriers.tcbf import LossConfig, TCBFConfig, TrainConfig, evaluate_tcbf, save_model, train_tcbf
     from safefilter.barriers.tcbf.train import SELECTIONS, calibrate_offset, with_offset
-    from safefilter.errors import ConfigError
     from safefilter.data.dataset import TransitionDataset, balance, concat, split_by_testbed
+    from safefilter.errors import ConfigError
 
     try:
-        c = _floats(args.c, 3, "--c")
-        eps = _floats(args.eps, 3, "--eps")
+        c = _three_floats(args.c, "--c")
+        eps = _three_floats(args.eps, "--eps")
         model_config = TCBFConfig.from_dict({**TCBFConfig().to_dict(), **json.loads(args.model_config)})
     except (argparse.ArgumentTypeError, ValueError, ConfigError) as exc:
         print(f"safefilter train: {exc}", file=sys.stderr)
@@ -113,15 +144,15 @@ def _run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.val_fraction < 1.0:
         print(f"safefilter train: --val-fraction must be in [0, 1), got {args.val_fraction}", file=sys.stderr)
         return 2
-    if args.calibrate_false_safe is not None and (
-        args.val_fraction == 0 or not 0.0 <= args.calibrate_false_safe < 1.0
-    ):
-        print("safefilter train: --calibrate-false-safe needs --val-fraction > 0 and a rate in [0, 1)",
-              file=sys.stderr)
+    if args.calibrate_false_safe is not None and (args.val_fraction == 0 or not 0.0 <= args.calibrate_false_safe < 1.0):
+        print("safefilter train: --calibrate-false-safe needs --val-fraction > 0 and a rate in [0, 1)", file=sys.stderr)
         return 2
     if select not in SELECTIONS or (select != "last" and args.val_fraction == 0):
-        print(f"safefilter train: --select must be one of {sorted(SELECTIONS)}, and all but 'last' need "
-              f"--val-fraction > 0 (got {select!r}, --val-fraction {args.val_fraction})", file=sys.stderr)
+        print(
+            f"safefilter train: --select must be one of {sorted(SELECTIONS)}, and all but 'last' need "
+            f"--val-fraction > 0 (got {select!r}, --val-fraction {args.val_fraction})",
+            file=sys.stderr,
+        )
         return 2
     command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else None
     t0 = time.perf_counter()
@@ -138,10 +169,12 @@ def _run(args: argparse.Namespace) -> int:
     train_ds = balance(train_full, seed=args.seed, by=by)
     val_ds = balance(held_full, seed=args.seed, by=by)
     balanced_n = len(train_ds) + len(val_ds) + (len(select_ds) if select_ds is not None else 0)
-    print(f"{', '.join(map(str, args.data))}: {len(full)} samples ({full.n_unsafe} unsafe); balanced ({args.balance}) "
-          f"{balanced_n}; "
-          f"train {len(train_ds)} ({train_ds.n_unsafe} unsafe), held out {len(val_ds)} ({val_ds.n_unsafe} unsafe) "
-          f"on {len(held)} of {len(np.unique(full.testbed_id))} testbeds")
+    print(
+        f"{', '.join(map(str, args.data))}: {len(full)} samples ({full.n_unsafe} unsafe); balanced ({args.balance}) "
+        f"{balanced_n}; "
+        f"train {len(train_ds)} ({train_ds.n_unsafe} unsafe), held out {len(val_ds)} ({val_ds.n_unsafe} unsafe) "
+        f"on {len(held)} of {len(np.unique(full.testbed_id))} testbeds"
+    )
     config = TrainConfig(
         epochs=args.epochs,
         lr=args.lr,
@@ -153,27 +186,31 @@ def _run(args: argparse.Namespace) -> int:
         num_threads=args.threads,
         select=select,
     )
-    result = train_tcbf(train_ds, select_ds if select_ds is not None else val_ds, config,
-                        progress=not args.no_progress)
+    result = train_tcbf(train_ds, select_ds if select_ds is not None else val_ds, config, progress=not args.no_progress)
     model = result.model
     offset = 0.0
     if args.calibrate_false_safe is not None:
         # the zero level is moved on the selection testbeds, never on the reported ones
+        assert select_ds is not None  # --calibrate-false-safe needs --val-fraction > 0 (checked above)
         offset = calibrate_offset(model, select_ds, max_false_safe=args.calibrate_false_safe)
         model = with_offset(model, offset)
-        print(f"calibrated on the selection testbeds: output offset +{offset:.4f} for false-safe "
-              f"≤ {args.calibrate_false_safe:.3f} there")
+        print(
+            f"calibrated on the selection testbeds: output offset +{offset:.4f} for false-safe "
+            f"≤ {args.calibrate_false_safe:.3f} there"
+        )
     held_metrics = evaluate_tcbf(model, val_ds, gamma=args.gamma)
     held_full = full.subset(np.isin(full.testbed_id, held))
     unbalanced = evaluate_tcbf(model, held_full, gamma=args.gamma)
-    test_metrics = None
+    test_metrics: dict[str, Any] | None = None
     if args.test_data:
         tparts = [TransitionDataset.load(path) for path in args.test_data]
         test = tparts[0] if len(tparts) == 1 else concat(tparts)
         shared = sorted(set(test.testbed_id.tolist()) & set(full.testbed_id.tolist()))
         if shared:
-            print(f"safefilter train: the test data shares testbeds {shared[:5]}... with the training data",
-                  file=sys.stderr)
+            print(
+                f"safefilter train: the test data shares testbeds {shared[:5]}... with the training data",
+                file=sys.stderr,
+            )
             return 2
         test_metrics = {
             "all": evaluate_tcbf(model, test, gamma=args.gamma).to_dict(),
@@ -201,14 +238,20 @@ def _run(args: argparse.Namespace) -> int:
         "calibrate_false_safe": args.calibrate_false_safe,
         "output_offset": offset,
     }
-    metrics = {
+    # the trainer already scored its own model on the selection and train sets; rescore only a calibrated copy
+    selection_metrics = None
+    if select_ds is not None:
+        if model is result.model:
+            assert result.metrics is not None  # the trainer scores the validation set it is given
+            selection_metrics = result.metrics.to_dict()
+        else:
+            selection_metrics = evaluate_tcbf(model, select_ds, gamma=args.gamma).to_dict()
+    metrics: dict[str, Any] = {
         "held_out": held_metrics.to_dict(),
-        # the trainer already scored its own model on these sets; rescore only a calibrated copy
-        "selection": (None if select_ds is None else
-                      (result.metrics if model is result.model else evaluate_tcbf(model, select_ds, gamma=args.gamma))
-                      .to_dict()),
-        "train": (result.train_metrics if model is result.model
-                  else evaluate_tcbf(model, train_ds, gamma=args.gamma)).to_dict(),
+        "selection": selection_metrics,
+        "train": (
+            result.train_metrics if model is result.model else evaluate_tcbf(model, train_ds, gamma=args.gamma)
+        ).to_dict(),
         "held_out_unbalanced": unbalanced.to_dict(),
         "held_out_by_difficulty": _by_difficulty(model, held_full, args.gamma),
         "test": test_metrics,
@@ -223,8 +266,11 @@ def _run(args: argparse.Namespace) -> int:
         "data_creation": [{k: v for k, v in p.metadata.creation.items() if k != "config"} for p in parts],
         "collect_config": [p.metadata.creation.get("config") for p in parts],
         "labels": full.metadata.criteria,
-        "patch": {"shape": list(full.metadata.patch_shape), "resolution": full.metadata.patch_resolution,
-                  **full.metadata.patch_extra},
+        "patch": {
+            "shape": list(full.metadata.patch_shape),
+            "resolution": full.metadata.patch_resolution,
+            **full.metadata.patch_extra,
+        },
         "control_dt": full.metadata.control_dt,
         "train_config": config.to_dict(),
         "split": split,
@@ -235,22 +281,32 @@ def _run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     files = save_model(model, args.out / args.name, metrics=metrics, provenance=provenance)
     m = held_metrics
-    print(f"T-CBF ({model.num_parameters} parameters) trained in {seconds:.0f} s; "
-          f"kept epoch {result.best_epoch} ({select})")
-    print(f"held out (balanced, {m.n} samples): accuracy {m.accuracy:.3f}, safe {m.accuracy_safe:.3f}, "
-          f"unsafe {m.accuracy_unsafe:.3f}, false-safe {m.false_safe_rate:.3f}, "
-          f"CBF condition {m.cbf_satisfied:.3f} of {m.n_safe_transitions} safe transitions")
+    print(
+        f"T-CBF ({model.num_parameters} parameters) trained in {seconds:.0f} s; "
+        f"kept epoch {result.best_epoch} ({select})"
+    )
+    print(
+        f"held out (balanced, {m.n} samples): accuracy {m.accuracy:.3f}, safe {m.accuracy_safe:.3f}, "
+        f"unsafe {m.accuracy_unsafe:.3f}, false-safe {m.false_safe_rate:.3f}, "
+        f"CBF condition {m.cbf_satisfied:.3f} of {m.n_safe_transitions} safe transitions"
+    )
     u = unbalanced
-    print(f"held out (all samples of those testbeds, {u.n}): accuracy {u.accuracy:.3f}, "
-          f"false-safe {u.false_safe_rate:.3f}, CBF condition {u.cbf_satisfied:.3f}")
+    print(
+        f"held out (all samples of those testbeds, {u.n}): accuracy {u.accuracy:.3f}, "
+        f"false-safe {u.false_safe_rate:.3f}, CBF condition {u.cbf_satisfied:.3f}"
+    )
     for name, d in metrics["held_out_by_difficulty"].items():
-        print(f"  held out, {name}: {d['n']} samples ({d['n_unsafe']} unsafe): safe acc. "
-              f"{_fmt(d['accuracy_safe'])}, unsafe acc. {_fmt(d['accuracy_unsafe'])}, CBF {_fmt(d['cbf_satisfied'])}")
+        print(
+            f"  held out, {name}: {d['n']} samples ({d['n_unsafe']} unsafe): safe acc. "
+            f"{_fmt(d['accuracy_safe'])}, unsafe acc. {_fmt(d['accuracy_unsafe'])}, CBF {_fmt(d['cbf_satisfied'])}"
+        )
     if test_metrics is not None:
         for kind in ("balanced", "all"):
             t = test_metrics[kind]
-            print(f"test ({kind}, {t['n']} samples on {test_metrics['testbeds']} unseen testbeds): accuracy "
-                  f"{t['accuracy']:.3f}, false-safe {t['false_safe_rate']:.3f}, CBF condition {t['cbf_satisfied']:.3f}")
+            print(
+                f"test ({kind}, {t['n']} samples on {test_metrics['testbeds']} unseen testbeds): accuracy "
+                f"{t['accuracy']:.3f}, false-safe {t['false_safe_rate']:.3f}, CBF condition {t['cbf_satisfied']:.3f}"
+            )
     print(f"wrote {files.weights}, {files.config}, {files.metrics}")
 
     if args.dynamics_epochs > 0:
@@ -259,9 +315,16 @@ def _run(args: argparse.Namespace) -> int:
         dyn_train = full.subset(~np.isin(full.testbed_id, held))  # the selection testbeds included
         dcfg = DynamicsTrainConfig(epochs=args.dynamics_epochs, seed=args.seed, num_threads=args.threads)
         dres = train_learned_dynamics(dyn_train, held_full, dcfg, progress=not args.no_progress)
-        dprov = {**provenance, "train_config": dcfg.to_dict(), "train_seconds": dres.seconds,
-                 "split": {**split, "n_train": len(dyn_train), "n_held_out": len(held_full), "balanced": False}}
-        dmetrics = {"held_out": dres.metrics.to_dict() if dres.metrics else None, "train": dres.train_metrics.to_dict()}
+        dprov = {
+            **provenance,
+            "train_config": dcfg.to_dict(),
+            "train_seconds": dres.seconds,
+            "split": {**split, "n_train": len(dyn_train), "n_held_out": len(held_full), "balanced": False},
+        }
+        dmetrics: dict[str, Any] = {
+            "held_out": dres.metrics.to_dict() if dres.metrics else None,
+            "train": dres.train_metrics.to_dict(),
+        }
         if test_metrics is not None:
             from safefilter.dynamics.learned import evaluate_dynamics
 
@@ -269,16 +332,20 @@ def _run(args: argparse.Namespace) -> int:
         w, j = save_learned_dynamics(dres.model, args.out / args.dynamics_name, metrics=dmetrics, provenance=dprov)
         dm = dres.metrics
         if dm is not None:
-            print(f"learned dynamics, held out ({dm.n} transitions), RMSE learned / analytic: "
-                  f"position {dm.position_rmse * 1e3:.1f} / {dm.analytic_position_rmse * 1e3:.1f} mm, "
-                  f"roll {dm.roll_rmse:.4f} / {dm.analytic_roll_rmse:.4f} rad, "
-                  f"pitch {dm.pitch_rmse:.4f} / {dm.analytic_pitch_rmse:.4f} rad")
+            print(
+                f"learned dynamics, held out ({dm.n} transitions), RMSE learned / analytic: "
+                f"position {dm.position_rmse * 1e3:.1f} / {dm.analytic_position_rmse * 1e3:.1f} mm, "
+                f"roll {dm.roll_rmse:.4f} / {dm.analytic_roll_rmse:.4f} rad, "
+                f"pitch {dm.pitch_rmse:.4f} / {dm.analytic_pitch_rmse:.4f} rad"
+            )
         if "test" in dmetrics:
             dt_ = dmetrics["test"]
-            print(f"learned dynamics, test ({dt_['n']} transitions), RMSE learned / analytic: "
-                  f"position {dt_['position_rmse'] * 1e3:.1f} / {dt_['analytic_position_rmse'] * 1e3:.1f} mm, "
-                  f"roll {dt_['roll_rmse']:.4f} / {dt_['analytic_roll_rmse']:.4f} rad, "
-                  f"pitch {dt_['pitch_rmse']:.4f} / {dt_['analytic_pitch_rmse']:.4f} rad")
+            print(
+                f"learned dynamics, test ({dt_['n']} transitions), RMSE learned / analytic: "
+                f"position {dt_['position_rmse'] * 1e3:.1f} / {dt_['analytic_position_rmse'] * 1e3:.1f} mm, "
+                f"roll {dt_['roll_rmse']:.4f} / {dt_['analytic_roll_rmse']:.4f} rad, "
+                f"pitch {dt_['pitch_rmse']:.4f} / {dt_['analytic_pitch_rmse']:.4f} rad"
+            )
         print(f"wrote {w}, {j}")
     print(json.dumps({"seconds": round(time.perf_counter() - t0, 1)}))
     return 0

@@ -153,8 +153,12 @@ class CollectConfig:
             raise ConfigError(f"CollectConfig.lead_in_step must be a positive distance [m], got {self.lead_in_step!r}")
         if not (math.isfinite(self.control_rate) and self.control_rate > 0):
             raise ConfigError(f"CollectConfig.control_rate must be a positive rate [Hz], got {self.control_rate!r}")
-        for name, cls in (("labels", LabelConfig), ("driver", DriverConfig), ("patch", PatchSpec),
-                          ("local_map", LocalMapConfig)):
+        for name, cls in (
+            ("labels", LabelConfig),
+            ("driver", DriverConfig),
+            ("patch", PatchSpec),
+            ("local_map", LocalMapConfig),
+        ):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"CollectConfig.{name} must be a {cls.__name__}")
 
@@ -304,7 +308,9 @@ def _lead_in(env: Any, testbed: Testbed, start: tuple[float, float, float], conf
         if not bool(hm.contains(bx, by)):
             continue
         ground = float(hm.height_at(bx, by))
-        env.mapper.observe((bx + cam.camera_forward * c, by + cam.camera_forward * s, ground + cam.camera_height), yaw=yaw)
+        env.mapper.observe(
+            (bx + cam.camera_forward * c, by + cam.camera_forward * s, ground + cam.camera_height), yaw=yaw
+        )
     elev, known, origin = env.mapper.window(x, y)
     return {"elevation": elev, "known": known, "map_origin": origin}
 
@@ -500,7 +506,9 @@ def collect(
     if results:
         merged = {name: np.concatenate([arrays[name] for arrays, _ in results], axis=0) for name in FIELDS}
     else:
-        merged = {name: np.zeros((0, *_trailing(name, config.patch)), dtype=spec.dtype) for name, spec in FIELDS.items()}
+        merged = {
+            name: np.zeros((0, *_trailing(name, config.patch)), dtype=spec.dtype) for name, spec in FIELDS.items()
+        }
     dataset = TransitionDataset(**merged, metadata=metadata)
     return CollectResult(dataset=dataset, drives=[s for _, s in results], seconds=seconds)
 

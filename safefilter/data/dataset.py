@@ -402,7 +402,9 @@ class TransitionDataset:
             path = path.with_name(path.name + ".npz")
         meta = np.array(json.dumps(self.metadata.to_dict(), sort_keys=True, allow_nan=False))
         with open_atomic(path) as fh:
-            np.savez_compressed(fh, metadata=meta, **self.arrays())
+            # typed as Any so mypy does not match the arrays against savez's allow_pickle flag
+            named: dict[str, Any] = {"metadata": meta, **self.arrays()}
+            np.savez_compressed(fh, **named)
         return path
 
     @classmethod

@@ -86,8 +86,17 @@ class DriverConfig:
                 raise ConfigError(f"DriverConfig.{name} must be a range (lo ≤ hi), got {getattr(self, name)!r}")
         if not 0.0 <= self.reverse_share <= 1.0:
             raise ConfigError(f"DriverConfig.reverse_share must be in [0, 1], got {self.reverse_share!r}")
-        for name in ("v_sigma", "v_theta", "omega_sigma", "omega_theta", "heading_gain", "edge_margin", "edge_lookahead", "edge_speed",
-                     "start_tilt_max"):
+        for name in (
+            "v_sigma",
+            "v_theta",
+            "omega_sigma",
+            "omega_theta",
+            "heading_gain",
+            "edge_margin",
+            "edge_lookahead",
+            "edge_speed",
+            "start_tilt_max",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"DriverConfig.{name} must be ≥ 0, got {v!r}")
@@ -105,7 +114,9 @@ class _OU:
 
     def step(self, mean: float, dt: float) -> float:
         a = math.exp(-self.theta * dt)
-        sd = self.sigma * math.sqrt((1.0 - a * a) / (2.0 * self.theta)) if self.theta > 0 else self.sigma * math.sqrt(dt)
+        sd = (
+            self.sigma * math.sqrt((1.0 - a * a) / (2.0 * self.theta)) if self.theta > 0 else self.sigma * math.sqrt(dt)
+        )
         self.x = mean + a * (self.x - mean) + sd * float(self.rng.standard_normal())
         return self.x
 

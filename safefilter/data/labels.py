@@ -115,7 +115,9 @@ class LabelConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.criteria, SafetyCriteria):
             raise ConfigError(f"LabelConfig.criteria must be a SafetyCriteria, got {type(self.criteria).__name__}")
-        if not (isinstance(self.lookahead_s, (int, float)) and math.isfinite(self.lookahead_s) and self.lookahead_s >= 0):
+        if not (
+            isinstance(self.lookahead_s, (int, float)) and math.isfinite(self.lookahead_s) and self.lookahead_s >= 0
+        ):
             raise ConfigError(f"LabelConfig.lookahead_s must be a non-negative time [s], got {self.lookahead_s!r}")
         if self.lookahead_m is not None and not (
             isinstance(self.lookahead_m, (int, float)) and math.isfinite(self.lookahead_m) and self.lookahead_m >= 0
@@ -205,7 +207,9 @@ def _stuck_runs(t: np.ndarray, xy: np.ndarray, moving_cmd: np.ndarray, distance:
     return end
 
 
-def criteria_reasons(times, states, commands, criteria: SafetyCriteria = LABEL_CRITERIA) -> tuple[np.ndarray, np.ndarray]:
+def criteria_reasons(
+    times, states, commands, criteria: SafetyCriteria = LABEL_CRITERIA
+) -> tuple[np.ndarray, np.ndarray]:
     """Reason bits of the criteria met at each instant, and the open stuck runs at the end.
 
     Parameters

@@ -164,7 +164,7 @@ class HeightField:
         known = self._known_cells(x.device)
         return known.index_select(0, cell.reshape(-1)).reshape(cell.shape) & self.contains(x, y)
 
-    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> "HeightField":
+    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> HeightField:
         """A height field of the same map and fill with another default dtype / device."""
         return HeightField(
             self.heightmap,

@@ -65,8 +65,9 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
@@ -148,8 +149,10 @@ class KinodynamicModel:
         if not (r.wheelbase > 0 and r.track > 0):
             raise ConfigError(f"wheelbase and track must be positive, got {r.wheelbase}, {r.track}")
         if not (-math.pi / 2 < r.steer_min <= 0 <= r.steer_max < math.pi / 2):
-            raise ConfigError(f"steering range must satisfy -π/2 < steer_min ≤ 0 ≤ steer_max < π/2, got "
-                              f"[{r.steer_min}, {r.steer_max}]")
+            raise ConfigError(
+                f"steering range must satisfy -π/2 < steer_min ≤ 0 ≤ steer_max < π/2, got "
+                f"[{r.steer_min}, {r.steer_max}]"
+            )
         if not r.v_min <= r.v_max:
             raise ConfigError(f"v_min must not exceed v_max, got [{r.v_min}, {r.v_max}]")
         if not math.isfinite(self.clearance):
@@ -175,7 +178,8 @@ class KinodynamicModel:
     def contact_points(self, x: torch.Tensor, y: torch.Tensor, yaw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World (x, y) of the wheel contacts FL, FR, RL, RR, each of shape (..., 4) [m]."""
         x, y, yaw = torch.broadcast_tensors(x, y, yaw)
-        return self._contacts(torch.stack([x, y], dim=-1), yaw).unbind(-1)
+        px, py = self._contacts(torch.stack([x, y], dim=-1), yaw).unbind(-1)  # (..., 4, 2): two coordinates
+        return px, py
 
     def pose_on_terrain(
         self, x: torch.Tensor, y: torch.Tensor, yaw: torch.Tensor, heightfield: HeightField | HeightMap

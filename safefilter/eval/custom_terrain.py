@@ -17,8 +17,8 @@ from __future__ import annotations
 import logging
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -154,10 +154,15 @@ def dem_testbeds(
         raise ConfigError("give both start and goal, or neither (pairs are then chosen on safe ground)")
     p = Path(path).resolve()
     hm = load_terrain(p, scale=scale, vertical_scale=vertical_scale, resolution=resolution)
-    terrain = {"kind": "dem", "path": str(p), "scale": float(scale),
-               "vertical_scale": None if vertical_scale is None else float(vertical_scale),
-               "resolution": float(resolution)}
+    terrain = {
+        "kind": "dem",
+        "path": str(p),
+        "scale": float(scale),
+        "vertical_scale": None if vertical_scale is None else float(vertical_scale),
+        "resolution": float(resolution),
+    }
     if start is not None:
+        assert goal is not None  # both or neither, checked above
         pairs = [check_pair(hm, start, goal)]
     else:
         pairs = choose_pairs(hm, n_pairs, seed=seed, min_distance=min_distance)

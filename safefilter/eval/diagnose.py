@@ -247,7 +247,9 @@ def closed_loop_table(diagnoses: Iterable[EpisodeDiagnosis], planners: Sequence[
         safe = c["steps"] - c["unsafe"]
         fs = f"{c['missed'] / c['unsafe']:.1%}" if c["unsafe"] else "—"
         fa = f"{c['false'] / safe:.1%}" if safe else "—"
-        lines.append(f"| {p} | {c['steps']} | {c['unsafe']} | {c['true']} | {fs} ({c['missed']}) | {fa} ({c['false']}) |")
+        lines.append(
+            f"| {p} | {c['steps']} | {c['unsafe']} | {c['true']} | {fs} ({c['missed']}) | {fa} ({c['false']}) |"
+        )
     return "\n".join(lines)
 
 

@@ -24,8 +24,9 @@ empty set are ``None``, never NaN.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -139,8 +140,9 @@ def _check(record: Mapping[str, Any], index: int) -> None:
         raise InputError(f"episode record {index} must be a dict, got {type(record).__name__}")
     missing = [k for k in RECORD_KEYS if k not in record]
     if missing:
-        raise InputError(f"episode record {index} ({record.get('planner')!r}, {record.get('testbed')!r}) "
-                         f"lacks {missing}")
+        raise InputError(
+            f"episode record {index} ({record.get('planner')!r}, {record.get('testbed')!r}) lacks {missing}"
+        )
 
 
 def _has_filter(record: Mapping[str, Any]) -> bool:

@@ -7,7 +7,7 @@ canvas directly, so nothing here touches pyplot or the global backend.
 from __future__ import annotations
 
 import os
-from typing import Iterable, Mapping
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
@@ -121,8 +121,14 @@ def plot_top_view(
         ax.imshow(rgb, origin="upper", extent=extent, interpolation="nearest")
     else:
         masked = np.ma.masked_invalid(h.T)
-        ax.imshow(masked, origin="lower", extent=extent, cmap=cmap.with_extremes(bad=UNKNOWN_COLOR), norm=norm,
-                  interpolation="nearest")
+        ax.imshow(
+            masked,
+            origin="lower",
+            extent=extent,
+            cmap=cmap.with_extremes(bad=UNKNOWN_COLOR),
+            norm=norm,
+            interpolation="nearest",
+        )
     cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, fraction=0.035, pad=0.02)
     cbar.set_label("height [m]")
 
@@ -145,11 +151,18 @@ def plot_top_view(
         s = np.asarray(start, dtype=np.float64).ravel()
         handles.append(ax.scatter([s[0]], [s[1]], marker="^", s=90, c="lime", edgecolors="k", zorder=5, label="start"))
         if s.size >= 3:
-            ax.annotate("", xy=(s[0] + 0.3 * np.cos(s[2]), s[1] + 0.3 * np.sin(s[2])), xytext=(s[0], s[1]),
-                        arrowprops=dict(arrowstyle="->", color="k", lw=1.2), zorder=5)
+            ax.annotate(
+                "",
+                xy=(s[0] + 0.3 * np.cos(s[2]), s[1] + 0.3 * np.sin(s[2])),
+                xytext=(s[0], s[1]),
+                arrowprops=dict(arrowstyle="->", color="k", lw=1.2),
+                zorder=5,
+            )
     if goal is not None:
         g = np.asarray(goal, dtype=np.float64).ravel()
-        handles.append(ax.scatter([g[0]], [g[1]], marker="*", s=180, c="yellow", edgecolors="k", zorder=5, label="goal"))
+        handles.append(
+            ax.scatter([g[0]], [g[1]], marker="*", s=180, c="yellow", edgecolors="k", zorder=5, label="goal")
+        )
     if events is not None:
         seen: set[str] = set()
         for ev in events:
@@ -157,8 +170,16 @@ def plot_top_view(
                 raise InputError(f"events must be (x, y, label) triples, got {ev!r}")
             ex, ey, label = float(ev[0]), float(ev[1]), str(ev[2])
             marker, color = _EVENT_MARKERS.get(label, ("o", "white"))
-            sc = ax.scatter([ex], [ey], marker=marker, s=80, c=color, edgecolors="k", zorder=6,
-                            label=label if label not in seen else None)
+            sc = ax.scatter(
+                [ex],
+                [ey],
+                marker=marker,
+                s=80,
+                c=color,
+                edgecolors="k",
+                zorder=6,
+                label=label if label not in seen else None,
+            )
             ax.annotate(label, (ex, ey), xytext=(4, 4), textcoords="offset points", fontsize=8, zorder=6)
             if label not in seen:
                 handles.append(sc)

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -97,8 +98,14 @@ def plot_success(stats: Mapping[tuple[str, str], GroupStats], path: str | os.Pat
         bars = ax.bar(x - 0.4 + width * (k + 0.5), rates, width, label=planner, color=f"C{k % 10}")
         for b, n, r in zip(bars, ns, rates):
             if n:
-                ax.annotate(f"{r:.0f}", (b.get_x() + b.get_width() / 2, r), xytext=(0, 2),
-                            textcoords="offset points", ha="center", fontsize=7)
+                ax.annotate(
+                    f"{r:.0f}",
+                    (b.get_x() + b.get_width() / 2, r),
+                    xytext=(0, 2),
+                    textcoords="offset points",
+                    ha="center",
+                    fontsize=7,
+                )
     ax.set_xticks(x, diffs)
     ax.set_ylim(0, 110)
     ax.set_ylabel("success rate [%]")
@@ -144,8 +151,17 @@ def plot_trajectories(
                 x, y = r["trajectory"][-1]
                 events.append((x, y, r["event"]))
         path = out / f"{tb}.png"
-        fig = plot_top_view(hm, trajectories=trajs, events=events, start=recs[0]["start"], goal=recs[0]["goal"],
-                            hazards=hazards, title=f"{tb} ({recs[0]['difficulty']})", path=path, dpi=dpi)
+        fig = plot_top_view(
+            hm,
+            trajectories=trajs,
+            events=events,
+            start=recs[0]["start"],
+            goal=recs[0]["goal"],
+            hazards=hazards,
+            title=f"{tb} ({recs[0]['difficulty']})",
+            path=path,
+            dpi=dpi,
+        )
         fig.clf()
         paths.append(path)
     return paths
@@ -189,8 +205,9 @@ def write_report(
         text += "\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     md.write_text(text, encoding="utf-8")
     summary = out / "summary.json"
-    summary.write_text(json.dumps([g.to_dict() for g in stats.values()], indent=1, allow_nan=False) + "\n",
-                       encoding="utf-8")
+    summary.write_text(
+        json.dumps([g.to_dict() for g in stats.values()], indent=1, allow_nan=False) + "\n", encoding="utf-8"
+    )
     paths = {"markdown": md, "summary": summary}
     if stats:
         paths["success_plot"] = out / "success_by_difficulty.png"

@@ -53,10 +53,11 @@ import multiprocessing
 import os
 import time
 import zlib
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -133,7 +134,7 @@ class EpisodeSpec:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "EpisodeSpec":
+    def from_dict(cls, d: dict[str, Any]) -> EpisodeSpec:
         tb = dict(d["testbed"])
         for k in ("start", "goal"):
             if tb.get(k) is not None:
@@ -177,13 +178,15 @@ def episode_specs(
 ) -> list[EpisodeSpec]:
     """Every planner on every testbed (testbed-major order); ``tcbf_model`` only enters the T-CBF planners' specs."""
     model = None if tcbf_model is None else str(Path(tcbf_model).resolve())
-    return [EpisodeSpec(p, tb, timeout_s, map, model if p in TCBF_PLANNERS else None)
-            for tb in testbeds for p in planners]
+    return [
+        EpisodeSpec(p, tb, timeout_s, map, model if p in TCBF_PLANNERS else None) for tb in testbeds for p in planners
+    ]
 
 
 def _map_bounds(hm: Any) -> tuple[float, float, float, float]:
     """The area [m] a height map covers, between its outer cell centres (the env's off-map test)."""
-    return tuple(float(v) for v in hm.extent)
+    x0, x1, y0, y1 = (float(v) for v in hm.extent)
+    return (x0, x1, y0, y1)
 
 
 def _r(a: Any, nd: int = 4) -> list:
@@ -191,6 +194,7 @@ def _r(a: Any, nd: int = 4) -> list:
     arr = np.asarray(a, dtype=np.float64)
     out = np.round(arr, nd).tolist()
     if np.isnan(arr).any():
+
         def fix(x: Any) -> Any:
             return [fix(v) for v in x] if isinstance(x, list) else (None if x != x else x)
 
@@ -244,8 +248,9 @@ def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
         torch.manual_seed(seed)
         env = TerrainEnv(heightmap=hm, start=start, goal=goal, timeout=spec.timeout_s)
         try:
-            ctx = PlannerContext(seed=seed, dt=1.0 / env.control_rate, tcbf_model=spec.tcbf_model,
-                                 bounds=_map_bounds(hm))
+            ctx = PlannerContext(
+                seed=seed, dt=1.0 / env.control_rate, tcbf_model=spec.tcbf_model, bounds=_map_bounds(hm)
+            )
             controller, safety_filter = build_planner(spec.planner, ctx)
             res = run_episode(
                 env,
@@ -261,40 +266,46 @@ def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
             env.close()
     event = res.event
     plan_rej = np.asarray(res.plan_rejected) > 0
-    return ({
-        "planner": spec.planner,
-        "testbed": spec.testbed.id,
-        "difficulty": spec.testbed.difficulty,
-        "seed": int(spec.testbed.seed),
-        "episode_seed": int(seed),
-        "key": spec.key,
-        "timeout_s": float(spec.timeout_s),
-        "map": spec.map,
-        "tcbf_model": spec.tcbf_model,
-        "start": [float(v) for v in start],
-        "goal": [float(v) for v in goal],
-        "event": event,
-        "success": event == "goal",
-        "time_s": float(res.time_s),
-        "steps": int(res.n_steps),
-        "mean_roll": float(res.mean_abs_roll),
-        "mean_pitch": float(res.mean_abs_pitch),
-        "max_roll": float(res.max_abs_roll),
-        "max_pitch": float(res.max_abs_pitch),
-        "rollover": event == "rollover",
-        "immobilized": event == "immobilized",
-        "timeout": event == "timeout",
-        "off_map": event == "off_map",
-        "filtered": bool(safety_filter is not None),
-        "interventions": int(res.n_interventions),
-        "plan_rejected_steps": int(plan_rej.sum()),
-        "path_length": float(res.path_length),
-        "final_distance": float(res.final_distance),
-        "trajectory": [[round(float(x), 4), round(float(y), 4)] for x, y in res.states[:, :2]],
-        "trace": _trace(res),
-        "wall_s": time.perf_counter() - t0,
-        "step_ms": {"planner": _ms(res.planner_s), "filter": _ms(res.filter_s) if safety_filter is not None else []},
-    }, res)
+    return (
+        {
+            "planner": spec.planner,
+            "testbed": spec.testbed.id,
+            "difficulty": spec.testbed.difficulty,
+            "seed": int(spec.testbed.seed),
+            "episode_seed": int(seed),
+            "key": spec.key,
+            "timeout_s": float(spec.timeout_s),
+            "map": spec.map,
+            "tcbf_model": spec.tcbf_model,
+            "start": [float(v) for v in start],
+            "goal": [float(v) for v in goal],
+            "event": event,
+            "success": event == "goal",
+            "time_s": float(res.time_s),
+            "steps": int(res.n_steps),
+            "mean_roll": float(res.mean_abs_roll),
+            "mean_pitch": float(res.mean_abs_pitch),
+            "max_roll": float(res.max_abs_roll),
+            "max_pitch": float(res.max_abs_pitch),
+            "rollover": event == "rollover",
+            "immobilized": event == "immobilized",
+            "timeout": event == "timeout",
+            "off_map": event == "off_map",
+            "filtered": bool(safety_filter is not None),
+            "interventions": int(res.n_interventions),
+            "plan_rejected_steps": int(plan_rej.sum()),
+            "path_length": float(res.path_length),
+            "final_distance": float(res.final_distance),
+            "trajectory": [[round(float(x), 4), round(float(y), 4)] for x, y in res.states[:, :2]],
+            "trace": _trace(res),
+            "wall_s": time.perf_counter() - t0,
+            "step_ms": {
+                "planner": _ms(res.planner_s),
+                "filter": _ms(res.filter_s) if safety_filter is not None else [],
+            },
+        },
+        res,
+    )
 
 
 @dataclass
@@ -396,12 +407,12 @@ def run_benchmark(
                     finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                     for fut in finished:
                         spec = pending.pop(fut)
-                        exc = fut.exception()
-                        if exc is not None and not isinstance(exc, SafeFilterError):
+                        error = fut.exception()
+                        if error is not None and not isinstance(error, SafeFilterError):
                             for other in pending:
                                 other.cancel()
-                            raise exc
-                        finish(spec, None if exc else fut.result(), exc)
+                            raise error
+                        finish(spec, None if error else fut.result(), error)
     finally:
         if bar is not None:
             bar.close()

@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from safefilter.errors import ConfigError, TerrainError
 from safefilter.terrain.heightmap import HeightMap
@@ -103,8 +104,9 @@ def load_terrain(
     """
     from safefilter.terrain.dem import load_dem
 
-    hm = load_dem(path, horizontal_scale=scale, vertical_scale=vertical_scale, target_resolution=resolution,
-                  subtract_min=True)
+    hm = load_dem(
+        path, horizontal_scale=scale, vertical_scale=vertical_scale, target_resolution=resolution, subtract_min=True
+    )
     known = hm.known
     if not known.any():
         raise TerrainError(f"{path}: the DEM has no known cell")
@@ -122,8 +124,17 @@ def _load_generated(terrain: dict) -> tuple[Any, tuple, tuple, list]:
 
 
 def _load_dem_source(terrain: dict) -> tuple[Any, None, None, list]:
-    return load_terrain(terrain["path"], scale=terrain["scale"], vertical_scale=terrain.get("vertical_scale"),
-                        resolution=terrain["resolution"]), None, None, []
+    return (
+        load_terrain(
+            terrain["path"],
+            scale=terrain["scale"],
+            vertical_scale=terrain.get("vertical_scale"),
+            resolution=terrain["resolution"],
+        ),
+        None,
+        None,
+        [],
+    )
 
 
 TERRAIN_SOURCES: dict[str, Callable[[dict], tuple[Any, Any, Any, list]]] = {

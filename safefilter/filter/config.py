@@ -30,6 +30,7 @@ def check_barriers(barriers: Any) -> tuple[Barrier, ...]:
         seen.add(b.name)
     return bs
 
+
 def check_box(u_min: Any, u_max: Any) -> tuple[np.ndarray, np.ndarray]:
     try:
         lb = np.array(u_min, dtype=np.float64).reshape(-1)
@@ -46,6 +47,7 @@ def check_box(u_min: Any, u_max: Any) -> tuple[np.ndarray, np.ndarray]:
     if (lb == np.inf).any() or (ub == -np.inf).any():
         raise ConfigError("u_min must not be +inf and u_max must not be -inf")
     return lb, ub
+
 
 def check_weights(weights: Any, n: int) -> tuple[np.ndarray, str]:
     if weights is None:
@@ -69,6 +71,7 @@ def check_weights(weights: Any, n: int) -> tuple[np.ndarray, str]:
             raise ConfigError("a weight matrix must be positive definite") from None
         return 0.5 * (w + w.T), "matrix"
     raise ConfigError(f"weights must have shape ({n},) or ({n}, {n}), got {w.shape}")
+
 
 def check_backup(backup: Any, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     n = lb.shape[0]

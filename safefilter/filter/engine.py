@@ -25,9 +25,10 @@ through :class:`~safefilter.filter.solving.FilterSolver`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from time import perf_counter
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -209,9 +210,14 @@ def run_cuts(
     P, lb, ub = settings.P, settings.lb, settings.ub
     ntol = -tol
     run = EngineRun(
-        U=U0.copy(), projected=np.zeros(k, dtype=bool), h_next=np.full((m, k), np.nan),
-        active=np.zeros((m, k), dtype=bool), solver_status=np.full(k, None, dtype=object),
-        n_lin=np.ones(k, dtype=np.int64), A_last=np.zeros((k, m, n)), b_last=np.zeros((k, m)),
+        U=U0.copy(),
+        projected=np.zeros(k, dtype=bool),
+        h_next=np.full((m, k), np.nan),
+        active=np.zeros((m, k), dtype=bool),
+        solver_status=np.full(k, None, dtype=object),
+        n_lin=np.ones(k, dtype=np.int64),
+        A_last=np.zeros((k, m, n)),
+        b_last=np.zeros((k, m)),
     )
     Ap, bp = cut_rows(V0, G0, thr, U0)
     run.A_last[:], run.b_last[:] = Ap, bp
@@ -229,9 +235,12 @@ def run_cuts(
 
     def out_of_time(rows: np.ndarray, A: np.ndarray, b: np.ndarray) -> None:
         run.over_budget = True
-        to_policy(rows, A, b, [
-            f"time budget of {budget:g} s exhausted after {c} linearization(s)" for c in n_lin[rows].tolist()
-        ])
+        to_policy(
+            rows,
+            A,
+            b,
+            [f"time budget of {budget:g} s exhausted after {c} linearization(s)" for c in n_lin[rows].tolist()],
+        )
 
     while pending.size:
         if _budget_spent(settings, t_start):
@@ -253,7 +262,9 @@ def run_cuts(
             if settings.restart_at_backup:
                 cand = (
                     np.array([st[i] is _INFEASIBLE for i in bad_i.tolist()], dtype=bool)
-                    & ~restarted[bad] & (n_lin[bad] <= maxr) & (lin_pt[bad] != backup).any(axis=1)
+                    & ~restarted[bad]
+                    & (n_lin[bad] <= maxr)
+                    & (lin_pt[bad] != backup).any(axis=1)
                 )
             if cand.any():
                 # the cuts exclude every command in the box; for an h_next that is not concave in u
@@ -268,9 +279,12 @@ def run_cuts(
                 lin_pt[restart], lin_V[:, restart] = backup, Vb[:, safe]
                 run.A_last[restart], run.b_last[restart] = Ar, br
                 unsafe_i = bad_i[cand][~safe]
-                to_policy(rr[~safe], Ap[unsafe_i], bp[unsafe_i], [
-                    f"{why[i]}; the backup command violates the condition as well" for i in unsafe_i.tolist()
-                ])
+                to_policy(
+                    rr[~safe],
+                    Ap[unsafe_i],
+                    bp[unsafe_i],
+                    [f"{why[i]}; the backup command violates the condition as well" for i in unsafe_i.tolist()],
+                )
             other_i = bad_i[~cand]
             to_policy(bad[~cand], Ap[other_i], bp[other_i], [why[i] for i in other_i.tolist()])
             Ap, bp, X = Ap[good], bp[good], X[good]
@@ -304,10 +318,15 @@ def run_cuts(
             exhausted = n_lin[still] > maxr
             if exhausted.any():
                 worst = (Hx[:, exhausted] - thr[:, still[exhausted]]).min(axis=0)
-                to_policy(still[exhausted], Ap[exhausted], bp[exhausted], [
-                    f"the true condition is still violated (worst margin {w:.3g}) after {c} linearization(s)"
-                    for w, c in zip(worst.tolist(), n_lin[still[exhausted]].tolist())
-                ])
+                to_policy(
+                    still[exhausted],
+                    Ap[exhausted],
+                    bp[exhausted],
+                    [
+                        f"the true condition is still violated (worst margin {w:.3g}) after {c} linearization(s)"
+                        for w, c in zip(worst.tolist(), n_lin[still[exhausted]].tolist())
+                    ],
+                )
                 still, Ap, bp = still[~exhausted], Ap[~exhausted], bp[~exhausted]
         if still.size == 0 and restart.size == 0:
             break

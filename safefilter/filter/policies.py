@@ -15,9 +15,9 @@ status ``FALLBACK_BRAKE``, and the message says so.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from time import perf_counter
-from typing import Callable
 
 import numpy as np
 
@@ -33,9 +33,7 @@ __all__ = [
 ]
 
 
-SolveFn = Callable[
-    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, list]
-]
+SolveFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, list]]
 
 
 @dataclass(slots=True)
@@ -157,8 +155,10 @@ def _hold(ctx: PolicyContext) -> PolicyOutcome:
         what = "holding the last command" if ctx.batch_size is None else "holding the last batch's commands"
     else:
         u = np.tile(ctx.backup, (ctx.k, 1))
-        what = "no last command yet: backup command" if ctx.batch_size is None else (
-            "no last batch of this size: backup command"
+        what = (
+            "no last command yet: backup command"
+            if ctx.batch_size is None
+            else ("no last batch of this size: backup command")
         )
     return PolicyOutcome(u=u, status=[FilterStatus.FALLBACK_HOLD] * ctx.k, message=what)
 
@@ -236,4 +236,3 @@ def register_policy(name: str, policy: Policy) -> None:
     if not callable(policy):
         raise ConfigError(f"policy {name!r} must be callable")
     INFEASIBILITY_POLICIES[name] = policy
-

@@ -13,9 +13,9 @@ import numpy as np
 __all__ = ["cut_rows", "tight_barriers"]
 
 
-def cut_rows(values: np.ndarray, grads: np.ndarray, thresholds: np.ndarray, points: np.ndarray) -> tuple[
-    np.ndarray, np.ndarray
-]:
+def cut_rows(
+    values: np.ndarray, grads: np.ndarray, thresholds: np.ndarray, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The rows ``A u ≥ b`` of m barriers linearized at k points.
 
     Parameters

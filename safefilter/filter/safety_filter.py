@@ -98,8 +98,9 @@ runs for one command and for batches alike.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from time import perf_counter
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -210,9 +211,7 @@ class SafetyFilter:
         self.n = n
         self._W, self._weights_kind = check_weights(weights, n)
         if on_infeasible not in INFEASIBILITY_POLICIES:
-            raise ConfigError(
-                f"unknown on_infeasible {on_infeasible!r}; choose from {sorted(INFEASIBILITY_POLICIES)}"
-            )
+            raise ConfigError(f"unknown on_infeasible {on_infeasible!r}; choose from {sorted(INFEASIBILITY_POLICIES)}")
         self.on_infeasible = on_infeasible
         self._policy = INFEASIBILITY_POLICIES[on_infeasible]
         if linearize_at not in _LINEARIZE_AT:
@@ -237,8 +236,13 @@ class SafetyFilter:
         slack = on_infeasible == "slack"
         self._solver = FilterSolver(solver, solver_options or {}, n + 1 if slack else n, slack=slack)
         self._settings = EngineSettings(
-            P=np.ascontiguousarray(self._W), lb=self._lb, ub=self._ub, backup=self.backup, tol=self.tol,
-            max_relinearizations=self.max_relinearizations, restart_at_backup=restart_at_backup,
+            P=np.ascontiguousarray(self._W),
+            lb=self._lb,
+            ub=self._ub,
+            backup=self.backup,
+            tol=self.tol,
+            max_relinearizations=self.max_relinearizations,
+            restart_at_backup=restart_at_backup,
             time_budget=self.time_budget,
         )
         self._relaxable = np.array([bool(getattr(b, "relaxable", True)) for b in self._barriers], dtype=bool)
@@ -352,8 +356,20 @@ class SafetyFilter:
 
         if all(h - r >= ntol for h, r in zip(h_bar, thr)) and not (clipped and self._weights_kind == "matrix"):
             return self._finish(
-                ubar, FilterStatus.PASSED, h_now, h_bar, thr, self._no_active, 0.0, 0, None,
-                barrier_s, 0.0, t_start, "clipped into the box" if clipped else "", clipped,
+                ubar,
+                FilterStatus.PASSED,
+                h_now,
+                h_bar,
+                thr,
+                self._no_active,
+                0.0,
+                0,
+                None,
+                barrier_s,
+                0.0,
+                t_start,
+                "clipped into the box" if clipped else "",
+                clipped,
             )
 
         # the first linearization: at ū (the lazy gradients) or at the last command
@@ -370,30 +386,73 @@ class SafetyFilter:
         thr_a = np.array(thr).reshape(m, 1)
         ev = SingleEvaluator(barriers, obs)
         run = run_cuts(
-            ev, self._solver, self._settings, -(unom @ self._W)[None, :], thr_a, U0[None, :],
-            np.array(V0).reshape(m, 1), np.array(grads).reshape(m, 1, self.n), t_start, vectorized=False,
+            ev,
+            self._solver,
+            self._settings,
+            -(unom @ self._W)[None, :],
+            thr_a,
+            U0[None, :],
+            np.array(V0).reshape(m, 1),
+            np.array(grads).reshape(m, 1, self.n),
+            t_start,
+            vectorized=False,
         )
         barrier_s += ev.seconds
         n_lin = int(run.n_lin[0])
         if run.projected[0]:
             return self._finish(
-                run.U[0], FilterStatus.PROJECTED, h_now, run.h_next[:, 0].tolist(), thr,
-                dict(zip(self._names, run.active[:, 0].tolist())), 0.0, n_lin, run.solver_status[0],
-                barrier_s, run.qp_s, t_start, "clipped into the box; projected" if clipped else "", clipped,
+                run.U[0],
+                FilterStatus.PROJECTED,
+                h_now,
+                run.h_next[:, 0].tolist(),
+                thr,
+                dict(zip(self._names, run.active[:, 0].tolist())),
+                0.0,
+                n_lin,
+                run.solver_status[0],
+                barrier_s,
+                run.qp_s,
+                t_start,
+                "clipped into the box; projected" if clipped else "",
+                clipped,
             )
         ev.seconds = 0.0
         last = None if self._last_u is None else self._last_u[None, :]
         pol = self._apply_policy(ev, run, np.zeros(1, dtype=np.int64), unom[None, :], thr_a, last, None)
         message = f"{run.reasons[0]}; {pol.message}"
         return self._finish(
-            pol.U[0], pol.status[0], h_now, pol.h_next[:, 0].tolist(), thr,
-            dict(zip(self._names, pol.active[0].tolist())), float(pol.slack[0]), n_lin, pol.solver_status[0],
-            barrier_s + ev.seconds, run.qp_s + pol.qp_s, t_start, message, clipped,
+            pol.U[0],
+            pol.status[0],
+            h_now,
+            pol.h_next[:, 0].tolist(),
+            thr,
+            dict(zip(self._names, pol.active[0].tolist())),
+            float(pol.slack[0]),
+            n_lin,
+            pol.solver_status[0],
+            barrier_s + ev.seconds,
+            run.qp_s + pol.qp_s,
+            t_start,
+            message,
+            clipped,
         )
 
     def _finish(
-        self, u, status, h_now, h_next, thr, active, slack, n_lin, solver_status, barrier_s, qp_s, t_start,
-        message, clipped,
+        self,
+        u,
+        status,
+        h_now,
+        h_next,
+        thr,
+        active,
+        slack,
+        n_lin,
+        solver_status,
+        barrier_s,
+        qp_s,
+        t_start,
+        message,
+        clipped,
     ) -> FilterResult:
         names = self._names
         self._last_u = u
@@ -432,10 +491,23 @@ class SafetyFilter:
         k, m, n = rows.size, len(self._barriers), self.n
         cuts_A, cuts_b = _pad_cuts(run.cuts, m, n)
         ctx = PolicyContext(
-            u_nom=Unom, A=run.A_last[local], b=run.b_last[local], cuts_A=cuts_A, cuts_b=cuts_b,
-            rows=rows, batch_size=batch_size, reasons=list(run.reasons), backup=self.backup.copy(),
-            last_u=last_u, weights=self._W.copy(), u_min=self._lb.copy(), u_max=self._ub.copy(), tol=self.tol,
-            slack_weight=self.slack_weight, relaxable=self._relaxable.copy(), barrier_names=self._names,
+            u_nom=Unom,
+            A=run.A_last[local],
+            b=run.b_last[local],
+            cuts_A=cuts_A,
+            cuts_b=cuts_b,
+            rows=rows,
+            batch_size=batch_size,
+            reasons=list(run.reasons),
+            backup=self.backup.copy(),
+            last_u=last_u,
+            weights=self._W.copy(),
+            u_min=self._lb.copy(),
+            u_max=self._ub.copy(),
+            tol=self.tol,
+            slack_weight=self.slack_weight,
+            relaxable=self._relaxable.copy(),
+            barrier_names=self._names,
             solve=self._solver.callback(vectorized=batch_size is not None),
         )
         out = self._policy(ctx)
@@ -533,8 +605,16 @@ class SafetyFilter:
             del lazies  # frees the autograd graphs
             ev = BatchEvaluator(barriers, obs, Ubar, pending)
             run = run_cuts(
-                ev, self._solver, self._settings, -(Unom[pending] @ self._W), Thr[:, pending], Ubar[pending],
-                V[:, pending], G[:, pending], t_start, vectorized=True,
+                ev,
+                self._solver,
+                self._settings,
+                -(Unom[pending] @ self._W),
+                Thr[:, pending],
+                Ubar[pending],
+                V[:, pending],
+                G[:, pending],
+                t_start,
+                vectorized=True,
             )
             qp_s += run.qp_s
             done = pending[run.projected]
@@ -597,7 +677,9 @@ class _PolicyResult:
         status = np.empty(k, dtype=object)
         status[:] = list(out.status)
         slack = np.zeros(k) if out.slack is None else np.asarray(out.slack, dtype=np.float64).reshape(k)
-        active = np.zeros((k, m), dtype=bool) if out.active is None else np.asarray(out.active, dtype=bool).reshape(k, m)
+        active = (
+            np.zeros((k, m), dtype=bool) if out.active is None else np.asarray(out.active, dtype=bool).reshape(k, m)
+        )
         own = [None] * k if out.solver_status is None else list(out.solver_status)
         solver_status = np.array(engine_status, dtype=object).reshape(k)
         for i, s in enumerate(own):

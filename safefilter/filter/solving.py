@@ -127,8 +127,9 @@ class FilterSolver:
             if k == 1 and capabilities_of(backend).lists:
                 const = self._lists[id(P)] = (P, lb, ub, P.tolist(), lb.tolist(), ub.tolist())
         if const is not None:
-            x, status, msg = backend.solve_lists(const[3], q[0].tolist(), A[0].tolist(), b[0].tolist(),
-                                                 const[4], const[5])
+            x, status, msg = backend.solve_lists(
+                const[3], q[0].tolist(), A[0].tolist(), b[0].tolist(), const[4], const[5]
+            )
             if x is None:
                 why = f"QP solver {name!r} returned {status.value}" + (f" ({msg})" if msg else "")
                 return np.full((1, nv), np.nan), [status], [why]
@@ -170,8 +171,12 @@ class FilterSolver:
 
         def solve(P, q, A, b, lb, ub):
             X, statuses, _ = self.solve(
-                np.asarray(P, dtype=np.float64), np.asarray(q, dtype=np.float64), np.asarray(A, dtype=np.float64),
-                np.asarray(b, dtype=np.float64), np.asarray(lb, dtype=np.float64), np.asarray(ub, dtype=np.float64),
+                np.asarray(P, dtype=np.float64),
+                np.asarray(q, dtype=np.float64),
+                np.asarray(A, dtype=np.float64),
+                np.asarray(b, dtype=np.float64),
+                np.asarray(lb, dtype=np.float64),
+                np.asarray(ub, dtype=np.float64),
                 vectorized=vectorized,
             )
             return X, statuses

@@ -64,9 +64,10 @@ from __future__ import annotations
 
 import inspect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from time import perf_counter
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -277,6 +278,7 @@ class EpisodeResult:
 
     def summary(self) -> dict[str, Any]:
         """The scalar results as a JSON-compatible dict (no arrays)."""
+
         def med_ms(a: np.ndarray) -> float | None:
             return float(np.median(a) * 1e3) if a.size else None
 
@@ -301,8 +303,22 @@ class EpisodeResult:
         }
 
     # ------------------------------------------------------------------ serialization
-    _ARRAYS = ("time", "states", "nominal", "command", "applied", "plan_rejected", "plan_margin", "reward",
-               "observe_s", "planner_s", "filter_s", "env_s", "filter_barrier_s", "filter_qp_s")
+    _ARRAYS = (
+        "time",
+        "states",
+        "nominal",
+        "command",
+        "applied",
+        "plan_rejected",
+        "plan_margin",
+        "reward",
+        "observe_s",
+        "planner_s",
+        "filter_s",
+        "env_s",
+        "filter_barrier_s",
+        "filter_qp_s",
+    )
     _LISTS = ("status", "barrier_names", "plan_fallback", "events")
     _PER_BARRIER = ("h_now", "h_next", "margin")
 
@@ -331,12 +347,17 @@ class EpisodeResult:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "EpisodeResult":
+    def from_dict(cls, d: dict[str, Any]) -> EpisodeResult:
         """Inverse of :meth:`to_dict` (needs ``arrays=True``); :class:`InputError` on a malformed record."""
         try:
             n = len(d["nominal"])
-            kw: dict[str, Any] = {"dt": float(d["dt"]), "goal": _array(d["goal"]).reshape(2),
-                                  "seed": d.get("seed"), "meta": dict(d.get("meta") or {}), "event": d["event"]}
+            kw: dict[str, Any] = {
+                "dt": float(d["dt"]),
+                "goal": _array(d["goal"]).reshape(2),
+                "seed": d.get("seed"),
+                "meta": dict(d.get("meta") or {}),
+                "event": d["event"],
+            }
             for name in cls._ARRAYS:
                 kw[name] = _array(d[name])
             for name in ("nominal", "command", "applied"):
@@ -426,8 +447,9 @@ def run_episode(
     """
     if planner_map not in PLANNER_MAPS:
         raise ConfigError(f"unknown planner_map {planner_map!r}; choose one of {sorted(PLANNER_MAPS)}")
-    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer))
-                                  or max_steps < 1):
+    if max_steps is not None and (
+        isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1
+    ):
         raise ConfigError(f"max_steps must be a positive integer or None, got {max_steps!r}")
     if observe is None or isinstance(observe, str):
         observe = EnvObserver(env, map=observe or "local")
@@ -445,8 +467,9 @@ def run_episode(
     dt = float(getattr(observe, "dt", None) or (1.0 / rate if rate else float("nan")))
 
     obs, info = env.reset(seed=seed, options=options)
-    if callable(getattr(observe, "reset", None)):
-        observe.reset()  # a stateful observer (EnvObserver's footprint prior) starts a new episode
+    observer_reset = getattr(observe, "reset", None)
+    if callable(observer_reset):
+        observer_reset()  # a stateful observer (EnvObserver's footprint prior) starts a new episode
     controller.reset(seed=seed)
     if safety_filter is not None:
         safety_filter.reset()
@@ -454,11 +477,29 @@ def run_episode(
     goal = np.asarray(goal_attr if goal_attr is not None else obs["goal"], dtype=np.float64).reshape(2)
     names = [b.name for b in safety_filter.barriers] if safety_filter is not None else []
 
-    rec: dict[str, list] = {k: [] for k in (
-        "time", "states", "nominal", "command", "applied", "status", "plan_rejected", "plan_margin",
-        "plan_fallback", "reward", "events", "observe_s", "planner_s", "filter_s", "env_s",
-        "filter_barrier_s", "filter_qp_s")}
-    per_barrier = {k: {n: [] for n in names} for k in ("h_now", "h_next", "margin")}
+    rec: dict[str, list] = {
+        k: []
+        for k in (
+            "time",
+            "states",
+            "nominal",
+            "command",
+            "applied",
+            "status",
+            "plan_rejected",
+            "plan_margin",
+            "plan_fallback",
+            "reward",
+            "events",
+            "observe_s",
+            "planner_s",
+            "filter_s",
+            "env_s",
+            "filter_barrier_s",
+            "filter_qp_s",
+        )
+    }
+    per_barrier: dict[str, dict[str, list[float]]] = {k: {n: [] for n in names} for k in ("h_now", "h_next", "margin")}
     rec["time"].append(float(info.get("time", 0.0)))
     rec["states"].append(_state_vector(obs, info))
 

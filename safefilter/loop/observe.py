@@ -56,7 +56,8 @@ Only NumPy is needed here: nothing imports MuJoCo or gymnasium.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -83,11 +84,11 @@ def local_map_of(obs: dict, info: dict | None, resolution: float) -> HeightMap:
     return local_heightmap(obs, resolution)
 
 
-def _local(observer: "EnvObserver", obs: dict, info: dict | None) -> HeightMap:
+def _local(observer: EnvObserver, obs: dict, info: dict | None) -> HeightMap:
     return local_map_of(obs, info, observer.resolution)
 
 
-def _full(observer: "EnvObserver", obs: dict, info: dict | None) -> HeightMap:
+def _full(observer: EnvObserver, obs: dict, info: dict | None) -> HeightMap:
     if observer.env is None:
         raise ConfigError("map='full' needs the environment: EnvObserver(env, map='full')")
     hm = getattr(observer.env.unwrapped, "heightmap", None)
@@ -97,7 +98,7 @@ def _full(observer: "EnvObserver", obs: dict, info: dict | None) -> HeightMap:
 
 
 #: Registry of map sources: name → ``source(observer, obs, info) -> HeightMap``.
-MAP_SOURCES: dict[str, Callable[["EnvObserver", dict, dict | None], HeightMap]] = {
+MAP_SOURCES: dict[str, Callable[[EnvObserver, dict, dict | None], HeightMap]] = {
     "local": _local,
     "full": _full,
 }
@@ -140,8 +141,17 @@ class FootprintPrior:
         Centres [m] and prior heights [m] of the k cells inside the rectangle.
     """
 
-    def __init__(self, state, *, length: float, width: float, wheel_radius: float, margin: float,
-                 grid_origin: tuple[float, float], resolution: float) -> None:
+    def __init__(
+        self,
+        state,
+        *,
+        length: float,
+        width: float,
+        wheel_radius: float,
+        margin: float,
+        grid_origin: tuple[float, float],
+        resolution: float,
+    ) -> None:
         s = np.asarray(state, dtype=np.float64).reshape(-1)[:6]
         R = rotation_matrix_from_rpy(s[3], s[4], s[5])
         n = R[:, 2]  # body z axis in the world
@@ -201,7 +211,7 @@ def terrain_observation(
         Use this map instead of the observation's local map.
     """
     hm = local_map_of(obs, info, resolution) if heightmap is None else heightmap
-    last = (0.0, 0.0)
+    last: Any = (0.0, 0.0)  # array_like (v, omega); TerrainObservation converts it
     if info is not None and info.get("command") is not None:
         last = info["command"]
     return TerrainObservation(state=_state_of(obs, info), heightmap=hm, last_command=last, dt=dt)
@@ -242,9 +252,17 @@ class EnvObserver:
     TerrainEnv's ``reset`` returns) or by a call of :meth:`reset`.
     """
 
-    def __init__(self, env: Any = None, *, map: str = "local", resolution: float | None = None,
-                 dt: float | None = None, footprint_prior: bool = True, footprint_margin: float = 0.0,
-                 robot: Any = None) -> None:
+    def __init__(
+        self,
+        env: Any = None,
+        *,
+        map: str = "local",
+        resolution: float | None = None,
+        dt: float | None = None,
+        footprint_prior: bool = True,
+        footprint_margin: float = 0.0,
+        robot: Any = None,
+    ) -> None:
         if map not in MAP_SOURCES:
             raise ConfigError(f"unknown map source {map!r}; choose one of {sorted(MAP_SOURCES)}")
         base = getattr(env, "unwrapped", env)
@@ -296,14 +314,21 @@ class EnvObserver:
             if self._fresh or start:
                 r = self.robot
                 self._prior = FootprintPrior(
-                    _state_of(obs, info), length=r.length, width=r.width, wheel_radius=r.wheel_radius,
-                    margin=self.footprint_margin, grid_origin=hm.origin, resolution=hm.resolution,
+                    _state_of(obs, info),
+                    length=r.length,
+                    width=r.width,
+                    wheel_radius=r.wheel_radius,
+                    margin=self.footprint_margin,
+                    grid_origin=hm.origin,
+                    resolution=hm.resolution,
                 )
                 self._fresh = False
+            assert self._prior is not None  # built above at the episode's first observation
             hm = self._prior.apply(hm)
         return terrain_observation(obs, info, resolution=self.resolution, dt=self.dt, heightmap=hm)
 
     def __repr__(self) -> str:
-        return (f"EnvObserver(map={self.map!r}, resolution={self.resolution:g}, dt={self.dt:g}, "
-                f"footprint_prior={self.footprint_prior})")
-
+        return (
+            f"EnvObserver(map={self.map!r}, resolution={self.resolution:g}, dt={self.dt:g}, "
+            f"footprint_prior={self.footprint_prior})"
+        )

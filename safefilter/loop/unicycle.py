@@ -57,7 +57,7 @@ def simulate_unicycle(
     *,
     dt: float,
     steps: int,
-    safety_filter: "SafetyFilter | None" = None,
+    safety_filter: SafetyFilter | None = None,
     goal_tol: float = 0.05,
     controller_kwargs: dict | None = None,
 ) -> UnicycleRun:

@@ -40,7 +40,8 @@ the env's action box; a TerrainEnv clips what lies outside).
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,7 +49,10 @@ from safefilter.errors import ConfigError, SimulationError
 from safefilter.loop.observe import EnvObserver
 from safefilter.sim._deps import require
 
-gym = require("gymnasium")
+if TYPE_CHECKING:
+    import gymnasium as gym
+else:
+    gym = require("gymnasium")
 
 __all__ = ["SafetyFilterWrapper", "filter_summary"]
 
@@ -107,7 +111,7 @@ class SafetyFilterWrapper(gym.ActionWrapper):
         self.safety_filter = safety_filter
         self.make_obs = make_obs
         self.info_key = str(info_key)
-        self.last_result = None
+        self.last_result: Any = None  # what safety_filter.filter returned last (a FilterResult)
         self._barrier_obs: Any = None
         self._nominal: np.ndarray | None = None
 
@@ -121,8 +125,9 @@ class SafetyFilterWrapper(gym.ActionWrapper):
         reset = getattr(self.safety_filter, "reset", None)
         if callable(reset):
             reset()
-        if callable(getattr(self.make_obs, "reset", None)):
-            self.make_obs.reset()  # a stateful observer (EnvObserver's footprint prior) starts a new episode
+        observer_reset = getattr(self.make_obs, "reset", None)
+        if callable(observer_reset):
+            observer_reset()  # a stateful observer (EnvObserver's footprint prior) starts a new episode
         self.last_result = None
         self._barrier_obs = self.make_obs(obs, info)
         return obs, info

@@ -84,8 +84,8 @@ map's edge or outside it (default 100 — far above every other term).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 
@@ -151,8 +151,18 @@ class CostWeights:
     def __post_init__(self) -> None:
         if self.goal_norm not in GOAL_NORMS:
             raise ConfigError(f"unknown goal_norm {self.goal_norm!r}; choose one of {sorted(GOAL_NORMS)}")
-        for name in ("control", "goal", "stability", "w_x", "w_y", "w_roll", "w_pitch", "terminal", "off_map",
-                     "off_map_margin"):
+        for name in (
+            "control",
+            "goal",
+            "stability",
+            "w_x",
+            "w_y",
+            "w_roll",
+            "w_pitch",
+            "terminal",
+            "off_map",
+            "off_map_margin",
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"CostWeights.{name} must be a finite number >= 0, got {v!r}")

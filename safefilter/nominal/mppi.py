@@ -81,7 +81,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -231,7 +232,7 @@ class GoalStabilityMPC:
         self._sigma = torch.tensor(sigma, dtype=dtype)
         self._lo = torch.tensor(self.u_min, dtype=dtype)
         self._hi = torch.tensor(self.u_max, dtype=dtype)
-        scale = self.weights.control_scale
+        scale: tuple[float, ...] | None = self.weights.control_scale
         if scale is None:
             scale = tuple(max(abs(lo), abs(hi)) if hi == 0 else hi for lo, hi in zip(self.u_min, self.u_max))
             scale = tuple(s if s > 0 else 1.0 for s in scale)

@@ -20,8 +20,9 @@ when that module is imported (:mod:`safefilter.eval.runner` and
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from safefilter.errors import ConfigError, FileFormatError
 
@@ -124,4 +125,6 @@ def _make_wmvct(ctx: PlannerContext) -> tuple[Any, Any]:
 
 
 register_planner("wmvct", _make_wmvct, "WM-VCT-style tree search: 11 steering angles, depth 5, tilt cost above 10°")
-register_planner("mppi", lambda ctx: (mppi_controller(ctx), None), "MPPI, goal + stability cost, no barrier (TAL's role)")
+register_planner(
+    "mppi", lambda ctx: (mppi_controller(ctx), None), "MPPI, goal + stability cost, no barrier (TAL's role)"
+)

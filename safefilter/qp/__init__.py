@@ -3,6 +3,7 @@
 See :mod:`safefilter.qp.problem` for the sign convention (rows are ``A x ≥ b``).
 """
 
+from safefilter.qp import backends as _backends  # noqa: F401  (registers the built-ins)
 from safefilter.qp.capabilities import SolverCapabilities, capabilities_of
 from safefilter.qp.problem import QP, QPSolution, QPStatus
 from safefilter.qp.registry import (
@@ -13,7 +14,6 @@ from safefilter.qp.registry import (
     register_solver,
     solve_qp,
 )
-from safefilter.qp import backends as _backends  # noqa: F401  (registers the built-ins)
 
 __all__ = [
     "QP",

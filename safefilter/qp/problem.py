@@ -71,7 +71,7 @@ class QP:
         b: np.ndarray | None = None,
         lb: np.ndarray | None = None,
         ub: np.ndarray | None = None,
-    ) -> "QP":
+    ) -> QP:
         """Validate and convert the arrays to float64; missing parts mean "none"."""
         q = np.asarray(q, dtype=np.float64).reshape(-1)
         n = q.shape[0]

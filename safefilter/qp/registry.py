@@ -9,8 +9,9 @@ it shows up in :func:`available_solvers` only when that package imports.
 from __future__ import annotations
 
 import importlib.util
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 from safefilter.errors import SolverNotFoundError
 from safefilter.qp.problem import QP, QPSolution
@@ -75,9 +76,7 @@ def make_solver(name: str, **options) -> QPBackend:
     try:
         entry = SOLVERS[name]
     except KeyError:
-        raise SolverNotFoundError(
-            f"unknown QP solver {name!r}; registered: {sorted(SOLVERS)}"
-        ) from None
+        raise SolverNotFoundError(f"unknown QP solver {name!r}; registered: {sorted(SOLVERS)}") from None
     if not _importable(entry.requires):
         raise SolverNotFoundError(
             f"QP solver {name!r} needs the package {entry.pip_name!r}: pip install {entry.pip_name}"

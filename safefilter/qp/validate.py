@@ -49,8 +49,10 @@ def solve_checked(backend: Any, qp: QP, *, name: str | None = None) -> tuple[np.
     except Exception as exc:  # noqa: BLE001 - a failing backend is a status, not a crash
         return None, QPStatus.SOLVER_ERROR, f"QP solver {name!r} raised {type(exc).__name__}: {exc}"
     if not isinstance(sol, QPSolution) or not isinstance(sol.status, QPStatus):
-        return None, QPStatus.SOLVER_ERROR, (
-            f"QP solver {name!r} returned {type(sol).__name__}, not a QPSolution with a QPStatus"
+        return (
+            None,
+            QPStatus.SOLVER_ERROR,
+            (f"QP solver {name!r} returned {type(sol).__name__}, not a QPSolution with a QPStatus"),
         )
     status = sol.status
     if status is not _OPTIMAL:
@@ -62,8 +64,10 @@ def solve_checked(backend: Any, qp: QP, *, name: str | None = None) -> tuple[np.
     except (TypeError, ValueError):
         x = None
     if x is None or x.shape != (n,) or np.asarray(sol.x).dtype.kind != "f":
-        return None, status, (
-            f"QP solver {name!r} returned optimal with an unusable solution (not {n} finite numbers inside the box)"
+        return (
+            None,
+            status,
+            (f"QP solver {name!r} returned optimal with an unusable solution (not {n} finite numbers inside the box)"),
         )
     X, why = validate_points(x[None, :], qp.A[None], qp.b[None], qp.lb, qp.ub)
     if why:

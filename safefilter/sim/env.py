@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -53,7 +53,10 @@ from safefilter.sim.model import CrawlerParams
 from safefilter.sim.world import World
 from safefilter.terrain.heightmap import HeightMap
 
-gym = require("gymnasium")
+if TYPE_CHECKING:
+    import gymnasium as gym
+else:
+    gym = require("gymnasium")
 spaces = gym.spaces
 
 __all__ = ["RewardWeights", "TerrainEnv"]

@@ -10,8 +10,8 @@ States are arrays whose first six entries are (x, y, z, roll, pitch, yaw) [m, ra
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -75,7 +75,7 @@ class EventDetector:
         criteria: SafetyCriteria = DEFAULT_CRITERIA,
         *,
         bounds: Sequence[float] | None = None,
-        goal: Sequence[float] | None = None,
+        goal: Sequence[float] | np.ndarray | None = None,
         off_map_margin: float = 0.0,
     ):
         if not isinstance(criteria, SafetyCriteria):

@@ -172,11 +172,7 @@ class CrawlerParams:
     def total_mass(self) -> float:
         """Mass of the whole robot [kg]."""
         return (
-            self.chassis_mass
-            + 2 * self.bumper_mass
-            + 2 * self.axle_mass
-            + 4 * self.knuckle_mass
-            + 4 * self.wheel_mass
+            self.chassis_mass + 2 * self.bumper_mass + 2 * self.axle_mass + 4 * self.knuckle_mass + 4 * self.wheel_mass
         )
 
     @property
@@ -241,8 +237,9 @@ class HFieldLayout:
         )
 
 
-def hfield_layout_for(shape: tuple[int, int], resolution: float, z_range: float, *, border_m: float = 0.5,
-                      min_z_span: float = 1.0) -> HFieldLayout:
+def hfield_layout_for(
+    shape: tuple[int, int], resolution: float, z_range: float, *, border_m: float = 0.5, min_z_span: float = 1.0
+) -> HFieldLayout:
     """A layout for maps of ``shape`` at ``resolution`` [m] with heights spanning ``z_range`` [m].
 
     ``z_span`` is at least ``min_z_span`` and 25 % above ``z_range`` so that later maps
@@ -250,8 +247,9 @@ def hfield_layout_for(shape: tuple[int, int], resolution: float, z_range: float,
     """
     border = int(np.ceil(border_m / resolution))
     z_span = max(float(min_z_span), 1.25 * float(z_range))
-    return HFieldLayout(map_shape=(int(shape[0]), int(shape[1])), resolution=float(resolution), border=border,
-                        z_span=z_span)
+    return HFieldLayout(
+        map_shape=(int(shape[0]), int(shape[1])), resolution=float(resolution), border=border, z_span=z_span
+    )
 
 
 def hfield_data_from_heights(heights: np.ndarray, layout: HFieldLayout) -> tuple[np.ndarray, float]:

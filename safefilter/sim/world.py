@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from safefilter.dynamics.frames import rotation_matrix_from_rpy, rpy_from_quaternion
 from safefilter.errors import ConfigError, InputError, SimulationError, TerrainError
+from safefilter.sim._deps import require
 from safefilter.sim.ackermann import AckermannTargets, ackermann_targets
 from safefilter.sim.model import (
     WHEEL_NAMES,
@@ -25,10 +27,12 @@ from safefilter.sim.model import (
     hfield_data_from_heights,
     hfield_layout_for,
 )
-from safefilter.sim._deps import require
 from safefilter.terrain.heightmap import HeightMap
 
-mujoco = require("mujoco")
+if TYPE_CHECKING:
+    import mujoco
+else:
+    mujoco = require("mujoco")
 
 __all__ = ["RobotState", "World", "STATE_FIELDS"]
 
@@ -113,13 +117,15 @@ class World:
         self.border = float(border)
         self._model = None
         self._layout: HFieldLayout | None = None
+        self._heightmap: HeightMap  # set by set_terrain
         self.set_terrain(heightmap)
 
     # ------------------------------------------------------------------ building
     def _build(self, heightmap: HeightMap) -> None:
         h = heightmap.heights
-        layout = hfield_layout_for(heightmap.shape, heightmap.resolution, float(h.max() - h.min()),
-                                   border_m=self.border)
+        layout = hfield_layout_for(
+            heightmap.shape, heightmap.resolution, float(h.max() - h.min()), border_m=self.border
+        )
         center = self._center(heightmap)
         try:
             model = mujoco.MjModel.from_xml_string(build_mjcf(layout, center, self.params))
@@ -156,8 +162,12 @@ class World:
                 logger.info(
                     "rebuilding the MuJoCo model: the hfield was built for %s cells at %g m with %.2f m of relief; "
                     "the new map has %s cells at %g m and %.2f m of relief",
-                    self._layout.map_shape, self._layout.resolution, self._layout.z_span,
-                    heightmap.shape, heightmap.resolution, z_range,
+                    self._layout.map_shape,
+                    self._layout.resolution,
+                    self._layout.z_span,
+                    heightmap.shape,
+                    heightmap.resolution,
+                    z_range,
                 )
             self._build(heightmap)
         assert self._layout is not None and self._model is not None
@@ -171,13 +181,13 @@ class World:
 
     # ------------------------------------------------------------------ accessors
     @property
-    def model(self) -> "mujoco.MjModel":
+    def model(self) -> mujoco.MjModel:
         """The compiled MuJoCo model."""
         assert self._model is not None
         return self._model
 
     @property
-    def data(self) -> "mujoco.MjData":
+    def data(self) -> mujoco.MjData:
         """The MuJoCo data."""
         return self._data
 
@@ -216,8 +226,9 @@ class World:
         """
         m, d = self.model, self._data
         top = float(m.geom_pos[self._terrain_geom][2]) + self.layout.z_span + 1.0
-        dist = mujoco.mj_rayHfield(m, d, self._terrain_geom, np.array([float(x), float(y), top]),
-                                   np.array([0.0, 0.0, -1.0]))
+        dist = mujoco.mj_rayHfield(
+            m, d, self._terrain_geom, np.array([float(x), float(y), top]), np.array([0.0, 0.0, -1.0])
+        )
         if dist < 0:
             return float("nan")
         return top - dist

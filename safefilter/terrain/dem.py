@@ -32,9 +32,9 @@ touches one.
 from __future__ import annotations
 
 import os
-import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
+from typing import cast
 
 import numpy as np
 
@@ -254,7 +254,7 @@ def _read_geotiff(p: Path, resolution) -> dict:
         ) from None
     try:
         with tifffile.TiffFile(p) as tf:
-            page = tf.pages[0]
+            page = cast("tifffile.TiffPage", tf.pages[0])  # the first page is always a TiffPage
             cells = int(np.prod(page.shape, dtype=np.float64))
             if cells > MAX_DEM_CELLS:
                 raise FileFormatError(
@@ -263,8 +263,8 @@ def _read_geotiff(p: Path, resolution) -> dict:
                 )
             data = page.asarray()
             tags = page.tags
-            scale = tags.get("ModelPixelScaleTag")
-            scale = tuple(float(s) for s in scale.value) if scale is not None else None
+            scale_tag = tags.get("ModelPixelScaleTag")
+            scale = tuple(float(s) for s in scale_tag.value) if scale_tag is not None else None
             gk = tags.get("GeoKeyDirectoryTag")
             geokeys = _geokeys(gk.value) if gk is not None else {}
             nd = tags.get("GDAL_NODATA")
@@ -279,7 +279,9 @@ def _read_geotiff(p: Path, resolution) -> dict:
     if data.ndim == 3 and 1 in (data.shape[0], data.shape[-1]):  # one band stored as (1, H, W) or (H, W, 1)
         data = data.reshape(data.shape[1:] if data.shape[0] == 1 else data.shape[:2])
     if data.ndim != 2 or data.dtype.kind not in "iuf":
-        raise FileFormatError(f"{p}: expected one band of numeric elevations, got dtype {data.dtype} shape {data.shape}")
+        raise FileFormatError(
+            f"{p}: expected one band of numeric elevations, got dtype {data.dtype} shape {data.shape}"
+        )
     out: dict = {"heights": data, "layout": "raster"}
     if resolution is None:
         if scale is None or len(scale) < 2:

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 from scipy import ndimage
@@ -345,7 +346,7 @@ testbed_seeds.__test__ = False  # type: ignore[attr-defined]  # a "test*" name p
 
 
 def seed_split(seed: int) -> str | None:
-    """"train", "eval", or None for a seed outside both ranges."""
+    """ "train", "eval", or None for a seed outside both ranges."""
     for name, r in _SPLITS.items():
         if seed in r:
             return name
@@ -523,7 +524,7 @@ def _lane(rng, layout: TestbedLayout, start, goal) -> np.ndarray:
     xs = (0.28 * layout.length, 0.72 * layout.length)
     yl = [start[1] + (xw - start[0]) / (goal[0] - start[0]) * (goal[1] - start[1]) for xw in xs]
     room = {1.0: min(hi - y for y in yl), -1.0: min(y - lo for y in yl)}
-    sides = [sd for sd, r in room.items() if r >= layout.lane_offset[0]] or [max(room, key=room.get)]
+    sides = [sd for sd, r in room.items() if r >= layout.lane_offset[0]] or [max(room, key=room.__getitem__)]
     side = float(rng.choice(sides))
     pts = [start[:2]]
     for xw, y in zip(xs, yl):
@@ -538,7 +539,9 @@ def _line_hazard(fpos, canvas, rng, p: DifficultyParams, kind: str, x: float, y:
     if kind == "ledge":
         h = _u(rng, p.line_ledge_height)
         length = rng.uniform(0.6, 0.9)
-        _stamp_ledge(fpos, canvas, x, y, length, rng.uniform(0.2, 0.3), h, heading + math.pi / 2 + rng.uniform(-0.3, 0.3))
+        _stamp_ledge(
+            fpos, canvas, x, y, length, rng.uniform(0.2, 0.3), h, heading + math.pi / 2 + rng.uniform(-0.3, 0.3)
+        )
         return Hazard("ledge", x, y, length / 2, h, on_line=True)
     if kind == "mound":
         h = _u(rng, p.mound_height)
@@ -666,7 +669,7 @@ def generate(
     p = _params(difficulty)
     layout = TestbedLayout() if layout is None else layout
     if seed is None:
-        seed = int(np.random.SeedSequence().entropy % (2**63))
+        seed = int(cast(int, np.random.SeedSequence().entropy) % (2**63))  # int when drawn from the OS
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
     rng = np.random.default_rng([int(seed), p.code])

@@ -93,7 +93,7 @@ class HeightMap:
     @property
     def shape(self) -> tuple[int, int]:
         """(nx, ny) cells."""
-        return self.heights.shape  # type: ignore[return-value]
+        return self.heights.shape
 
     @property
     def x_max(self) -> float:
@@ -243,7 +243,7 @@ class HeightMap:
             cache[k] = factory()
         return cache[k]
 
-    def resampled(self, resolution: float) -> "HeightMap":
+    def resampled(self, resolution: float) -> HeightMap:
         """This terrain on a grid of another cell size [m], by bilinear interpolation.
 
         The new grid starts at the same origin and covers as much of the old
@@ -265,7 +265,7 @@ class HeightMap:
         h = self.height_at(xs[:, None], ys[None, :])
         return HeightMap(h, res, self.origin)
 
-    def with_heights(self, heights: np.ndarray) -> "HeightMap":
+    def with_heights(self, heights: np.ndarray) -> HeightMap:
         """A new map of the same grid with other heights."""
         return HeightMap(heights, self.resolution, self.origin)
 

@@ -374,14 +374,16 @@ class MapTensor:
         self.shape: tuple[int, int] = heightmap.shape
         grid = _filled_grid(heightmap, fill)
         self._filled_np = grid.heights
-        self.heights = torch.from_numpy(np.array(grid.heights)).to(dtype=dtype, device=device).reshape(1, 1, *self.shape)
+        self.heights = (
+            torch.from_numpy(np.array(grid.heights)).to(dtype=dtype, device=device).reshape(1, 1, *self.shape)
+        )
         self.known = torch.from_numpy(np.array(grid.known)).to(device=device)
         self.all_known = grid.all_known
         self._block_known_np = grid.block_known
         self._cache: dict[tuple, tuple[Any, Any]] = {(dtype, self.heights.device): (self.heights, self.known)}
 
     @classmethod
-    def from_heightmap(cls, heightmap: HeightMap, **kwargs) -> "MapTensor":
+    def from_heightmap(cls, heightmap: HeightMap, **kwargs) -> MapTensor:
         """Same as ``MapTensor(heightmap, **kwargs)``."""
         return cls(heightmap, **kwargs)
 

@@ -7,7 +7,6 @@ dependency on the simulator.
 """
 
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
-
 from safefilter.barriers.tcbf.io import (
     DEFAULT_MODEL_NAME,
     MODEL_SCHEMA_VERSION,

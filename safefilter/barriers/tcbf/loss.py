@@ -59,7 +59,7 @@ def _triple(value: Any, name: str) -> tuple[float, float, float]:
         raise ConfigError(f"{name} must be three non-negative numbers, got {value!r}") from exc
     if len(out) != 3 or not all(math.isfinite(v) and v >= 0 for v in out):
         raise ConfigError(f"{name} must be three non-negative finite numbers, got {value!r}")
-    return out  # type: ignore[return-value]
+    return out
 
 
 def _check_gamma(gamma: Any) -> float:

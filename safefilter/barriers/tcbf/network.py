@@ -308,6 +308,8 @@ class TCBF(nn.Module):
     float64 model (inputs are cast to the parameters' dtype).
     """
 
+    command_scale: torch.Tensor  # buffer registered in __init__
+
     def __init__(self, config: TCBFConfig | None = None) -> None:
         super().__init__()
         config = TCBFConfig() if config is None else config

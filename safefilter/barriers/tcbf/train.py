@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
 from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -43,7 +43,17 @@ from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
 from safefilter.data.dataset import TransitionDataset
 from safefilter.errors import ConfigError, InputError
 
-__all__ = ["SELECTIONS", "calibrate_offset", "with_offset", "TrainConfig", "Metrics", "EpochRecord", "TrainResult", "train_tcbf", "evaluate_tcbf"]
+__all__ = [
+    "SELECTIONS",
+    "calibrate_offset",
+    "with_offset",
+    "TrainConfig",
+    "Metrics",
+    "EpochRecord",
+    "TrainResult",
+    "train_tcbf",
+    "evaluate_tcbf",
+]
 
 
 @dataclass(frozen=True)
@@ -144,15 +154,15 @@ class TrainConfig:
             raise ConfigError(f"invalid TrainConfig fields: {exc}") from exc
 
 
-def _select_last(val_terms: dict[str, float] | None, val_metrics: "Metrics | None") -> float:
+def _select_last(val_terms: dict[str, float] | None, val_metrics: Metrics | None) -> float:
     return 0.0
 
 
-def _select_val_loss(val_terms: dict[str, float] | None, val_metrics: "Metrics | None") -> float:
+def _select_val_loss(val_terms: dict[str, float] | None, val_metrics: Metrics | None) -> float:
     return -val_terms["total"] if val_terms is not None else -math.inf
 
 
-def _select_val_score(val_terms: dict[str, float] | None, val_metrics: "Metrics | None") -> float:
+def _select_val_score(val_terms: dict[str, float] | None, val_metrics: Metrics | None) -> float:
     if val_metrics is None:
         return -math.inf
     m = val_metrics
@@ -160,7 +170,7 @@ def _select_val_score(val_terms: dict[str, float] | None, val_metrics: "Metrics 
     return m.accuracy - 2.0 * max(0.0, m.false_safe_rate - 0.05) + 0.5 * cbf
 
 
-SELECTIONS: dict[str, Callable[[dict[str, float] | None, "Metrics | None"], float]] = {
+SELECTIONS: dict[str, Callable[[dict[str, float] | None, Metrics | None], float]] = {
     "last": _select_last,
     "val_loss": _select_val_loss,
     "val_score": _select_val_score,
@@ -217,7 +227,8 @@ class Metrics:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Metrics:
         """Inverse of :meth:`to_dict`."""
-        return cls(**{k: (math.nan if v is None else v) for k, v in data.items()})
+        values: dict[str, Any] = {k: (math.nan if v is None else v) for k, v in data.items()}
+        return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -553,6 +564,8 @@ def _train(
                 postfix["val_false_safe"] = f"{val_metrics.false_safe_rate:.3f}"
             bar.set_postfix(postfix)
         bar.close()
+        # set at the first epoch unless every epoch scored NaN (a diverged val_loss)
+        assert best_state is not None, "no epoch had a comparable selection score"
         model.load_state_dict(best_state)
 
     model = model.cpu().eval()

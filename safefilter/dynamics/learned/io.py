@@ -118,8 +118,13 @@ def load_learned_dynamics(path: str | os.PathLike) -> LearnedKinodynamicModel:
         raise FileFormatError(f"dynamics model file {jpath} cannot be read as JSON: {exc}") from exc
     if not isinstance(doc, dict):
         raise FileFormatError(f"dynamics model file {jpath} must hold a JSON object")
-    check_format(doc, DYNAMICS_FORMAT, DYNAMICS_SCHEMA_VERSION, where=f"dynamics model file {jpath}",
-                 kind="learned dynamics model file")
+    check_format(
+        doc,
+        DYNAMICS_FORMAT,
+        DYNAMICS_SCHEMA_VERSION,
+        where=f"dynamics model file {jpath}",
+        kind="learned dynamics model file",
+    )
     try:
         config = LearnedDynamicsConfig.from_dict(doc["config"])
         wname = doc["weights_file"]
@@ -137,7 +142,7 @@ def load_learned_dynamics(path: str | os.PathLike) -> LearnedKinodynamicModel:
         raise FileFormatError(f"weights file {wpath} does not match the sha256 in {jpath} (corrupted or replaced)")
     try:
         n = int.from_bytes(blob[:8], "little")
-        meta = json.loads(blob[8:8 + n].decode("utf-8")).get("__metadata__") or {}
+        meta = json.loads(blob[8 : 8 + n].decode("utf-8")).get("__metadata__") or {}
         state = safetensors.torch.load(blob)
     except Exception as exc:  # the safetensors parser's errors are all format errors
         raise FileFormatError(f"weights file {wpath} cannot be parsed: {type(exc).__name__}: {exc}") from exc
@@ -152,7 +157,9 @@ def load_learned_dynamics(path: str | os.PathLike) -> LearnedKinodynamicModel:
     for name, ref in expected.items():
         t = state[name]
         if t.shape != ref.shape or t.dtype != torch.float32:
-            raise FileFormatError(f"{wpath}: tensor {name!r} is {tuple(t.shape)} {t.dtype}, expected {tuple(ref.shape)}")
+            raise FileFormatError(
+                f"{wpath}: tensor {name!r} is {tuple(t.shape)} {t.dtype}, expected {tuple(ref.shape)}"
+            )
         if not bool(torch.isfinite(t).all()):
             raise FileFormatError(f"{wpath}: tensor {name!r} has non-finite values")
     net.load_state_dict(state, strict=True)

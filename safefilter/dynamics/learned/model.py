@@ -50,12 +50,11 @@ Training (:func:`~safefilter.dynamics.learned.train.train_learned_dynamics`)
 and files (:mod:`safefilter.dynamics.learned.io`) live beside this module.
 """
 
-
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -78,6 +77,7 @@ __all__ = [
 
 OUTPUT_NAMES = ("dx_body", "dy_body", "dyaw", "roll_next", "pitch_next", "dz")
 """The six predicted quantities, in order (metres and radians)."""
+
 
 def _ints(value: Any, name: str) -> tuple[int, ...]:
     try:
@@ -137,7 +137,9 @@ class LearnedDynamicsConfig:
             raise ConfigError("LearnedDynamicsConfig conv_channels, conv_kernels, conv_strides must be equally long")
         scale = tuple(float(v) for v in self.output_scale)
         if len(scale) != 6 or not all(math.isfinite(v) and v > 0 for v in scale):
-            raise ConfigError(f"LearnedDynamicsConfig.output_scale must be 6 positive numbers, got {self.output_scale!r}")
+            raise ConfigError(
+                f"LearnedDynamicsConfig.output_scale must be 6 positive numbers, got {self.output_scale!r}"
+            )
         object.__setattr__(self, "output_scale", scale)
         for name in ("dt", "height_clip", "resolution", "v_scale", "omega_scale"):
             v = getattr(self, name)
@@ -147,8 +149,12 @@ class LearnedDynamicsConfig:
 
     def patch_spec(self) -> PatchSpec:
         """The patch geometry."""
-        return PatchSpec(rows=int(self.rows), cols=int(self.cols), resolution=float(self.resolution),
-                         forward_offset=float(self.forward_offset))
+        return PatchSpec(
+            rows=int(self.rows),
+            cols=int(self.cols),
+            resolution=float(self.resolution),
+            forward_offset=float(self.forward_offset),
+        )
 
     def conv_output_size(self) -> tuple[int, int]:
         h, w = self.rows, self.cols
@@ -247,13 +253,22 @@ def dynamics_targets(state_t: np.ndarray, state_next: np.ndarray) -> np.ndarray:
     d = s1[:, :2] - s0[:, :2]
     c, s = np.cos(s0[:, 5]), np.sin(s0[:, 5])
     dyaw = (s1[:, 5] - s0[:, 5] + np.pi) % (2 * np.pi) - np.pi
-    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dyaw, s1[:, 3], s1[:, 4],
-                     s1[:, 2] - s0[:, 2]], axis=1)
+    return np.stack(
+        [c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dyaw, s1[:, 3], s1[:, 4], s1[:, 2] - s0[:, 2]], axis=1
+    )
 
 
 # ---------------------------------------------------------------------- network
+def _output_layer(mlp: nn.Sequential) -> nn.Linear:
+    """The last layer of :class:`ForwardDynamicsNet`'s MLP (a Linear; its weight's dtype is the net's)."""
+    return cast(nn.Linear, mlp[-1])
+
+
 class ForwardDynamicsNet(nn.Module):
     """CNN over the patch + MLP over [features, roll, pitch, v, ω, analytic prediction] → 6 outputs."""
+
+    output_scale: torch.Tensor  # buffers registered in __init__
+    input_scale: torch.Tensor
 
     def __init__(self, config: LearnedDynamicsConfig) -> None:
         super().__init__()
@@ -274,18 +289,20 @@ class ForwardDynamicsNet(nn.Module):
                 mlp.append(nn.SiLU())
         self.mlp = nn.Sequential(*mlp)
         with torch.no_grad():  # start at the analytic answer (residual) / at zero
-            self.mlp[-1].weight.mul_(0.1)
-            self.mlp[-1].bias.zero_()
+            out = _output_layer(self.mlp)
+            out.weight.mul_(0.1)
+            out.bias.zero_()
         self.register_buffer("output_scale", torch.tensor(config.output_scale, dtype=torch.float32), persistent=False)
         self.register_buffer(
-            "input_scale", torch.tensor([1.0, 1.0, config.v_scale, config.omega_scale], dtype=torch.float32),
+            "input_scale",
+            torch.tensor([1.0, 1.0, config.v_scale, config.omega_scale], dtype=torch.float32),
             persistent=False,
         )
 
     def forward(self, patch: torch.Tensor, roll_pitch: torch.Tensor, u: torch.Tensor, baseline: torch.Tensor):
         """Outputs (B, 6) in the units of :data:`OUTPUT_NAMES` (corrections when residual)."""
         cfg = self.config
-        dtype = self.mlp[-1].weight.dtype
+        dtype = _output_layer(self.mlp).weight.dtype
         patch = patch.to(dtype)
         mask = patch == patch
         heights = torch.nan_to_num(patch, nan=0.0).clamp(-cfg.height_clip, cfg.height_clip) / cfg.height_clip
@@ -318,7 +335,7 @@ class LearnedKinodynamicModel:
 
     @property
     def dtype(self) -> torch.dtype:
-        return self.net.mlp[-1].weight.dtype
+        return _output_layer(self.net.mlp).weight.dtype
 
     def _map(self, terrain: Any, dtype: torch.dtype) -> MapTensor:
         if isinstance(terrain, MapTensor):
@@ -364,7 +381,9 @@ class LearnedKinodynamicModel:
         U = u.expand(*batch, 2).reshape(n, 2)
         # one state shared by many commands (the barrier's and the planner's case): one patch
         src = state.reshape(-1, 6) if math.prod(state.shape[:-1]) == 1 else S
-        patches = extract_patches_torch(mt, src[:, [0, 1, 5]], self.patch_spec, z_ref=src[:, 2], nan_unknown=True).heights
+        patches = extract_patches_torch(
+            mt, src[:, [0, 1, 5]], self.patch_spec, z_ref=src[:, 2], nan_unknown=True
+        ).heights
         if patches.shape[0] != n:
             patches = patches.expand(n, *patches.shape[1:])
         d = self.predict(patches, S[:, 3:5], U)

@@ -116,7 +116,10 @@ def _rmse(pred: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
     f = lambda v: float(torch.sqrt(torch.mean(v * v))) if v.numel() else math.nan  # noqa: E731
     return {
         "position": float(torch.sqrt(torch.mean(e[:, 0] ** 2 + e[:, 1] ** 2))) if len(e) else math.nan,
-        "roll": f(e[:, 3]), "pitch": f(e[:, 4]), "yaw": f(e[:, 2]), "z": f(e[:, 5]),
+        "roll": f(e[:, 3]),
+        "pitch": f(e[:, 4]),
+        "yaw": f(e[:, 2]),
+        "z": f(e[:, 5]),
     }
 
 
@@ -128,13 +131,23 @@ def evaluate_dynamics(model: LearnedKinodynamicModel, dataset: Any, *, batch_siz
     for i in range(0, len(y), batch_size):
         sl = slice(i, i + batch_size)
         preds.append(model.predict(patch[sl], rp[sl], u[sl]))
-        bases.append(analytic_on_patch(model.kinematics, patch[sl], rp[sl, 1], u[sl], model.config.dt, model.patch_spec))
+        bases.append(
+            analytic_on_patch(model.kinematics, patch[sl], rp[sl, 1], u[sl], model.config.dt, model.patch_spec)
+        )
     cat = lambda xs: torch.cat(xs) if xs else torch.zeros(0, 6, dtype=model.dtype)  # noqa: E731
     m, a = _rmse(cat(preds), y), _rmse(cat(bases), y)
     return DynamicsMetrics(
-        n=len(y), position_rmse=m["position"], roll_rmse=m["roll"], pitch_rmse=m["pitch"], yaw_rmse=m["yaw"],
-        z_rmse=m["z"], analytic_position_rmse=a["position"], analytic_roll_rmse=a["roll"],
-        analytic_pitch_rmse=a["pitch"], analytic_yaw_rmse=a["yaw"], analytic_z_rmse=a["z"],
+        n=len(y),
+        position_rmse=m["position"],
+        roll_rmse=m["roll"],
+        pitch_rmse=m["pitch"],
+        yaw_rmse=m["yaw"],
+        z_rmse=m["z"],
+        analytic_position_rmse=a["position"],
+        analytic_roll_rmse=a["roll"],
+        analytic_pitch_rmse=a["pitch"],
+        analytic_yaw_rmse=a["yaw"],
+        analytic_z_rmse=a["z"],
     )
 
 
@@ -167,8 +180,14 @@ def train_learned_dynamics(
         patch, rp, u, y = _tensors(train_ds, torch.float32)
         kin = KinodynamicModel()
         with torch.no_grad():
-            base = torch.cat([analytic_on_patch(kin, patch[i:i + 1024], rp[i:i + 1024, 1], u[i:i + 1024],
-                                                config.model.dt, spec) for i in range(0, len(y), 1024)])
+            base = torch.cat(
+                [
+                    analytic_on_patch(
+                        kin, patch[i : i + 1024], rp[i : i + 1024, 1], u[i : i + 1024], config.model.dt, spec
+                    )
+                    for i in range(0, len(y), 1024)
+                ]
+            )
         resid = (y - base) if config.model.residual else y
         e = resid.clone()
         e[:, 2] = torch.remainder(e[:, 2] + math.pi, 2 * math.pi) - math.pi
@@ -189,12 +208,18 @@ def train_learned_dynamics(
                 perm = torch.randperm(n, generator=gen)
                 total = 0.0
                 for i in range(0, n, config.batch_size):
-                    idx = perm[i:i + config.batch_size]
+                    idx = perm[i : i + config.batch_size]
                     p, r, c, b, t = patch[idx], rp[idx], u[idx], base[idx], resid[idx]
                     pred = net(p, r, c, b if model_cfg.residual else torch.zeros_like(b))
                     err = (pred - t) / sc
-                    err = torch.cat([err[:, :2], ((torch.remainder(pred[:, 2:3] - t[:, 2:3] + math.pi, 2 * math.pi)
-                                                   - math.pi) / sc[2]), err[:, 3:]], dim=1)
+                    err = torch.cat(
+                        [
+                            err[:, :2],
+                            ((torch.remainder(pred[:, 2:3] - t[:, 2:3] + math.pi, 2 * math.pi) - math.pi) / sc[2]),
+                            err[:, 3:],
+                        ],
+                        dim=1,
+                    )
                     loss = (err * err).mean()
                     opt.zero_grad(set_to_none=True)
                     loss.backward()

@@ -27,6 +27,7 @@ from itertools import combinations
 import numpy as np
 
 from safefilter.errors import InputError, SolverError
+from safefilter.qp.backends._linalg import cofactors_3, solve_cofactors_3
 from safefilter.qp.problem import QPStatus
 
 __all__ = ["BatchQPSolution", "solve_batch", "STATUS_CODES", "status_code"]
@@ -156,23 +157,10 @@ def _solve_sets(Gs: list, r: list, gt: float):
         ok = d > gt * a * c
         d = np.where(ok, d, 1.0)
         return [(c * r[0] - b_ * r[1]) / d, (a * r[1] - b_ * r[0]) / d], ok
-    a, b_, c = Gs[0][0], Gs[0][1], Gs[0][2]
-    d, e, f = Gs[1][1], Gs[1][2], Gs[2][2]
-    c00 = d * f - e * e
-    c01 = c * e - b_ * f
-    c02 = b_ * e - c * d
-    det = a * c00 + b_ * c01 + c * c02
+    a, d, f = Gs[0][0], Gs[1][1], Gs[2][2]
+    cof, det = cofactors_3(a, Gs[0][1], Gs[0][2], d, Gs[1][2], f)
     ok = det > gt * a * d * f
-    det = np.where(ok, det, 1.0)
-    c11 = a * f - c * c
-    c12 = b_ * c - a * e
-    c22 = a * d - b_ * b_
-    r0, r1, r2 = r
-    return [
-        (c00 * r0 + c01 * r1 + c02 * r2) / det,
-        (c01 * r0 + c11 * r1 + c12 * r2) / det,
-        (c02 * r0 + c12 * r1 + c22 * r2) / det,
-    ], ok
+    return solve_cofactors_3(cof, np.where(ok, det, 1.0), r), ok
 
 
 def solve_batch(
@@ -281,9 +269,7 @@ def solve_batch(
             break
         # the problems still open (np.take keeps the batch axis contiguous), and
         # their candidate active sets of size s
-        G_t, Wc_t, r_t, fin_t, x0_t, lo_t, hi_t = (
-            np.take(arr, todo, axis=-1) for arr in (G, Wc, r, fin, x0, lo, hi)
-        )
+        G_t, Wc_t, r_t, fin_t, x0_t, lo_t, hi_t = (np.take(arr, todo, axis=-1) for arr in (G, Wc, r, fin, x0, lo, hi))
         cols = [idx[:, i] for i in range(s)]
         Gs = [[G_t[cols[i], cols[j]] for j in range(s)] for i in range(s)]  # (C, B_t)
         lams, ok = _solve_sets(Gs, [r_t[c] for c in cols], gt)

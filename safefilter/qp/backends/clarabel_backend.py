@@ -93,9 +93,12 @@ class _Structure:
         self.p_cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
         self.p_indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))]).astype(np.int64)
         # constraint matrix, column j: rows 0..m-1 (−A), then its ub row, then its lb row
-        indices, data, a_pos, indptr = [], [], [], [0]
-        ub_row = {j: m + t for t, j in enumerate(self.iu)}
-        lb_row = {j: m + nu + t for t, j in enumerate(self.il)}
+        indices: list[int] = []
+        data: list[float] = []
+        a_pos: list[np.ndarray] = []
+        indptr = [0]
+        ub_row = {int(j): m + t for t, j in enumerate(self.iu)}
+        lb_row = {int(j): m + nu + t for t, j in enumerate(self.il)}
         for j in range(n):
             a_pos.append(len(data) + np.arange(m))
             indices.extend(range(m))
@@ -193,6 +196,7 @@ class ClarabelSolver(Backend):
         extra = {"clarabel_status": status_name, "setups": self.setups}
         if status in (QPStatus.OPTIMAL, QPStatus.INACCURATE):
             st = self._struct
+            assert st is not None  # set by the _setup that built self._solver
             x = np.array(sol.x, dtype=np.float64)
             z = np.array(sol.z, dtype=np.float64)
             mu = np.zeros(n)
@@ -217,21 +221,24 @@ class ClarabelSolver(Backend):
         st = _Structure(n, m, fin_lb, fin_ub)
         cones = [self._clarabel.NonnegativeConeT(st.rows)] if st.rows else []
         rhs = st.rhs(qp.b, qp.lb, qp.ub)
-        solver = self._clarabel.DefaultSolver(st.p_csc(qp.P), qp.q.copy(), st.a_csc(qp.A), rhs, cones, self._settings_obj)
+        solver = self._clarabel.DefaultSolver(
+            st.p_csc(qp.P), qp.q.copy(), st.a_csc(qp.A), rhs, cones, self._settings_obj
+        )
         self._solver, self._struct, self._key = solver, st, key
         self._last = (qp.P.tobytes(), qp.A.tobytes(), qp.q.tobytes(), rhs.tobytes())
         self.setups += 1
 
     def _update(self, qp: QP) -> None:
         """Pass Clarabel only what changed (byte-wise comparison with the last data)."""
-        st = self._struct
+        st, key = self._struct, self._key
+        assert st is not None and key is not None  # set by the _setup that built self._solver
         rhs = st.rhs(qp.b, qp.lb, qp.ub)
         new = (qp.P.tobytes(), qp.A.tobytes(), qp.q.tobytes(), rhs.tobytes())
         last = self._last
         if new == last:
             return
         if not self._solver.is_data_update_allowed():
-            self._setup(qp, self._key, st.n, st.m, np.isfinite(qp.lb), np.isfinite(qp.ub))
+            self._setup(qp, key, st.n, st.m, np.isfinite(qp.lb), np.isfinite(qp.ub))
             return
         kw = {}
         if new[0] != last[0]:

@@ -55,12 +55,13 @@ two candidate checks. The worst case (INFEASIBLE) tries every set:
 from __future__ import annotations
 
 import math
-from itertools import combinations
+from itertools import chain, combinations
 
 import numpy as np
 
 from safefilter.errors import SolverError
 from safefilter.qp.backends._common import Backend
+from safefilter.qp.backends._linalg import cofactors_3, solve_cofactors_3
 from safefilter.qp.backends.batch import BatchQPSolution, solve_batch
 from safefilter.qp.capabilities import SolverCapabilities
 from safefilter.qp.problem import QP, QPSolution, QPStatus
@@ -104,10 +105,7 @@ class ClosedFormSolver(Backend):
         self.degen_tol = float(degen_tol)
 
     def __repr__(self) -> str:
-        return (
-            f"ClosedFormSolver(feas_tol={self.feas_tol}, dual_tol={self.dual_tol}, "
-            f"degen_tol={self.degen_tol})"
-        )
+        return f"ClosedFormSolver(feas_tol={self.feas_tol}, dual_tol={self.dual_tol}, degen_tol={self.degen_tol})"
 
     def _check(self, qp: QP) -> None:
         n = qp.q.shape[0]
@@ -150,9 +148,7 @@ class ClosedFormSolver(Backend):
             return _error("P is not positive definite (closed_form needs a strictly convex QP)")
         return res
 
-    def solve_lists(
-        self, P: list, q: list, A: list, b: list, lb: list, ub: list
-    ) -> tuple[list | None, QPStatus, str]:
+    def solve_lists(self, P: list, q: list, A: list, b: list, lb: list, ub: list) -> tuple[list | None, QPStatus, str]:
         """:meth:`solve` on plain-Python data, without building numpy arrays (the filter's fast path).
 
         Parameters
@@ -190,13 +186,10 @@ class ClosedFormSolver(Backend):
         x = [hi if v > hi else lo if v < lo else v for v, lo, hi in zip(y, lb, ub)]
         return x, QPStatus.OPTIMAL, ""
 
-
     def solve_batch(self, P, q, A, b, lb=None, ub=None) -> BatchQPSolution:
         """Many QPs of one shape at once, exactly (:func:`~safefilter.qp.backends.batch.solve_batch`
         with this solver's tolerances)."""
-        return solve_batch(
-            P, q, A, b, lb, ub, feas_tol=self.feas_tol, dual_tol=self.dual_tol, degen_tol=self.degen_tol
-        )
+        return solve_batch(P, q, A, b, lb, ub, feas_tol=self.feas_tol, dual_tol=self.dual_tol, degen_tol=self.degen_tol)
 
 
 def _error(message: str) -> QPSolution:
@@ -354,7 +347,10 @@ def _enumerate_2(P, q, A, b, lb, ub, ft, dt, gt):
                 return None
         return (y0, y1), ((i, li), (j, lj))
 
-    for i, j in zip(viol, partner):
+    # the violated constraints' likely partners first, then every pair with a violated one
+    K = len(cons)
+    pairs = chain(zip(viol, partner), ((i, j) for i in viol for j in range(K) if j != i))
+    for i, j in pairs:
         key = (i, j) if i < j else (j, i)
         if key in seen:
             continue
@@ -363,19 +359,6 @@ def _enumerate_2(P, q, A, b, lb, ub, ft, dt, gt):
         hit = vertex(i, j)
         if hit is not None:
             return hit[0], hit[1], box_map, tried
-    K = len(cons)
-    for i in viol:
-        for j in range(K):
-            if j == i:
-                continue
-            key = (i, j) if i < j else (j, i)
-            if key in seen:
-                continue
-            seen.add(key)
-            tried += 1
-            hit = vertex(i, j)
-            if hit is not None:
-                return hit[0], hit[1], box_map, tried
     return None, (), box_map, tried
 
 
@@ -426,22 +409,11 @@ def _solve_gram(G, r, gt):
         if d <= gt * a * c:
             return None
         return [(c * r[0] - b_ * r[1]) / d, (a * r[1] - b_ * r[0]) / d]
-    (a, b_, c), (_, d, e), (_, _, f) = G
-    c00 = d * f - e * e
-    c01 = c * e - b_ * f
-    c02 = b_ * e - c * d
-    det = a * c00 + b_ * c01 + c * c02
+    (a, _, _), (_, d, _), (_, _, f) = G
+    cof, det = cofactors_3(G[0][0], G[0][1], G[0][2], G[1][1], G[1][2], G[2][2])
     if det <= gt * a * d * f:
         return None
-    c11 = a * f - c * c
-    c12 = b_ * c - a * e
-    c22 = a * d - b_ * b_
-    r0, r1, r2 = r
-    return [
-        (c00 * r0 + c01 * r1 + c02 * r2) / det,
-        (c01 * r0 + c11 * r1 + c12 * r2) / det,
-        (c02 * r0 + c12 * r1 + c22 * r2) / det,
-    ]
+    return solve_cofactors_3(cof, det, r)
 
 
 def _enumerate(P, q, A, b, lb, ub, n, ft, dt, gt):

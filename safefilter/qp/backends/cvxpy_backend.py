@@ -78,6 +78,7 @@ class _Template:
         self.F.value = np.linalg.cholesky(qp.P).T
         self.q.value = qp.q
         if self.m:
+            assert self.A is not None and self.b is not None  # built for m > 0
             self.A.value = qp.A
             self.b.value = qp.b
         if self.ubp is not None:
@@ -124,9 +125,7 @@ class CvxpySolver(Backend):
         try:
             tpl.bind(qp)
         except np.linalg.LinAlgError:
-            return QPSolution(
-                x=None, status=QPStatus.SOLVER_ERROR, info={"message": "P is not positive definite"}
-            )
+            return QPSolution(x=None, status=QPStatus.SOLVER_ERROR, info={"message": "P is not positive definite"})
         tpl.problem.solve(solver=self.solver, **self.solver_options)
         raw = tpl.problem.status
         status = _STATUS_BY_NAME.get(raw, QPStatus.SOLVER_ERROR)
@@ -135,7 +134,11 @@ class CvxpySolver(Backend):
         iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
         if status in (QPStatus.OPTIMAL, QPStatus.INACCURATE) and tpl.x.value is not None:
             x = np.array(tpl.x.value, dtype=np.float64).reshape(n)
-            lam = np.asarray(tpl.c_rows.dual_value, dtype=np.float64).reshape(m) if m else np.zeros(0)
+            if m:
+                assert tpl.c_rows is not None  # built for m > 0
+                lam = np.asarray(tpl.c_rows.dual_value, dtype=np.float64).reshape(m)
+            else:
+                lam = np.zeros(0)
             mu = np.zeros(n)
             if tpl.c_ub is not None:
                 mu[tpl.iu] += np.asarray(tpl.c_ub.dual_value, dtype=np.float64).reshape(-1)

@@ -125,9 +125,7 @@ class _Pattern:
         return self.sparse.csc_matrix((self.p_data(P), self.p_indices, self.p_indptr), shape=(n, n))
 
     def a_csc(self, A: np.ndarray):
-        return self.sparse.csc_matrix(
-            (self.a_data(A), self.a_indices, self.a_indptr), shape=(self.m + self.n, self.n)
-        )
+        return self.sparse.csc_matrix((self.a_data(A), self.a_indices, self.a_indptr), shape=(self.m + self.n, self.n))
 
 
 class OSQPSolver(Backend):
@@ -227,6 +225,7 @@ class OSQPSolver(Backend):
         last = self._last
         if new == last:
             return
+        assert self._pattern is not None  # set by the _setup that built self._prob
         kw = {}
         if new[2] != last[2]:
             kw["q"] = q.copy()

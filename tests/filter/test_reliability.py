@@ -1,7 +1,7 @@
 """Reliability (issue 7): bad inputs, hostile terrain, injected solver faults, time budgets,
 and property tests that the filter never returns NaN or a command outside the box.
 
-Bad inputs already tried in tests/test_filter.py (not repeated here): u_nom NaN, inf, of
+Bad inputs already tried in tests/filter/test_filter.py (not repeated here): u_nom NaN, inf, of
 the wrong shape, strings, complex, bool; a batch with a NaN row or of the wrong shape;
 u_min > u_max; zero, negative, asymmetric, indefinite or misshapen weights; a backup
 outside the box; barriers returning NaN / wrong shapes or raising (single and batch);
@@ -29,7 +29,7 @@ from safefilter import (
     InputError,
     SafetyFilter,
 )
-from safefilter.barriers import Barrier, GradientBarrier, LazyLinearization, Linearization
+from safefilter.barriers import GradientBarrier, LazyLinearization, Linearization
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.barriers.tcbf import TCBF, load_default
 from safefilter.barriers.terrain import RollPitchBarrier

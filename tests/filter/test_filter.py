@@ -22,7 +22,7 @@ from safefilter import (
     SolverNotFoundError,
     UnicycleCircleBarrier,
 )
-from safefilter.barriers import Barrier, GradientBarrier, Linearization
+from safefilter.barriers import GradientBarrier, Linearization
 from safefilter.filter import INFEASIBILITY_POLICIES
 from safefilter.qp import QPSolution, QPStatus, available_solvers
 from safefilter.qp.registry import SOLVERS, register_solver

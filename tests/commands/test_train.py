@@ -8,7 +8,7 @@ import pytest
 
 from safefilter.barriers.tcbf import load_model
 from safefilter.cli import main
-from test_tcbf_train import synthetic
+from synthetic_data import synthetic
 
 TINY = '{"conv_channels": [4, 8], "conv_kernels": [2, 3], "conv_strides": [2, 4], "feature_dim": 16, "head_hidden": [16]}'
 

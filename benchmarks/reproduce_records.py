@@ -1,0 +1,85 @@
+"""Rerun committed benchmark episodes and compare them with their records.
+
+Every field of a record except the wall-time ones (``TIMING_KEYS``) and the
+per-step trace is a deterministic function of its spec (seeded episode, one
+torch thread), so a rerun on any machine must give the same record — the
+check that a refactor left the closed loop's behaviour unchanged.
+
+Run ``python benchmarks/reproduce_records.py EPISODES.jsonl [--planners tcbf,mppi] [--limit N] [--save FILE]``;
+it prints one line per episode (same / differs, and the first differing fields)
+and exits 1 if any differs. ``--save`` writes the reruns' records, so two
+versions of the code can be compared on one machine (rerun the file one version
+saved with the other).
+
+Machine dependence: MuJoCo's and torch's floating point differ between machines
+and library builds, and a closed loop amplifies the last bit, so the committed
+records of ``benchmarks/results/`` reproduce only on a machine like the one that
+made them; compare two versions of the code on the same machine instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from safefilter.eval.benchmark import (  # the names every version of the package has there
+    EpisodeSpec,
+    TestbedSpec,
+    append_record,
+    deterministic_view,
+    load_records,
+    run_episode_spec,
+)
+
+_SKIP = {"trace"}
+
+
+def spec_of(record: dict) -> EpisodeSpec | None:
+    """The spec a record of a generated testbed was produced from (None for DEM testbeds)."""
+    difficulty, _, seed = record["testbed"].rpartition("-")
+    if difficulty not in ("low", "medium", "high") or not seed.isdigit():
+        return None
+    terrain = {"kind": "generated", "difficulty": difficulty, "seed": int(seed)}
+    testbed = TestbedSpec(record["testbed"], difficulty, int(seed), terrain)
+    return EpisodeSpec(record["planner"], testbed, float(record["timeout_s"]), record["map"], record.get("tcbf_model"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("episodes", type=Path, help="a JSON Lines file of episode records (episodes.jsonl)")
+    ap.add_argument("--planners", default="", help="comma-separated planners to rerun (default: all)")
+    ap.add_argument("--limit", type=int, default=0, help="at most this many episodes per planner (0: all)")
+    ap.add_argument("--save", type=Path, default=None, help="append the reruns' records to this file")
+    args = ap.parse_args(argv)
+    records = load_records(args.episodes)
+    wanted = {p for p in args.planners.split(",") if p}
+    counts: dict[str, int] = {}
+    differs = 0
+    for rec in records:
+        if wanted and rec["planner"] not in wanted:
+            continue
+        if args.limit and counts.get(rec["planner"], 0) >= args.limit:
+            continue
+        counts[rec["planner"]] = counts.get(rec["planner"], 0) + 1
+        spec = spec_of(rec)
+        if spec is None:
+            print(f"{rec['planner']:>22} {rec['testbed']:<14} skipped (not a generated testbed)")
+            continue
+        if spec.key != rec["key"]:
+            print(f"{rec['planner']:>22} {rec['testbed']:<14} skipped (the spec's key differs: model or policy changed)")
+            continue
+        new = run_episode_spec(spec)
+        if args.save is not None:
+            append_record(args.save, new)
+        a = {k: v for k, v in deterministic_view(rec).items() if k not in _SKIP}
+        b = {k: v for k, v in deterministic_view(new).items() if k not in _SKIP}
+        diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+        differs += bool(diff)
+        what = "same" if not diff else "DIFFERS in " + ", ".join(diff[:6])
+        print(f"{rec['planner']:>22} {rec['testbed']:<14} {rec['event']:>12} → {new['event']:<12} {what}", flush=True)
+    return 1 if differs else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
