@@ -565,7 +565,11 @@ def _train(
             bar.set_postfix(postfix)
         bar.close()
         # set at the first epoch unless every epoch scored NaN (a diverged val_loss)
-        assert best_state is not None, "no epoch had a comparable selection score"
+        if best_state is None:
+            raise InputError(
+                f"no epoch had a finite selection score ({config.select!r}): training diverged; "
+                "lower the learning rate or check the data"
+            )
         model.load_state_dict(best_state)
 
     model = model.cpu().eval()
