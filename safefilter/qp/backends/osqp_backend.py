@@ -31,13 +31,24 @@ The raw OSQP status and the polish status are in ``info``.
 
 OSQP 1.x prints "Polishing not needed - no active set detected at optimal point"
 on every such solve even with ``verbose=False`` (osqp/osqp issue #785). While
-OSQP solves, ``sys.stdout`` is wrapped in a filter that drops exactly that line and
-forwards everything else.
+any OSQP backend solves, ``sys.stdout`` is wrapped in a filter that drops exactly
+that line and forwards everything else (:class:`_PolishFilter`: reference-counted
+under a lock, so solves in several threads leave ``sys.stdout`` as they found it).
+
+Threads: OSQP 1.1 writes that notice from inside its solve, where it has released
+the GIL; routed through a Python-level stream while another Python thread runs,
+that crashes the interpreter (seen here: a segmentation fault within seconds with
+a second thread printing, old and new code alike; OSQP's own ``sys.stdout``
+survives it in practice). The filter is therefore installed only while the
+process runs a single Python thread; with more, the notice is printed as OSQP
+prints it. Every other backend prints nothing.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -91,6 +102,34 @@ class _DropPolishNotice:
 
     def __getattr__(self, name):
         return getattr(self._stream, name)
+
+
+class _PolishFilter:
+    """The process-wide ``sys.stdout`` wrapper, reference-counted across threads."""
+
+    _lock: ClassVar[threading.Lock] = threading.Lock()
+    _depth: ClassVar[int] = 0
+    _saved: ClassVar[Any] = None  # the stream the first solve in progress found
+
+    def __enter__(self) -> None:
+        cls = type(self)
+        with cls._lock:
+            if cls._depth == 0 and threading.active_count() == 1:  # see the module notes
+                cls._saved = sys.stdout
+                sys.stdout = _DropPolishNotice(sys.stdout)
+            cls._depth += 1
+
+    def __exit__(self, *exc: object) -> None:
+        cls = type(self)
+        with cls._lock:
+            cls._depth -= 1
+            if cls._depth == 0 and cls._saved is not None:
+                if isinstance(sys.stdout, _DropPolishNotice):  # unless someone replaced it meanwhile
+                    sys.stdout = cls._saved
+                cls._saved = None
+
+
+_QUIET = _PolishFilter()
 
 
 class _Pattern:
@@ -182,12 +221,8 @@ class OSQPSolver(Backend):
                 self._setup(qp, n, m, l, u)
             else:
                 self._update(P, q, A, l, u)
-            stdout = sys.stdout
-            sys.stdout = _DropPolishNotice(stdout)
-            try:
+            with _QUIET:
                 res = self._prob.solve(raise_error=False)
-            finally:
-                sys.stdout = stdout
         except Exception:
             self.reset()  # never keep a workspace in an unknown state
             raise

@@ -1,0 +1,124 @@
+"""One filter per thread, every backend: identical answers to a lone run, sys.stdout left as it was."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+from safefilter import FunctionBarrier, SafetyFilter
+from safefilter.qp import available_solvers
+
+
+def _problems(seed: int, n: int = 40) -> list[tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    return [(rng.uniform(-1.5, 1.5, 2), rng.uniform(-1.0, 1.0, 2)) for _ in range(n)]
+
+
+def _disc():
+    import torch
+
+    c = torch.tensor([0.6, 0.0], dtype=torch.float64)
+    return FunctionBarrier(
+        h_now=lambda p: float(np.sum((np.asarray(p) - c.numpy()) ** 2) - 0.25),
+        h_next=lambda p, u: ((torch.as_tensor(p) + 0.2 * u - c) ** 2).sum(-1) - 0.25,
+        gamma=0.5, name="disc",
+    )
+
+
+def _run(solver: str, problems) -> list[np.ndarray]:
+    flt = SafetyFilter([_disc()], [-1.0, -1.0], [1.0, 1.0], solver=solver, on_infeasible="slack")
+    return [flt.filter(u, p).u for u, p in problems]
+
+
+@pytest.mark.parametrize("solver", [s for s in available_solvers() if s != "cvxpy"] + ["cvxpy"])
+def test_filters_in_threads_match_lone_runs_and_leave_stdout_alone(solver):
+    if solver not in available_solvers():
+        pytest.skip(f"{solver} not installed")
+    before = sys.stdout
+    seeds = [0, 1, 2, 3]
+    lone = {s: _run(solver, _problems(s)) for s in seeds}
+    out: dict[int, list] = {}
+    errors: list[BaseException] = []
+    start = threading.Barrier(len(seeds))
+
+    def work(seed: int) -> None:
+        try:
+            start.wait()
+            out[seed] = _run(solver, _problems(seed))
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in seeds]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert sys.stdout is before
+    for s in seeds:
+        np.testing.assert_array_equal(np.array(out[s]), np.array(lone[s]))
+
+
+_CHATTER = """
+import sys, threading
+import numpy as np
+from safefilter import FunctionBarrier, SafetyFilter
+bar = FunctionBarrier(h_now=lambda o: 0.0, h_next=lambda o, u: 0.5 - u[..., 0], gamma=0.5, name="wall")
+flt = SafetyFilter([bar], [-1.0, -1.0], [1.0, 1.0], solver="osqp")
+stop = threading.Event()
+
+def chatter():
+    i = 0
+    while not stop.is_set():
+        print(f"line {i}")
+        i += 1
+
+t = threading.Thread(target=chatter)
+t.start()
+rng = np.random.default_rng(7)
+for _ in range(300):
+    flt.filter(rng.uniform(-1, 1, 2), None)
+stop.set()
+t.join()
+print("stdout restored", sys.stdout is sys.__stdout__)
+"""
+
+
+def test_another_threads_output_passes_while_osqp_solves():
+    """In a fresh interpreter (no test-runner capture): a thread that prints while OSQP solves
+    in another loses no line and nothing crashes (with a Python-level stdout filter installed,
+    OSQP's GIL-less notice crashed the interpreter); stdout is left as it was."""
+    if "osqp" not in available_solvers():
+        pytest.skip("osqp not installed")
+    done = subprocess.run([sys.executable, "-c", _CHATTER], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    printed = done.stdout.splitlines()
+    numbers = [int(line.split()[1]) for line in printed if line.startswith("line ")]
+    assert numbers and numbers == list(range(len(numbers)))  # nothing dropped, in order
+    assert printed[-1] == "stdout restored True"
+
+
+def test_a_lone_thread_never_sees_the_polish_notice(capfd):
+    """An interior optimum (no active set) makes OSQP 1.x print its polish notice; the filter drops it."""
+    if "osqp" not in available_solvers():
+        pytest.skip("osqp not installed")
+    import osqp
+    from scipy import sparse
+
+    from safefilter.qp import QP, make_solver
+
+    assert threading.active_count() == 1
+    P, q = np.eye(2), np.array([-0.1, 0.1])
+    A, b, lb, ub = np.array([[-1.0, 0.0]]), np.array([-0.5]), np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    raw = osqp.OSQP()  # OSQP alone prints the notice (the reason for the filter)
+    raw.setup(sparse.csc_matrix(P), q, sparse.csc_matrix(np.vstack([A, np.eye(2)])),
+              np.concatenate([b, lb]), np.concatenate([[np.inf], ub]), verbose=False, polishing=True)
+    raw.solve(raise_error=False)
+    assert "Polishing not needed" in capfd.readouterr().out
+    sol = make_solver("osqp").solve(QP(P, q, A, b, lb, ub))
+    np.testing.assert_allclose(sol.x, [0.1, -0.1], atol=1e-7)
+    assert "Polishing not needed" not in capfd.readouterr().out
