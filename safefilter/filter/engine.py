@@ -155,16 +155,13 @@ class EngineRun:
     """(k,) object: each command's last QP status."""
     n_lin: np.ndarray
     """(k,) int: linearizations used."""
-    A_last: np.ndarray
-    """(k, m, n) each command's latest linearization."""
-    b_last: np.ndarray
-    """(k, m)"""
     policy_rows: list = field(default_factory=list)
     """Indices of the commands that need the policy, in order."""
     reasons: list = field(default_factory=list)
     """Why, one per policy row."""
     cuts: list = field(default_factory=list)
-    """Every cut of the policy rows, in groups (A (g, r, n), b (g, r)) in the order of ``policy_rows``."""
+    """Every cut of the policy rows, in groups (A (g, r, n), b (g, r)) in the order of ``policy_rows``;
+    the last m cuts of a row are its latest linearization."""
     over_budget: bool = False
     qp_s: float = 0.0
 
@@ -216,11 +213,8 @@ def run_cuts(
         active=np.zeros((m, k), dtype=bool),
         solver_status=np.full(k, None, dtype=object),
         n_lin=np.ones(k, dtype=np.int64),
-        A_last=np.zeros((k, m, n)),
-        b_last=np.zeros((k, m)),
     )
     Ap, bp = cut_rows(V0, G0, thr, U0)
-    run.A_last[:], run.b_last[:] = Ap, bp
     lin_pt, lin_V = U0.copy(), V0.copy()
     restarted = np.zeros(k, dtype=bool)
     pending = np.arange(k)
@@ -277,7 +271,6 @@ def run_cuts(
                 restart = rr[safe]
                 Ar, br = cut_rows(Vb[:, safe], Gb[:, safe], thr[:, restart], backup)
                 lin_pt[restart], lin_V[:, restart] = backup, Vb[:, safe]
-                run.A_last[restart], run.b_last[restart] = Ar, br
                 unsafe_i = bad_i[cand][~safe]
                 to_policy(
                     rr[~safe],
@@ -339,7 +332,6 @@ def run_cuts(
             Vn, Gn = ev.linearize(still, run.U[still])
             An, bn = cut_rows(Vn, Gn, thr[:, still], run.U[still])
             Ap, bp = np.concatenate([Ap, An], axis=1), np.concatenate([bp, bn], axis=1)
-            run.A_last[still], run.b_last[still] = An, bn
             n_lin[still] += 1
             lin_pt[still], lin_V[:, still] = run.U[still], Vn
         if restart.size:

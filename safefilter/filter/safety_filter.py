@@ -492,8 +492,8 @@ class SafetyFilter:
         cuts_A, cuts_b = _pad_cuts(run.cuts, m, n)
         ctx = PolicyContext(
             u_nom=Unom,
-            A=run.A_last[local],
-            b=run.b_last[local],
+            A=cuts_A[:, cuts_A.shape[1] - m :],
+            b=cuts_b[:, cuts_b.shape[1] - m :],
             cuts_A=cuts_A,
             cuts_b=cuts_b,
             rows=rows,
