@@ -68,9 +68,9 @@ and the actuator box ``u_min ≤ u ≤ u_max``. Steps of :meth:`SafetyFilter.fil
    replaced by the backup when the filter has hard barriers. (The backup itself
    may still break a hard barrier — nothing known is safer; the message says so.)
 
-Time budget: ``time_budget`` [s] is soft. The elapsed time is checked after
-the first linearization (before the first QP) and before every
-re-linearization; once it is exceeded the policy decides, and no further
+Time budget: ``time_budget`` [s] is soft. The elapsed time is checked before
+every QP solve (the first one comes after the first linearization) and
+before every re-linearization; once it is exceeded the policy decides, and no further
 barrier call is made (``h_next`` and ``margin`` of the returned command are
 NaN, the message says so). A barrier call or a solve in progress is not
 interrupted, and a command that already passed (verified) is returned whatever
@@ -284,8 +284,8 @@ class SafetyFilter:
         self._last_batch_u = None
 
     # -- input checks -------------------------------------------------------------------
-    def _prepare(self, u_nom: Any) -> tuple[np.ndarray, list, np.ndarray, bool]:
-        """Check ``u_nom`` and clip it into the box: (u_nom array, ū as a list, ū array, clipped)."""
+    def _prepare(self, u_nom: Any) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Check ``u_nom`` and clip it into the box: (u_nom array, ū array, clipped)."""
         if type(u_nom) is np.ndarray and u_nom.dtype == np.float64:
             a = u_nom
         else:
@@ -296,7 +296,7 @@ class SafetyFilter:
         if not all(map(math.isfinite, vals)):
             raise InputError(f"u_nom must be finite, got {vals}")
         ubar = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(vals, self._lb_list, self._ub_list)]
-        return a, ubar, np.array(ubar), ubar != vals
+        return a, np.array(ubar), ubar != vals
 
     def _prepare_batch(self, u_nom: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         a = _as_real_array(u_nom, "u_nom")
@@ -333,7 +333,7 @@ class SafetyFilter:
             With ``on_infeasible="raise"`` when no verified command was found.
         """
         t_start = perf_counter()
-        unom, ubar_l, ubar, clipped = self._prepare(u_nom)
+        unom, ubar, clipped = self._prepare(u_nom)
         barriers = self._barriers
         ntol = -self.tol
 
