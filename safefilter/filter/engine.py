@@ -211,7 +211,7 @@ def run_cuts(
         projected=np.zeros(k, dtype=bool),
         h_next=np.full((m, k), np.nan),
         active=np.zeros((m, k), dtype=bool),
-        solver_status=np.full(k, None, dtype=object),
+        solver_status=np.empty(k, dtype=object),  # None-filled
         n_lin=np.ones(k, dtype=np.int64),
     )
     Ap, bp = cut_rows(V0, G0, thr, U0)
@@ -245,11 +245,12 @@ def run_cuts(
         X, st, why = solver.solve(P, Q[sel], Ap, bp, lb, ub, vectorized=vectorized)
         run.qp_s += perf_counter() - t
         run.solver_status[sel] = st
-        good = ~np.isnan(X[:, 0])
+        unusable = np.isnan(X[:, 0])
         restart = pending[:0]
         Ar, br = Ap[:0], bp[:0]  # the restarted commands' cuts
-        all_good = bool(good.all())
+        all_good = not unusable.any()
         if not all_good:
+            good = ~unusable
             bad_i = np.flatnonzero(~good)
             bad = pending[bad_i]
             cand = np.zeros(bad.size, dtype=bool)
@@ -288,19 +289,21 @@ def run_cuts(
         Hx = _EMPTY
         if rows.size:
             run.U[rsel] = X
-            at_lin = (X == lin_pt[rsel]).all(axis=1)  # the QP returned the linearization point
-            if at_lin.any():
+            same = X == lin_pt[rsel]
+            at_lin = same.all(axis=1) if same.any() else None  # the QP returned the linearization point
+            if at_lin is not None and at_lin.any():
                 Hx = lin_V[:, rsel].copy()
                 if not at_lin.all():
                     Hx[:, ~at_lin] = ev.evaluate(rows[~at_lin], X[~at_lin])
             else:
                 Hx = ev.evaluate(rows, X)
             run.h_next[:, rsel] = Hx
-            verified = (Hx - thr[:, rsel] >= ntol).all(axis=0)
-            if verified.all():
+            margins = Hx - thr[:, rsel]
+            if margins.min(initial=np.inf) >= ntol:  # every answer verified
                 run.projected[rsel] = True
                 run.active[:, rsel] = tight_barriers(Ap, bp, X, m, tol).T
             else:
+                verified = (margins >= ntol).all(axis=0)
                 done = rows[verified]
                 if done.size:
                     run.projected[done] = True

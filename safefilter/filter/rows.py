@@ -40,9 +40,9 @@ def cut_rows(
     >>> A.tolist(), b.tolist()          # −v ≥ −1.5, i.e. v ≤ 1.5
     ([[[-1.0, 0.0]]], [[-1.5]])
     """
-    A = grads.transpose(1, 0, 2).copy()
-    U = points[None, None, :] if points.ndim == 1 else points[:, None, :]
-    b = (thresholds - values).T + (A * U).sum(axis=2)
+    A = grads.transpose(1, 0, 2)
+    U = points[:, None] if points.ndim == 1 else points[:, :, None]
+    b = (thresholds - values).T + (A @ U)[..., 0]
     return A, b
 
 
@@ -53,6 +53,6 @@ def tight_barriers(A: np.ndarray, b: np.ndarray, X: np.ndarray, m: int, tol: flo
     to barrier ``i % m``); a barrier is active when any of its cuts satisfies
     ``a·x − b ≤ tol·(1 + |b|)``. Returns a bool array (k, m).
     """
-    res = (A * X[:, None, :]).sum(axis=2) - b
+    res = (A @ X[:, :, None])[..., 0] - b
     tight = res <= tol * (1.0 + np.abs(b))
     return tight.reshape(X.shape[0], -1, m).any(axis=1)
