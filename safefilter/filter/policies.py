@@ -27,6 +27,8 @@ from safefilter.filter.results import FilterStatus
 __all__ = [
     "PolicyContext",
     "PolicyOutcome",
+    "CheckedOutcome",
+    "pad_cuts",
     "Policy",
     "INFEASIBILITY_POLICIES",
     "register_policy",
@@ -236,3 +238,58 @@ def register_policy(name: str, policy: Policy) -> None:
     if not callable(policy):
         raise ConfigError(f"policy {name!r} must be callable")
     INFEASIBILITY_POLICIES[name] = policy
+
+
+class CheckedOutcome:
+    """A policy's outcome as the filter uses it: (k, n) commands in the box, never NaN, every
+    field filled (the filter then verifies the hard barriers at it and may brake rows)."""
+
+    __slots__ = ("U", "status", "slack", "solver_status", "active", "message", "qp_s", "h_next")
+
+    def __init__(self, U, status, slack, solver_status, active, message, qp_s) -> None:
+        self.U, self.status, self.slack, self.solver_status = U, status, slack, solver_status
+        self.active, self.message, self.qp_s = active, message, qp_s
+        self.h_next: np.ndarray = np.empty(0)
+
+    @classmethod
+    def of(cls, out: PolicyOutcome, k: int, m: int, n: int, lb, ub, backup, engine_status) -> CheckedOutcome:
+        if not isinstance(out, PolicyOutcome):
+            raise ConfigError(f"an infeasibility policy must return a PolicyOutcome, got {type(out).__name__}")
+        U = np.minimum(np.maximum(np.asarray(out.u, dtype=np.float64).reshape(k, n), lb), ub)
+        bad = ~np.isfinite(U).all(axis=1)
+        U[bad] = backup  # a custom policy gone wrong: never return NaN
+        status = np.empty(k, dtype=object)
+        status[:] = list(out.status)
+        slack = np.zeros(k) if out.slack is None else np.asarray(out.slack, dtype=np.float64).reshape(k)
+        active = (
+            np.zeros((k, m), dtype=bool) if out.active is None else np.asarray(out.active, dtype=bool).reshape(k, m)
+        )
+        own = [None] * k if out.solver_status is None else list(out.solver_status)
+        solver_status = np.array(engine_status, dtype=object).reshape(k)
+        for i, s in enumerate(own):
+            if s is not None:
+                solver_status[i] = s
+        return cls(U, status, slack, solver_status, active, out.message, float(out.qp_s))
+
+    def brake(self, rows: np.ndarray, backup: np.ndarray) -> None:
+        """Replace the commands of ``rows`` (bool mask) by the backup command."""
+        self.U[rows] = backup
+        self.status[rows] = FilterStatus.FALLBACK_BRAKE
+        self.slack[rows] = 0.0
+        self.active[rows] = False
+
+
+def pad_cuts(groups: list, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The policy rows' cuts, given in groups (A (g, r, n), b (g, r)), as one (k, r_max, n) / (k, r_max)
+    array: a shorter group repeats its last block of m rows (duplicate cuts change neither the
+    feasible set nor which barrier a cut belongs to)."""
+    r = max((A.shape[1] for A, _ in groups), default=m)
+    As, bs = [], []
+    for A, b in groups:
+        while A.shape[1] < r:
+            A, b = np.concatenate([A, A[:, -m:]], axis=1), np.concatenate([b, b[:, -m:]], axis=1)
+        As.append(A)
+        bs.append(b)
+    if not As:
+        return np.zeros((0, r, n)), np.zeros((0, r))
+    return np.concatenate(As), np.concatenate(bs)

@@ -117,7 +117,7 @@ from safefilter.barriers.checked import (
 from safefilter.errors import ConfigError, InputError
 from safefilter.filter.config import check_backup, check_barriers, check_box, check_weights
 from safefilter.filter.engine import BatchEvaluator, EngineRun, EngineSettings, SingleEvaluator, run_cuts
-from safefilter.filter.policies import INFEASIBILITY_POLICIES, PolicyContext, PolicyOutcome
+from safefilter.filter.policies import INFEASIBILITY_POLICIES, CheckedOutcome, PolicyContext, pad_cuts
 from safefilter.filter.results import BatchFilterResult, FilterResult, FilterStatus, FilterTimings
 from safefilter.filter.solving import FilterSolver
 from safefilter.validation import check_positive
@@ -481,7 +481,7 @@ class SafetyFilter:
         thr: np.ndarray,
         last_u: np.ndarray | None,
         batch_size: int | None,
-    ) -> _PolicyResult:
+    ) -> CheckedOutcome:
         """Run the policy for the engine's policy rows, then verify the hard barriers at its commands.
 
         ``rows`` (k,) are the caller's row indices of the engine's ``run.policy_rows``
@@ -489,7 +489,7 @@ class SafetyFilter:
         """
         local = np.asarray(run.policy_rows, dtype=np.int64)
         k, m, n = rows.size, len(self._barriers), self.n
-        cuts_A, cuts_b = _pad_cuts(run.cuts, m, n)
+        cuts_A, cuts_b = pad_cuts(run.cuts, m, n)
         ctx = PolicyContext(
             u_nom=Unom,
             A=cuts_A[:, cuts_A.shape[1] - m :],
@@ -511,7 +511,7 @@ class SafetyFilter:
             solve=self._solver.callback(vectorized=batch_size is not None),
         )
         out = self._policy(ctx)
-        res = _PolicyResult.of(out, k, m, n, self._lb, self._ub, self.backup, run.solver_status[local])
+        res = CheckedOutcome.of(out, k, m, n, self._lb, self._ub, self.backup, run.solver_status[local])
         if run.over_budget:  # no more barrier calls once the budget is spent
             res.h_next = np.full((m, k), np.nan)
             if self._hard.size:
@@ -655,60 +655,6 @@ class SafetyFilter:
             message=summary + (f"; {message}" if message else ""),
             clipped=clipped,
         )
-
-
-class _PolicyResult:
-    """A policy's outcome made safe to use: (k, n) commands in the box, never NaN."""
-
-    __slots__ = ("U", "status", "slack", "solver_status", "active", "message", "qp_s", "h_next")
-
-    def __init__(self, U, status, slack, solver_status, active, message, qp_s) -> None:
-        self.U, self.status, self.slack, self.solver_status = U, status, slack, solver_status
-        self.active, self.message, self.qp_s = active, message, qp_s
-        self.h_next: np.ndarray = np.empty(0)
-
-    @classmethod
-    def of(cls, out: PolicyOutcome, k: int, m: int, n: int, lb, ub, backup, engine_status) -> _PolicyResult:
-        if not isinstance(out, PolicyOutcome):
-            raise ConfigError(f"an infeasibility policy must return a PolicyOutcome, got {type(out).__name__}")
-        U = np.minimum(np.maximum(np.asarray(out.u, dtype=np.float64).reshape(k, n), lb), ub)
-        bad = ~np.isfinite(U).all(axis=1)
-        U[bad] = backup  # a custom policy gone wrong: never return NaN
-        status = np.empty(k, dtype=object)
-        status[:] = list(out.status)
-        slack = np.zeros(k) if out.slack is None else np.asarray(out.slack, dtype=np.float64).reshape(k)
-        active = (
-            np.zeros((k, m), dtype=bool) if out.active is None else np.asarray(out.active, dtype=bool).reshape(k, m)
-        )
-        own = [None] * k if out.solver_status is None else list(out.solver_status)
-        solver_status = np.array(engine_status, dtype=object).reshape(k)
-        for i, s in enumerate(own):
-            if s is not None:
-                solver_status[i] = s
-        return cls(U, status, slack, solver_status, active, out.message, float(out.qp_s))
-
-    def brake(self, rows: np.ndarray, backup: np.ndarray) -> None:
-        """Replace the commands of ``rows`` (bool mask) by the backup command."""
-        self.U[rows] = backup
-        self.status[rows] = FilterStatus.FALLBACK_BRAKE
-        self.slack[rows] = 0.0
-        self.active[rows] = False
-
-
-def _pad_cuts(groups: list, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The policy rows' cuts, given in groups (A (g, r, n), b (g, r)), as one (k, r_max, n) / (k, r_max)
-    array: a shorter group repeats its last block of m rows (duplicate cuts change neither the
-    feasible set nor which barrier a cut belongs to)."""
-    r = max((A.shape[1] for A, _ in groups), default=m)
-    As, bs = [], []
-    for A, b in groups:
-        while A.shape[1] < r:
-            A, b = np.concatenate([A, A[:, -m:]], axis=1), np.concatenate([b, b[:, -m:]], axis=1)
-        As.append(A)
-        bs.append(b)
-    if not As:
-        return np.zeros((0, r, n)), np.zeros((0, r))
-    return np.concatenate(As), np.concatenate(bs)
 
 
 def _as_real_array(value: Any, what: str) -> np.ndarray:
