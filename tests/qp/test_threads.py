@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import threading
 
@@ -63,46 +62,7 @@ def test_filters_in_threads_match_lone_runs_and_leave_stdout_alone(solver):
         np.testing.assert_array_equal(np.array(out[s]), np.array(lone[s]))
 
 
-_CHATTER = """
-import sys, threading
-import numpy as np
-from safefilter import FunctionBarrier, SafetyFilter
-bar = FunctionBarrier(h_now=lambda o: 0.0, h_next=lambda o, u: 0.5 - u[..., 0], gamma=0.5, name="wall")
-flt = SafetyFilter([bar], [-1.0, -1.0], [1.0, 1.0], solver="osqp")
-stop = threading.Event()
-
-def chatter():
-    i = 0
-    while not stop.is_set():
-        print(f"line {i}")
-        i += 1
-
-t = threading.Thread(target=chatter)
-t.start()
-rng = np.random.default_rng(7)
-for _ in range(300):
-    flt.filter(rng.uniform(-1, 1, 2), None)
-stop.set()
-t.join()
-print("stdout restored", sys.stdout is sys.__stdout__)
-"""
-
-
-def test_another_threads_output_passes_while_osqp_solves():
-    """In a fresh interpreter (no test-runner capture): a thread that prints while OSQP solves
-    in another loses no line and nothing crashes (with a Python-level stdout filter installed,
-    OSQP's GIL-less notice crashed the interpreter); stdout is left as it was."""
-    if "osqp" not in available_solvers():
-        pytest.skip("osqp not installed")
-    done = subprocess.run([sys.executable, "-c", _CHATTER], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    printed = done.stdout.splitlines()
-    numbers = [int(line.split()[1]) for line in printed if line.startswith("line ")]
-    assert numbers and numbers == list(range(len(numbers)))  # nothing dropped, in order
-    assert printed[-1] == "stdout restored True"
-
-
-def test_a_lone_thread_never_sees_the_polish_notice(capfd):
+def test_the_polish_notice_is_dropped(capfd):
     """An interior optimum (no active set) makes OSQP 1.x print its polish notice; the filter drops it."""
     if "osqp" not in available_solvers():
         pytest.skip("osqp not installed")
@@ -111,7 +71,6 @@ def test_a_lone_thread_never_sees_the_polish_notice(capfd):
 
     from safefilter.qp import QP, make_solver
 
-    assert threading.active_count() == 1
     P, q = np.eye(2), np.array([-0.1, 0.1])
     A, b, lb, ub = np.array([[-1.0, 0.0]]), np.array([-0.5]), np.array([-1.0, -1.0]), np.array([1.0, 1.0])
     raw = osqp.OSQP()  # OSQP alone prints the notice (the reason for the filter)

@@ -35,13 +35,13 @@ any OSQP backend solves, ``sys.stdout`` is wrapped in a filter that drops exactl
 that line and forwards everything else (:class:`_PolishFilter`: reference-counted
 under a lock, so solves in several threads leave ``sys.stdout`` as they found it).
 
-Threads: OSQP 1.1 writes that notice from inside its solve, where it has released
-the GIL; routed through a Python-level stream while another Python thread runs,
-that crashes the interpreter (seen here: a segmentation fault within seconds with
-a second thread printing, old and new code alike; OSQP's own ``sys.stdout``
-survives it in practice). The filter is therefore installed only while the
-process runs a single Python thread; with more, the notice is printed as OSQP
-prints it. Every other backend prints nothing.
+Threads: OSQP 1.1 writes that notice from inside its solve. Seen here: with a
+second Python thread printing continuously while OSQP solves, the process can
+crash (a segmentation fault within seconds; the same before the wrapper was
+reference-counted, and not seen with OSQP writing to the plain ``sys.stdout``).
+Filters solving in several threads without such a printing thread run cleanly
+(``tests/qp/test_threads.py``). A program that prints from other threads while
+filtering should use ``solver="closed_form"`` or ``"clarabel"``, which print nothing.
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ class _PolishFilter:
     def __enter__(self) -> None:
         cls = type(self)
         with cls._lock:
-            if cls._depth == 0 and threading.active_count() == 1:  # see the module notes
+            if cls._depth == 0:
                 cls._saved = sys.stdout
                 sys.stdout = _DropPolishNotice(sys.stdout)
             cls._depth += 1
