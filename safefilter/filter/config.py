@@ -1,15 +1,24 @@
-"""Construction checks of a :class:`~safefilter.filter.SafetyFilter`: barriers, box, metric, backup."""
+"""Checks of a :class:`~safefilter.filter.SafetyFilter`'s arguments: barriers, box, metric, backup, commands."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from safefilter.barriers.base import Barrier
-from safefilter.errors import ConfigError
+from safefilter.errors import ConfigError, InputError
 
-__all__ = ["check_barriers", "check_box", "check_weights", "check_backup"]
+__all__ = [
+    "check_barriers",
+    "check_box",
+    "check_weights",
+    "check_backup",
+    "as_real_array",
+    "prepare_command",
+    "prepare_commands",
+]
 
 
 def check_barriers(barriers: Any) -> tuple[Barrier, ...]:
@@ -86,3 +95,46 @@ def check_backup(backup: Any, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     if (u < lb).any() or (u > ub).any():
         raise ConfigError(f"backup {u.tolist()} lies outside the box [{lb.tolist()}, {ub.tolist()}]")
     return u
+
+
+def as_real_array(value: Any, what: str) -> np.ndarray:
+    """``value`` as a float64 array, or :class:`InputError` (ragged lists, strings,
+    complex, bool, objects, tensors that need grad ...)."""
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise InputError(f"{what} must be an array of real numbers: {type(exc).__name__}: {exc}") from None
+    if a.dtype.kind not in "iuf":
+        raise InputError(f"{what} must be real numbers, got dtype {a.dtype}")
+    return a.astype(np.float64)
+
+
+def prepare_command(u_nom: Any, lb: list, ub: list) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Check one command (n,) and clip it into the box ``lb``, ``ub`` (plain lists: the fast path).
+
+    Returns (u_nom as float64, ū clipped, whether clipping changed it); :class:`InputError`
+    for a non-numeric, non-finite or wrongly shaped command.
+    """
+    if type(u_nom) is np.ndarray and u_nom.dtype == np.float64:
+        a = u_nom
+    else:
+        a = as_real_array(u_nom, "u_nom")
+    if a.shape != (len(lb),):
+        raise InputError(f"u_nom must have shape ({len(lb)},), got {a.shape}")
+    vals = a.tolist()
+    if not all(map(math.isfinite, vals)):
+        raise InputError(f"u_nom must be finite, got {vals}")
+    ubar = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(vals, lb, ub)]
+    return a, np.array(ubar), ubar != vals
+
+
+def prepare_commands(u_nom: Any, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Check B commands (B, n) and clip them into the box: (u_nom, ū, clipped per row)."""
+    a = as_real_array(u_nom, "u_nom")
+    if a.ndim != 2 or a.shape[1] != lb.shape[0]:
+        raise InputError(f"u_nom must have shape (B, {lb.shape[0]}), got {a.shape}")
+    if not np.isfinite(a).all():
+        rows = np.flatnonzero(~np.isfinite(a).all(axis=1))
+        raise InputError(f"u_nom must be finite; rows {rows[:10].tolist()} are not")
+    ubar = np.minimum(np.maximum(a, lb), ub)
+    return a, ubar, (ubar != a).any(axis=1)

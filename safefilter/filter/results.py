@@ -27,6 +27,9 @@ class FilterStatus(enum.Enum):
     broke a hard (non-relaxable) barrier."""
     FALLBACK_HOLD = "fallback_hold"
     """The last returned command (policy ``"hold"``)."""
+    FALLBACK_BARRIER_ERROR = "fallback_barrier_error"
+    """A barrier raised or returned NaN / a wrong shape and ``on_barrier_error="brake"``: the
+    backup command, nothing verified (every h and margin NaN)."""
 
 
 @dataclass(slots=True)
@@ -127,3 +130,26 @@ class BatchFilterResult:
     timings: FilterTimings
     message: str
     clipped: np.ndarray
+
+    @classmethod
+    def nothing_verified(
+        cls, names: tuple, U: np.ndarray, clipped: np.ndarray, message: str, seconds: float
+    ) -> BatchFilterResult:
+        """Every row got the command ``U[i]`` unverified (a barrier failed): status
+        ``FALLBACK_BARRIER_ERROR``, every h and margin NaN."""
+        B = U.shape[0]
+        status = FilterStatus.FALLBACK_BARRIER_ERROR
+        return cls(
+            u=U,
+            status=np.full(B, status, dtype=object),
+            h_now={k: np.full(B, np.nan) for k in names},
+            h_next={k: np.full(B, np.nan) for k in names},
+            margin={k: np.full(B, np.nan) for k in names},
+            active={k: np.zeros(B, dtype=bool) for k in names},
+            slack=np.zeros(B),
+            n_linearizations=np.zeros(B, dtype=np.int64),
+            solver_status=np.full(B, None, dtype=object),
+            timings=FilterTimings(math.nan, 0.0, seconds),
+            message=f"{status.value} {B}; {message}",
+            clipped=clipped,
+        )

@@ -80,16 +80,11 @@ The returned command always lies in the box and is never NaN; ``FilterResult``
 reports ``h_next`` and the margin at the command actually returned, whatever
 the status. A fallback command is only as safe as the policy makes it.
 
-Solvers: the filter owns one backend instance from the registry per number of
-variables (kept alive between calls, so OSQP and Clarabel are updated rather
-than set up anew): n for the projection, n + 1 for the slack QP. A backend
-that declares a ``max_variables`` (``"closed_form"``: 3) smaller than the
-filter needs makes the filter refuse to build (:class:`ConfigError` naming the
-solvers that work) rather than switching solver silently.
-:meth:`SafetyFilter.filter_batch` solves its QPs with one vectorized call of a
-backend that declares ``batch`` (its own, else the first registered one that
-fits: ``closed_form`` for ≤ 3 variables), and otherwise row by row with the
-filter's own backend (:mod:`safefilter.filter.solving`).
+Solvers: one backend instance per number of variables, kept alive between calls
+(OSQP and Clarabel are updated, not set up anew); a backend whose declared
+``max_variables`` is too small makes the filter refuse to build (:class:`ConfigError`);
+``filter_batch`` solves with one vectorized call of a backend that declares ``batch``
+(:mod:`safefilter.filter.solving`).
 
 The loop of steps 4–5 is written once (:mod:`safefilter.filter.engine`) and
 runs for one command and for batches alike.
@@ -114,8 +109,15 @@ from safefilter.barriers.checked import (
     checked_linearize,
     checked_next,
 )
-from safefilter.errors import ConfigError, InputError
-from safefilter.filter.config import check_backup, check_barriers, check_box, check_weights
+from safefilter.errors import BarrierError, ConfigError
+from safefilter.filter.config import (
+    check_backup,
+    check_barriers,
+    check_box,
+    check_weights,
+    prepare_command,
+    prepare_commands,
+)
 from safefilter.filter.engine import BatchEvaluator, EngineRun, EngineSettings, SingleEvaluator, run_cuts
 from safefilter.filter.policies import INFEASIBILITY_POLICIES, CheckedOutcome, PolicyContext, pad_cuts
 from safefilter.filter.results import BatchFilterResult, FilterResult, FilterStatus, FilterTimings
@@ -125,6 +127,7 @@ from safefilter.validation import check_positive
 __all__ = ["SafetyFilter"]
 
 _LINEARIZE_AT = ("nominal", "last")
+_ON_BARRIER_ERROR = ("raise", "brake")
 
 
 class SafetyFilter:
@@ -164,6 +167,12 @@ class SafetyFilter:
         is safe, start again from there (see the module notes).
     solver_options : dict, optional
         Keyword arguments of the backend factory.
+    on_barrier_error : {"raise", "brake"}
+        What a barrier that raises or returns NaN / a wrong shape does to the call:
+        ``"raise"`` (default: a :class:`~safefilter.errors.BarrierError` reaches the
+        caller, who knows best whether the robot may go on) or ``"brake"`` (the backup
+        command, status ``FALLBACK_BARRIER_ERROR``, the message names the barrier and the
+        error, every ``h_now`` / ``h_next`` / margin NaN: nothing was verified).
 
     Raises
     ------
@@ -202,6 +211,7 @@ class SafetyFilter:
         time_budget: float | None = None,
         restart_at_backup: bool = True,
         solver_options: dict | None = None,
+        on_barrier_error: str = "raise",
     ) -> None:
         self._barriers = check_barriers(barriers)
         self._names = tuple(b.name for b in self._barriers)
@@ -231,6 +241,9 @@ class SafetyFilter:
         if not isinstance(restart_at_backup, bool):
             raise ConfigError(f"restart_at_backup must be True or False, got {restart_at_backup!r}")
         self.restart_at_backup = restart_at_backup
+        if on_barrier_error not in _ON_BARRIER_ERROR:
+            raise ConfigError(f"on_barrier_error must be one of {_ON_BARRIER_ERROR}, got {on_barrier_error!r}")
+        self.on_barrier_error = on_barrier_error
 
         self.solver_name = solver
         slack = on_infeasible == "slack"
@@ -283,33 +296,36 @@ class SafetyFilter:
         self._last_u = None
         self._last_batch_u = None
 
-    # -- input checks -------------------------------------------------------------------
-    def _prepare(self, u_nom: Any) -> tuple[np.ndarray, np.ndarray, bool]:
-        """Check ``u_nom`` and clip it into the box: (u_nom array, ū array, clipped)."""
-        if type(u_nom) is np.ndarray and u_nom.dtype == np.float64:
-            a = u_nom
-        else:
-            a = _as_real_array(u_nom, "u_nom")
-        if a.shape != self._shape:
-            raise InputError(f"u_nom must have shape ({self.n},), got {a.shape}")
-        vals = a.tolist()
-        if not all(map(math.isfinite, vals)):
-            raise InputError(f"u_nom must be finite, got {vals}")
-        ubar = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(vals, self._lb_list, self._ub_list)]
-        return a, np.array(ubar), ubar != vals
-
-    def _prepare_batch(self, u_nom: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a = _as_real_array(u_nom, "u_nom")
-        if a.ndim != 2 or a.shape[1] != self.n:
-            raise InputError(f"u_nom must have shape (B, {self.n}), got {a.shape}")
-        if not np.isfinite(a).all():
-            rows = np.flatnonzero(~np.isfinite(a).all(axis=1))
-            raise InputError(f"u_nom must be finite; rows {rows[:10].tolist()} are not")
-        ubar = np.minimum(np.maximum(a, self._lb), self._ub)
-        return a, ubar, (ubar != a).any(axis=1)
-
     # -- one command ----------------------------------------------------------------------
     def filter(self, u_nom: Any, obs: Any) -> FilterResult:
+        """Filter one command (see :meth:`_filter_one`; ``on_barrier_error`` decides what a failing
+        barrier does)."""
+        if self.on_barrier_error == "raise":
+            return self._filter_one(u_nom, obs)
+        t_start = perf_counter()
+        try:
+            return self._filter_one(u_nom, obs)
+        except BarrierError as exc:
+            _, ubar, clipped = prepare_command(u_nom, self._lb_list, self._ub_list)
+            nan = [math.nan] * len(self._barriers)
+            return self._finish(
+                self.backup.copy(),
+                FilterStatus.FALLBACK_BARRIER_ERROR,
+                nan,
+                nan,
+                nan,
+                dict(self._no_active),
+                0.0,
+                0,
+                None,
+                math.nan,
+                0.0,
+                t_start,
+                f"{exc}; nothing verified: backup command",
+                clipped,
+            )
+
+    def _filter_one(self, u_nom: Any, obs: Any) -> FilterResult:
         """Filter one command.
 
         Parameters
@@ -328,12 +344,13 @@ class SafetyFilter:
         InputError
             If ``u_nom`` is non-numeric, non-finite or of the wrong shape.
         BarrierError
-            If a barrier raises or returns a non-finite or wrongly shaped value.
+            If a barrier raises or returns a non-finite or wrongly shaped value
+            (with ``on_barrier_error="raise"``).
         InfeasibleError
             With ``on_infeasible="raise"`` when no verified command was found.
         """
         t_start = perf_counter()
-        unom, ubar, clipped = self._prepare(u_nom)
+        unom, ubar, clipped = prepare_command(u_nom, self._lb_list, self._ub_list)
         barriers = self._barriers
         ntol = -self.tol
 
@@ -545,6 +562,25 @@ class SafetyFilter:
 
     # -- many commands --------------------------------------------------------------------
     def filter_batch(self, u_nom: Any, obs: Any) -> BatchFilterResult:
+        """Filter B commands at once (see :meth:`_filter_many`); with ``on_barrier_error="brake"``
+        a failing barrier gives every row the backup command (one call serves them all)."""
+        if self.on_barrier_error == "raise":
+            return self._filter_many(u_nom, obs)
+        t_start = perf_counter()
+        try:
+            return self._filter_many(u_nom, obs)
+        except BarrierError as exc:
+            Unom, _, clipped = prepare_commands(u_nom, self._lb, self._ub)
+            self._last_batch_u = np.tile(self.backup, (Unom.shape[0], 1))
+            return BatchFilterResult.nothing_verified(
+                self._names,
+                self._last_batch_u.copy(),
+                clipped,
+                f"{exc}; nothing verified: backup command",
+                perf_counter() - t_start,
+            )
+
+    def _filter_many(self, u_nom: Any, obs: Any) -> BatchFilterResult:
         """Filter B commands at once (robots, or a planner's candidates).
 
         Same semantics as :meth:`filter` row by row, vectorized: each barrier is
@@ -568,7 +604,7 @@ class SafetyFilter:
         BatchFilterResult
         """
         t_start = perf_counter()
-        Unom, Ubar, clipped = self._prepare_batch(u_nom)
+        Unom, Ubar, clipped = prepare_commands(u_nom, self._lb, self._ub)
         B, n = Ubar.shape
         barriers = self._barriers
         m = len(barriers)
@@ -655,15 +691,3 @@ class SafetyFilter:
             message=summary + (f"; {message}" if message else ""),
             clipped=clipped,
         )
-
-
-def _as_real_array(value: Any, what: str) -> np.ndarray:
-    """``value`` as a float64 array, or :class:`InputError` (ragged lists, strings,
-    complex, bool, objects, tensors that need grad ...)."""
-    try:
-        a = np.asarray(value)
-    except (TypeError, ValueError, RuntimeError) as exc:
-        raise InputError(f"{what} must be an array of real numbers: {type(exc).__name__}: {exc}") from None
-    if a.dtype.kind not in "iuf":
-        raise InputError(f"{what} must be real numbers, got dtype {a.dtype}")
-    return a.astype(np.float64)
