@@ -12,24 +12,20 @@ from safefilter.cli import register_subcommand
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
+    # one option per line: they read as a table
+    # fmt: off
     p.add_argument("--out", type=Path, required=True, help="dataset file to write (.npz)")
     p.add_argument("--drives", type=int, required=True, help="number of drives")
     p.add_argument("--seed", type=int, default=0, help="collection seed (default 0)")
-    p.add_argument(
-        "--workers", type=int, default=1, help="worker processes (default 1; the result does not depend on it)"
-    )
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1; the result does not depend on it)")
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated testbed difficulties")
     p.add_argument("--testbeds", type=int, default=12, help="training testbeds per difficulty (default 12)")
-    p.add_argument(
-        "--testbed-offset",
-        type=int,
-        default=0,
-        help="skip the train split's first seeds (default 0), e.g. for a test set on unused testbeds",
-    )
+    p.add_argument("--testbed-offset", type=int, default=0, help="skip the train split's first seeds (default 0), e.g. for a test set on unused testbeds")
     p.add_argument("--max-steps", type=int, default=100, help="control steps per drive at most (default 100 = 10 s)")
     p.add_argument("--hazard-share", type=float, default=0.6, help="share of drives aimed at hazards (default 0.6)")
     p.add_argument("--safe-keep", type=float, default=1.0, help="share of safe samples kept (default 1: all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    # fmt: on
 
 
 def _run(args: argparse.Namespace) -> int:

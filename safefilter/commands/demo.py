@@ -82,29 +82,19 @@ _ANALYTIC = _AnalyticScene(
 
 
 def _demo_arguments(p: argparse.ArgumentParser) -> None:
+    # one option per line: they read as a table
+    # fmt: off
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
-    p.add_argument(
-        "--analytic", action="store_true", help="run the analytic unicycle demo instead (no physics, no model)"
-    )
-    p.add_argument(
-        "--seed", type=int, default=DEMO_TESTBED_SEED, help=f"testbed seed (default {DEMO_TESTBED_SEED}, eval split)"
-    )
+    p.add_argument("--analytic", action="store_true", help="run the analytic unicycle demo instead (no physics, no model)")
+    p.add_argument("--seed", type=int, default=DEMO_TESTBED_SEED, help=f"testbed seed (default {DEMO_TESTBED_SEED}, eval split)")
     p.add_argument("--samples", type=int, default=800, help="planner samples K (default 800)")
     p.add_argument("--timeout", type=float, default=40.0, help="simulated seconds per drive (default 40)")
-    p.add_argument(
-        "--steps",
-        type=int,
-        default=None,
-        help="stop each drive after this many control steps (default: until the episode ends; analytic demo: 600)",
-    )
+    p.add_argument("--steps", type=int, default=None, help="stop each drive after this many control steps (default: until the episode ends; analytic demo: 600)")
     p.add_argument("--solver", default="closed_form", help="QP backend (default closed_form)")
-    p.add_argument(
-        "--on-infeasible",
-        default="slack",
-        help="the filter's infeasibility policy (default slack; see the module docstring)",
-    )
+    p.add_argument("--on-infeasible", default="slack", help="the filter's infeasibility policy (default slack; see the module docstring)")
     p.add_argument("--planner-seed", type=int, default=0, help="seed of the planner's sampler (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    # fmt: on
 
 
 def _demo_run(args: argparse.Namespace) -> int:

@@ -18,11 +18,12 @@ from safefilter.cli import register_subcommand
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
+    # one option per line: they read as a table
+    # fmt: off
     p.add_argument("dir", type=Path, help="a `safefilter evaluate` output folder (with episodes.jsonl)")
-    p.add_argument(
-        "--window", type=float, default=1.0, help="seconds before the end searched for the cause (default 1)"
-    )
+    p.add_argument("--window", type=float, default=1.0, help="seconds before the end searched for the cause (default 1)")
     p.add_argument("--no-plots", action="store_true", help="skip the barrier-over-time PNGs")
+    # fmt: on
 
 
 def _run(args: argparse.Namespace) -> int:

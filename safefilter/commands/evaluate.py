@@ -30,61 +30,29 @@ _QUICK = _QuickPreset(testbeds=1, timeout=30.0)
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--planners",
-        default=None,
-        help="comma-separated planners (wmvct, mppi, tcbf, tcbf_planner, rollpitch; default all, "
-        "or mppi,tcbf,rollpitch with --quick)",
-    )
+    # one option per line: they read as a table
+    # fmt: off
+    p.add_argument("--planners", default=None, help="comma-separated planners (wmvct, mppi, tcbf, tcbf_planner, rollpitch; default all, " "or mppi,tcbf,rollpitch with --quick)")
     p.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output folder (default out/evaluate)")
     p.add_argument("--testbeds", type=int, default=None, help="testbeds per difficulty (default 10; 1 with --quick)")
-    p.add_argument(
-        "--testbed-offset",
-        type=int,
-        default=0,
-        help="skip the eval split's first seeds of each difficulty, e.g. 10 for a second, fresh set "
-        "(default 0: seeds 10000-10009)",
-    )
+    p.add_argument("--testbed-offset", type=int, default=0, help="skip the eval split's first seeds of each difficulty, e.g. 10 for a second, fresh set " "(default 0: seeds 10000-10009)")
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated (default low,medium,high)")
     p.add_argument("--timeout", type=float, default=None, help="episode time limit [s] (default 60; 30 with --quick)")
     p.add_argument("--workers", type=int, default=1, help="episodes in parallel over processes (default 1)")
-    p.add_argument(
-        "--quick", action="store_true", help="a small subset: 1 testbed per difficulty, 3 planners, 30 s timeout"
-    )
-    p.add_argument(
-        "--map",
-        choices=("local", "full"),
-        default="local",
-        help="what planners and barriers read: the robot's local map (default) or the whole testbed",
-    )
-    p.add_argument(
-        "--terrain",
-        type=Path,
-        default=None,
-        help="evaluate on your own DEM (.npz with 'heights' [m] and 'resolution' [m/cell], or GeoTIFF)",
-    )
+    p.add_argument("--quick", action="store_true", help="a small subset: 1 testbed per difficulty, 3 planners, 30 s timeout")
+    p.add_argument("--map", choices=("local", "full"), default="local", help="what planners and barriers read: the robot's local map (default) or the whole testbed")
+    p.add_argument("--terrain", type=Path, default=None, help="evaluate on your own DEM (.npz with 'heights' [m] and 'resolution' [m/cell], or GeoTIFF)")
     p.add_argument("--scale", type=float, default=1.0, help="factor on the DEM's lengths (default 1)")
     p.add_argument("--vertical-scale", type=float, default=None, help="factor on the DEM's heights (default --scale)")
     p.add_argument("--resolution", type=float, default=0.02, help="physics cell size for the DEM [m] (default 0.02)")
     p.add_argument("--pairs", type=int, default=3, help="start/goal pairs chosen on the DEM's safe ground (default 3)")
     p.add_argument("--pair-seed", type=int, default=0, help="seed of the pair choice (default 0)")
-    p.add_argument(
-        "--start",
-        type=float,
-        nargs=3,
-        metavar=("X", "Y", "YAW"),
-        default=None,
-        help="start pose on the DEM [m, m, rad] (with --goal)",
-    )
+    p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "YAW"), default=None, help="start pose on the DEM [m, m, rad] (with --goal)")
     p.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"), default=None, help="goal on the DEM [m]")
-    p.add_argument(
-        "--tcbf-model",
-        type=Path,
-        default=None,
-        help="a saved T-CBF model for tcbf and tcbf_planner (default: the one shipped with the package)",
-    )
+    p.add_argument("--tcbf-model", type=Path, default=None, help="a saved T-CBF model for tcbf and tcbf_planner (default: the one shipped with the package)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    # fmt: on
 
 
 def _command_line(args: argparse.Namespace, planners: list[str], n_tb: int, timeout: float) -> str:

@@ -216,21 +216,16 @@ def plot_safe_region(region: SafeRegion, path, *, arc_seconds: float = 1.0, titl
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
+    # one option per line: they read as a table
+    # fmt: off
     p.add_argument("--out", type=Path, required=True, help="output folder for safe_region.png")
     p.add_argument("--testbed", default="medium", help="difficulty of the generated testbed (default medium)")
     p.add_argument("--seed", type=int, default=10_002, help="testbed seed (default 10002, an evaluation testbed)")
-    p.add_argument(
-        "--pose",
-        type=float,
-        nargs=3,
-        metavar=("X", "Y", "YAW"),
-        help="robot pose [m, m, rad] (default 0.8 m before the first hazard on the start–goal line)",
-    )
+    p.add_argument("--pose", type=float, nargs=3, metavar=("X", "Y", "YAW"), help="robot pose [m, m, rad] (default 0.8 m before the first hazard on the start–goal line)")
     p.add_argument("--model", type=Path, help="T-CBF model JSON (default: the shipped model)")
-    p.add_argument(
-        "--grid", type=int, nargs=2, default=(30, 31), metavar=("NV", "NW"), help="grid size (default 30 31)"
-    )
+    p.add_argument("--grid", type=int, nargs=2, default=(30, 31), metavar=("NV", "NW"), help="grid size (default 30 31)")
     p.add_argument("--arc", type=float, default=1.0, help="arc length in seconds of each drawn command (default 1)")
+    # fmt: on
 
 
 def _run(args: argparse.Namespace) -> int:

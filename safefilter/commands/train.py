@@ -34,51 +34,18 @@ def _three_floats(text: str, name: str) -> tuple[float, float, float]:
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--data",
-        type=Path,
-        nargs="+",
-        required=True,
-        help="dataset file(s) written by `safefilter collect` (several are joined)",
-    )
+    # one option per line: they read as a table
+    # fmt: off
+    p.add_argument("--data", type=Path, nargs="+", required=True, help="dataset file(s) written by `safefilter collect` (several are joined)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument(
-        "--test-data",
-        type=Path,
-        nargs="*",
-        default=[],
-        help="dataset file(s) on testbeds no training run saw, scored at the end (all samples and balanced)",
-    )
+    p.add_argument("--test-data", type=Path, nargs="*", default=[], help="dataset file(s) on testbeds no training run saw, scored at the end (all samples and balanced)")
     p.add_argument("--epochs", type=int, default=150, help="T-CBF epochs (default 150)")
     p.add_argument("--seed", type=int, default=0, help="seed of the balance, the split and the training (default 0)")
     p.add_argument("--holdout", type=float, default=0.2, help="share held out by testbed (default 0.2)")
-    p.add_argument(
-        "--val-fraction",
-        type=float,
-        default=0.0,
-        help="share of the training testbeds set aside (by testbed) to choose the epoch by; "
-        "0: none, the last epoch is kept (default 0)",
-    )
-    p.add_argument(
-        "--select",
-        default=None,
-        help="epoch selection on that validation set: last, val_loss or val_score "
-        "(default val_score with --val-fraction, else last)",
-    )
-    p.add_argument(
-        "--calibrate-false-safe",
-        type=float,
-        default=None,
-        metavar="RATE",
-        help="raise the model's zero level until the false-safe rate on the selection testbeds "
-        "is at most RATE (needs --val-fraction > 0)",
-    )
-    p.add_argument(
-        "--balance",
-        choices=("difficulty", "testbed_id", "global"),
-        default="difficulty",
-        help="balance safe/unsafe inside each difficulty (default), each testbed, or over the whole set",
-    )
+    p.add_argument("--val-fraction", type=float, default=0.0, help="share of the training testbeds set aside (by testbed) to choose the epoch by; " "0: none, the last epoch is kept (default 0)")
+    p.add_argument("--select", default=None, help="epoch selection on that validation set: last, val_loss or val_score " "(default val_score with --val-fraction, else last)")
+    p.add_argument("--calibrate-false-safe", type=float, default=None, metavar="RATE", help="raise the model's zero level until the false-safe rate on the selection testbeds " "is at most RATE (needs --val-fraction > 0)")
+    p.add_argument("--balance", choices=("difficulty", "testbed_id", "global"), default="difficulty", help="balance safe/unsafe inside each difficulty (default), each testbed, or over the whole set")
     p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
@@ -86,15 +53,12 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--c", default="1,1,1", help="loss weights c1,c2,c3 (default 1,1,1)")
     p.add_argument("--eps", default="0.1,0.1,0.01", help="loss margins eps1,eps2,eps3 (default 0.1,0.1,0.01)")
     p.add_argument("--gamma", type=float, default=0.1, help="CBF decay rate (default 0.1)")
-    p.add_argument(
-        "--model-config",
-        default="{}",
-        help="JSON of TCBFConfig fields to change, e.g. '{\"feature_dim\": 32}' (default: the defaults)",
-    )
+    p.add_argument("--model-config", default="{}", help="JSON of TCBFConfig fields to change, e.g. '{\"feature_dim\": 32}' (default: the defaults)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--dynamics-epochs", type=int, default=0, help="epochs of the learned dynamics (0: skip)")
     p.add_argument("--dynamics-name", default="dynamics", help="file name of the learned dynamics (default dynamics)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    # fmt: on
 
 
 def _sha256(path: Path) -> str:
