@@ -201,7 +201,7 @@ def run_cuts(
     vectorized : bool
         Whether the QPs may be solved as one batch.
     """
-    k, n = U0.shape
+    k = U0.shape[0]
     m = thr.shape[0]
     tol, maxr, backup, budget = settings.tol, settings.max_relinearizations, settings.backup, settings.time_budget
     P, lb, ub = settings.P, settings.lb, settings.ub

@@ -50,7 +50,9 @@ class FilterSolver:
         self._options = dict(options)
         self._backends: dict[int, Any] = {}
         self._batch_backends: dict[int, Any] = {}
-        self._lists: dict[int, tuple] = {}  # id(P) -> (P, lb, ub, their lists): the list path's constants
+        # n variables -> (P, lb, ub, their lists): the list path's constants, the latest ones per size
+        # (the filter's own P and box are reused every call; a policy's P is new each time)
+        self._lists: dict[int, tuple] = {}
         caps = capabilities_of(SOLVERS[name].factory) if name in SOLVERS else None
         if caps is not None and not caps.fits(n_variables):
             extra = " (n commands + 1 slack)" if slack else ""
@@ -121,11 +123,11 @@ class FilterSolver:
             bb = self._batch_backend(nv)
             if bb is not None:
                 return self._solve_batch(bb[0], bb[1], P, q, A, b, lb, ub)
-        const = self._lists.get(id(P)) if k == 1 else None
+        const = self._lists.get(nv) if k == 1 else None
         if const is None or const[0] is not P or const[1] is not lb or const[2] is not ub:
             const = None
             if k == 1 and capabilities_of(backend).lists:
-                const = self._lists[id(P)] = (P, lb, ub, P.tolist(), lb.tolist(), ub.tolist())
+                const = self._lists[nv] = (P, lb, ub, P.tolist(), lb.tolist(), ub.tolist())
         if const is not None:
             x, status, msg = backend.solve_lists(
                 const[3], q[0].tolist(), A[0].tolist(), b[0].tolist(), const[4], const[5]
