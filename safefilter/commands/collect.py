@@ -1,4 +1,9 @@
-"""``safefilter collect``: scripted drives in the MuJoCo world → a T-CBF transition dataset (.npz)."""
+"""``safefilter collect``: scripted drives in the MuJoCo world → a T-CBF transition dataset (.npz).
+
+With ``--branches`` the drives are branched (:mod:`safefilter.data.counterfactual`): ``--out`` is then a
+folder of resumable chunk files of a compact branch log (run the same command again to resume), from
+which ``safefilter train --data FOLDER`` derives the patches.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +19,7 @@ from safefilter.cli import register_subcommand
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     # one option per line: they read as a table
     # fmt: off
-    p.add_argument("--out", type=Path, required=True, help="dataset file to write (.npz)")
+    p.add_argument("--out", type=Path, required=True, help="dataset file to write (.npz); with --branches a folder of chunk files")
     p.add_argument("--drives", type=int, required=True, help="number of drives")
     p.add_argument("--seed", type=int, default=0, help="collection seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1; the result does not depend on it)")
@@ -25,6 +30,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hazard-share", type=float, default=0.6, help="share of drives aimed at hazards (default 0.6)")
     p.add_argument("--safe-keep", type=float, default=1.0, help="share of safe samples kept (default 1: all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--branches", action="store_true", help="counterfactual labels: branch the drives, hold several commands from each branched state")
+    p.add_argument("--branch-every", type=int, default=4, help="branch every N-th control instant (default 4)")
+    p.add_argument("--branch-random", type=int, default=3, help="random commands per branched state besides stop, the drive's and a reverse (default 3)")
+    p.add_argument("--chunk-size", type=int, default=20, help="drives per chunk file with --branches (default 20)")
     # fmt: on
 
 
@@ -42,6 +51,8 @@ def _run(args: argparse.Namespace) -> int:
         safe_keep=args.safe_keep,
     )
     command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["collect"] else None
+    if args.branches:
+        return _run_branches(args, config, command)
     result = collect(
         args.drives,
         seed=args.seed,
@@ -65,6 +76,36 @@ def _run(args: argparse.Namespace) -> int:
         m = ds.difficulty == code
         print(f"  {name:<7} {int(m.sum()):>7} samples, {int(ds.label_unsafe[m].sum()):>6} unsafe")
     print(f"wrote {path}")
+    return 0
+
+
+def _run_branches(args: argparse.Namespace, config, command: str | None) -> int:
+    from safefilter.data.branches import BranchConfig
+    from safefilter.data.counterfactual import collect_branches, load_logs
+
+    branch = BranchConfig(every=args.branch_every, n_random=args.branch_random)
+    paths = collect_branches(
+        args.drives,
+        seed=args.seed,
+        out_dir=args.out,
+        config=config,
+        branch=branch,
+        workers=args.workers,
+        chunk_size=args.chunk_size,
+        progress=not args.no_progress,
+        creation={"command": command} if command else None,
+    )
+    log = load_logs(paths)
+    a = log.arrays
+    kept = a["branch_certain"].all(axis=1)
+    unsafe = a["branch_unsafe"][kept]
+    print(f"{log.n_drives} drives, {log.n_branches} branches in {len(paths)} chunks under {args.out}")
+    print(
+        f"{int(kept.sum())} kept (labels of t and t+1 certain): {int(unsafe[:, 0].sum())} unsafe at t, "
+        f"{int(unsafe[:, 1].sum())} at t+1; {float(a['branch_steps'].mean()):.1f} control steps per branch"
+    )
+    seconds = sum(float(p.get("seconds", 0.0)) for p in log.metadata.get("parts", []))
+    print(f"collection time in the chunks: {seconds:.0f} s")
     return 0
 
 

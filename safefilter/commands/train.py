@@ -36,7 +36,7 @@ def _three_floats(text: str, name: str) -> tuple[float, float, float]:
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     # one option per line: they read as a table
     # fmt: off
-    p.add_argument("--data", type=Path, nargs="+", required=True, help="dataset file(s) written by `safefilter collect` (several are joined)")
+    p.add_argument("--data", type=Path, nargs="+", required=True, help="dataset file(s) written by `safefilter collect`, or branch-log folders of `collect --branches` (several are joined)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--test-data", type=Path, nargs="*", default=[], help="dataset file(s) on testbeds no training run saw, scored at the end (all samples and balanced)")
     p.add_argument("--epochs", type=int, default=150, help="T-CBF epochs (default 150)")
@@ -45,7 +45,11 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-fraction", type=float, default=0.0, help="share of the training testbeds set aside (by testbed) to choose the epoch by; " "0: none, the last epoch is kept (default 0)")
     p.add_argument("--select", default=None, help="epoch selection on that validation set: last, val_loss or val_score " "(default val_score with --val-fraction, else last)")
     p.add_argument("--calibrate-false-safe", type=float, default=None, metavar="RATE", help="raise the model's zero level until the false-safe rate on the selection testbeds " "is at most RATE (needs --val-fraction > 0)")
-    p.add_argument("--balance", choices=("difficulty", "testbed_id", "global"), default="difficulty", help="balance safe/unsafe inside each difficulty (default), each testbed, or over the whole set")
+    p.add_argument("--balance", choices=("difficulty", "testbed_id", "global", "none"), default="difficulty", help="balance safe/unsafe inside each difficulty (default), each testbed, over the whole set, or not at all")
+    p.add_argument("--rank-weight", type=float, default=0.0, help="weight of the command-ranking term over commands branched from one state (default 0: off)")
+    p.add_argument("--rank-margin", type=float, default=0.1, help="margin of the ranking term (default 0.1)")
+    p.add_argument("--next-weight", type=float, default=0.0, help="weight of the safe/unsafe terms on the t+1 pair (default 0: off)")
+    p.add_argument("--workers", type=int, default=1, help="processes rebuilding patches from branch logs (default 1)")
     p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
@@ -62,11 +66,37 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _sha256(path: Path) -> str:
+    """sha256 of a file, or of a branch-log folder's chunk files in order."""
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
+    files = sorted(path.glob("chunk_*.npz")) if path.is_dir() else [path]
+    for f in files:
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
     return h.hexdigest()
+
+
+def load_data(paths: list[Path], *, workers: int = 1, progress: bool = True):
+    """Datasets from files written by ``collect`` and/or branch logs (folders or log files, patches rebuilt)."""
+    from safefilter.data.branch_log import BranchLog
+    from safefilter.data.counterfactual import build_dataset, load_logs
+    from safefilter.data.dataset import TransitionDataset
+
+    out = []
+    for path in paths:
+        if path.is_dir() or BranchLog.is_log(path):
+            out.append(build_dataset(load_logs([path]), workers=workers, progress=progress))
+        else:
+            out.append(TransitionDataset.load(path))
+    return out
+
+
+def _balance(ds, how: str, seed: int):
+    from safefilter.data.dataset import balance
+
+    if how == "none":
+        return ds
+    return balance(ds, seed=seed, by=None if how == "global" else how)
 
 
 def _fmt(v) -> str:
@@ -94,7 +124,7 @@ def _run(args: argparse.Namespace) -> int:
     from safefilter._version import __version__
     from safefilter.barriers.tcbf import LossConfig, TCBFConfig, TrainConfig, evaluate_tcbf, save_model, train_tcbf
     from safefilter.barriers.tcbf.train import SELECTIONS, calibrate_offset, with_offset
-    from safefilter.data.dataset import TransitionDataset, balance, concat, split_by_testbed
+    from safefilter.data.dataset import concat, split_by_testbed
     from safefilter.errors import ConfigError
 
     try:
@@ -120,18 +150,17 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else None
     t0 = time.perf_counter()
-    parts = [TransitionDataset.load(path) for path in args.data]
+    parts = load_data(args.data, workers=args.workers, progress=not args.no_progress)
     full = parts[0] if len(parts) == 1 else concat(parts)
-    by = None if args.balance == "global" else args.balance
     train_full, held_full = split_by_testbed(full, args.holdout, seed=args.seed)
     held = sorted(set(held_full.testbed_id.tolist()))
     select_ds = None
     if args.val_fraction > 0:
         # the selection set comes from the training testbeds: the held-out ones stay unseen
         train_full, select_full = split_by_testbed(train_full, args.val_fraction, seed=args.seed + 1)
-        select_ds = balance(select_full, seed=args.seed, by=by)
-    train_ds = balance(train_full, seed=args.seed, by=by)
-    val_ds = balance(held_full, seed=args.seed, by=by)
+        select_ds = _balance(select_full, args.balance, args.seed)
+    train_ds = _balance(train_full, args.balance, args.seed)
+    val_ds = _balance(held_full, args.balance, args.seed)
     balanced_n = len(train_ds) + len(val_ds) + (len(select_ds) if select_ds is not None else 0)
     print(
         f"{', '.join(map(str, args.data))}: {len(full)} samples ({full.n_unsafe} unsafe); balanced ({args.balance}) "
@@ -149,6 +178,9 @@ def _run(args: argparse.Namespace) -> int:
         model=model_config,
         num_threads=args.threads,
         select=select,
+        rank_weight=args.rank_weight,
+        rank_margin=args.rank_margin,
+        next_weight=args.next_weight,
     )
     result = train_tcbf(train_ds, select_ds if select_ds is not None else val_ds, config, progress=not args.no_progress)
     model = result.model
@@ -167,7 +199,7 @@ def _run(args: argparse.Namespace) -> int:
     unbalanced = evaluate_tcbf(model, held_full, gamma=args.gamma)
     test_metrics: dict[str, Any] | None = None
     if args.test_data:
-        tparts = [TransitionDataset.load(path) for path in args.test_data]
+        tparts = load_data(args.test_data, workers=args.workers, progress=not args.no_progress)
         test = tparts[0] if len(tparts) == 1 else concat(tparts)
         shared = sorted(set(test.testbed_id.tolist()) & set(full.testbed_id.tolist()))
         if shared:
@@ -178,7 +210,7 @@ def _run(args: argparse.Namespace) -> int:
             return 2
         test_metrics = {
             "all": evaluate_tcbf(model, test, gamma=args.gamma).to_dict(),
-            "balanced": evaluate_tcbf(model, balance(test, seed=args.seed, by=by), gamma=args.gamma).to_dict(),
+            "balanced": evaluate_tcbf(model, _balance(test, args.balance, args.seed), gamma=args.gamma).to_dict(),
             "by_difficulty": _by_difficulty(model, test, args.gamma),
             "data": [str(p) for p in args.test_data],
             "data_sha256": [_sha256(p) for p in args.test_data],
@@ -220,7 +252,12 @@ def _run(args: argparse.Namespace) -> int:
         "held_out_by_difficulty": _by_difficulty(model, held_full, args.gamma),
         "test": test_metrics,
         "split": split,
-        "targets": {"false_safe_rate_max": 0.05, "accuracy_min": 0.90, "cbf_satisfied_min": 0.95},
+        "targets": {
+            "false_safe_rate_max": 0.05,
+            "balanced_accuracy_min": 0.90,
+            "cbf_satisfied_min": 0.95,
+            "command_ranking_min": 0.90,
+        },
     }
     provenance = {
         "command": command,
@@ -254,6 +291,10 @@ def _run(args: argparse.Namespace) -> int:
         f"unsafe {m.accuracy_unsafe:.3f}, false-safe {m.false_safe_rate:.3f}, "
         f"CBF condition {m.cbf_satisfied:.3f} of {m.n_safe_transitions} safe transitions"
     )
+    print(
+        f"held out: balanced accuracy {m.balanced_accuracy:.3f}, ROC AUC {m.roc_auc:.3f}, command ranking "
+        f"{m.command_ranking:.3f} over {m.n_rank_pairs} pairs in {m.n_rank_states} states"
+    )
     u = unbalanced
     print(
         f"held out (all samples of those testbeds, {u.n}): accuracy {u.accuracy:.3f}, "
@@ -262,14 +303,16 @@ def _run(args: argparse.Namespace) -> int:
     for name, d in metrics["held_out_by_difficulty"].items():
         print(
             f"  held out, {name}: {d['n']} samples ({d['n_unsafe']} unsafe): safe acc. "
-            f"{_fmt(d['accuracy_safe'])}, unsafe acc. {_fmt(d['accuracy_unsafe'])}, CBF {_fmt(d['cbf_satisfied'])}"
+            f"{_fmt(d['accuracy_safe'])}, unsafe acc. {_fmt(d['accuracy_unsafe'])}, CBF {_fmt(d['cbf_satisfied'])}, "
+            f"AUC {_fmt(d.get('roc_auc'))}, ranking {_fmt(d.get('command_ranking'))}"
         )
     if test_metrics is not None:
         for kind in ("balanced", "all"):
             t = test_metrics[kind]
             print(
                 f"test ({kind}, {t['n']} samples on {test_metrics['testbeds']} unseen testbeds): accuracy "
-                f"{t['accuracy']:.3f}, false-safe {t['false_safe_rate']:.3f}, CBF condition {t['cbf_satisfied']:.3f}"
+                f"{t['accuracy']:.3f} (balanced {_fmt(t['balanced_accuracy'])}), false-safe {t['false_safe_rate']:.3f}, "
+                f"CBF condition {t['cbf_satisfied']:.3f}, AUC {_fmt(t['roc_auc'])}, ranking {_fmt(t['command_ranking'])}"
             )
     print(f"wrote {files.weights}, {files.config}, {files.metrics}")
 

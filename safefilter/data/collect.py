@@ -71,7 +71,16 @@ from safefilter.terrain.patches import PatchSpec, extract_patches
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["CollectConfig", "DriveSpec", "DriveStats", "CollectResult", "plan_drives", "run_drive", "collect"]
+__all__ = [
+    "CollectConfig",
+    "DriveSpec",
+    "DriveStats",
+    "CollectResult",
+    "plan_drives",
+    "start_drive",
+    "run_drive",
+    "collect",
+]
 
 
 @dataclass(frozen=True)
@@ -315,10 +324,11 @@ def _lead_in(env: Any, testbed: Testbed, start: tuple[float, float, float], conf
     return {"elevation": elev, "known": known, "map_origin": origin}
 
 
-def run_drive(spec: DriveSpec, config: CollectConfig) -> tuple[dict[str, np.ndarray], DriveStats]:
-    """Drive one drive and return its samples (the schema's arrays) and statistics.
+def start_drive(spec: DriveSpec, config: CollectConfig) -> tuple[Any, Any, str, dict, dict]:
+    """The environment, driver, driver kind, first observation and info of a drive, reset at its start.
 
-    A pure function of ``spec`` and ``config`` (a fresh environment per drive).
+    A pure function of ``spec`` and ``config`` (a fresh :class:`~safefilter.sim.TerrainEnv`); the
+    local map already holds the lead-in's view (``CollectConfig.lead_in``).
     """
     from safefilter.sim.env import TerrainEnv
 
@@ -337,6 +347,15 @@ def run_drive(spec: DriveSpec, config: CollectConfig) -> tuple[dict[str, np.ndar
     obs, info = env.reset(options={"start": start, "goal": _goal_far_from(testbed, start[0], start[1])})
     if config.lead_in > 0:
         obs = _lead_in(env, testbed, (float(info["state"][0]), float(info["state"][1]), start[2]), config)
+    return env, driver, kind, obs, info
+
+
+def run_drive(spec: DriveSpec, config: CollectConfig) -> tuple[dict[str, np.ndarray], DriveStats]:
+    """Drive one drive and return its samples (the schema's arrays) and statistics.
+
+    A pure function of ``spec`` and ``config`` (a fresh environment per drive).
+    """
+    env, driver, kind, obs, info = start_drive(spec, config)
     res = config.local_map.resolution
     spec_p = config.patch
     detector = EventDetector(config.labels.criteria)

@@ -207,6 +207,7 @@ class LocalMapper:
         self._inv_ranges = 1.0 / (steps * vres)
         self._too_close = steps * vres < c.min_range
         self._nv = (nvx, nvy)
+        self._observed: list[tuple[float, float, float, float, float]] = []
 
     # ------------------------------------------------------------------ visibility
     def observe(self, camera_position, yaw: float, pitch: float = 0.0) -> int:
@@ -219,6 +220,7 @@ class LocalMapper:
         cam = np.asarray(camera_position, dtype=np.float64).reshape(-1)
         if cam.shape != (3,) or not np.all(np.isfinite(cam)) or not (np.isfinite(yaw) and np.isfinite(pitch)):
             raise InputError(f"camera pose must be finite: position {camera_position!r}, yaw {yaw!r}")
+        self._observed.append((float(cam[0]), float(cam[1]), float(cam[2]), float(yaw), float(pitch)))
         if not c.memory:
             self._seen[:] = False
         x0, _, y0, _ = self.terrain.extent
@@ -249,6 +251,23 @@ class LocalMapper:
         visible[self._too_close] = False
         self._seen_flat[flat[visible]] = True
         return int(np.count_nonzero(visible))
+
+    @property
+    def observations(self) -> np.ndarray:
+        """Every :meth:`observe` call so far, in order: rows (camera x, y, z [m], yaw, pitch [rad]).
+
+        :meth:`replay` of these rows on a fresh mapper of the same terrain and config rebuilds
+        the same memory exactly (drive logs store them instead of maps).
+        """
+        return np.array(self._observed, dtype=np.float64).reshape(-1, 5)
+
+    def replay(self, observations) -> None:
+        """Apply :meth:`observe` for each row (camera x, y, z [m], yaw, pitch [rad]) of ``observations``."""
+        rows = np.asarray(observations, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != 5:
+            raise InputError(f"observations must have shape (M, 5), got {rows.shape}")
+        for x, y, z, yaw, pitch in rows:
+            self.observe((x, y, z), yaw=yaw, pitch=pitch)
 
     @property
     def seen(self) -> np.ndarray:

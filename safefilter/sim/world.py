@@ -293,6 +293,30 @@ class World:
         d.time = 0.0
         return self.state()
 
+    # ------------------------------------------------------------------ snapshots
+    def snapshot(self) -> np.ndarray:
+        """The full physics state (MuJoCo's ``mjSTATE_INTEGRATION``: time, positions, velocities,
+        actuator inputs, warm start), a copy that :meth:`restore` brings back.
+
+        Restoring a snapshot and applying the same commands reproduces the continuation bit for
+        bit (the counterfactual branches of :mod:`safefilter.data.branches` rely on it).
+        """
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        out = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self._data, out, spec)
+        return out
+
+    def restore(self, snapshot: np.ndarray) -> None:
+        """Bring back a state saved by :meth:`snapshot` (of this world's current terrain)."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        snap = np.asarray(snapshot, dtype=np.float64).reshape(-1)
+        if snap.size != mujoco.mj_stateSize(self.model, spec):
+            raise InputError(
+                f"snapshot has {snap.size} values, this world's state has {mujoco.mj_stateSize(self.model, spec)}"
+            )
+        mujoco.mj_setState(self.model, self._data, snap, spec)
+        mujoco.mj_forward(self.model, self._data)
+
     # ------------------------------------------------------------------ control
     def set_command(self, v: float, omega: float) -> AckermannTargets:
         """Set the Ackermann targets for the command (v [m/s], ω [rad/s]); held until changed."""

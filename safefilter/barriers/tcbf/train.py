@@ -53,6 +53,9 @@ __all__ = [
     "TrainResult",
     "train_tcbf",
     "evaluate_tcbf",
+    "roc_auc",
+    "command_ranking",
+    "state_groups",
 ]
 
 
@@ -87,8 +90,19 @@ class TrainConfig:
         Which epoch's weights are returned, a key of :data:`SELECTIONS`:
         ``"last"`` (the last epoch), ``"val_loss"`` (lowest total loss on the
         validation set) or ``"val_score"`` (highest ``accuracy − 2·false-safe
-        excess over 5 % + 0.5·CBF condition`` on it). Selecting needs a
+        excess over 5 % + 0.5·CBF condition`` on it) or ``"val_balanced"`` (the same with the
+        balanced accuracy, plus 0.5·command ranking). Selecting needs a
         validation set that is *not* the set the model is reported on.
+    rank_weight : float
+        Weight of the **command-ranking** term (≥ 0; 0 leaves it out): over pairs of samples
+        branched from the same state (same ``drive_id`` and ``step``), one safe and one
+        unsafe, ``mean ReLU(rank_margin − (h_safe − h_unsafe))``. With it, batches hold whole
+        states (all commands branched from one state land in the same batch).
+    rank_margin : float
+        Margin of the ranking term [h units].
+    next_weight : float
+        Weight of safe / unsafe hinge terms on the t+1 pair ``(patch_next, u_next)`` with
+        ``next_unsafe`` (the pair the filter evaluates as ``h_next``; ≥ 0, 0 leaves them out).
     """
 
     epochs: int = 150
@@ -102,6 +116,9 @@ class TrainConfig:
     device: str = "cpu"
     num_threads: int | None = None
     select: str = "last"
+    rank_weight: float = 0.0
+    rank_margin: float = 0.1
+    next_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.select not in SELECTIONS:
@@ -122,6 +139,10 @@ class TrainConfig:
             isinstance(self.weight_decay, (int, float)) and math.isfinite(self.weight_decay) and self.weight_decay >= 0
         ):
             raise ConfigError(f"TrainConfig.weight_decay must be ≥ 0, got {self.weight_decay!r}")
+        for name in ("rank_weight", "rank_margin", "next_weight"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"TrainConfig.{name} must be a number ≥ 0, got {v!r}")
         if not isinstance(self.loss, LossConfig):
             raise ConfigError("TrainConfig.loss must be a LossConfig")
         if not isinstance(self.model, TCBFConfig):
@@ -170,10 +191,27 @@ def _select_val_score(val_terms: dict[str, float] | None, val_metrics: Metrics |
     return m.accuracy - 2.0 * max(0.0, m.false_safe_rate - 0.05) + 0.5 * cbf
 
 
+def _select_val_balanced(val_terms: dict[str, float] | None, val_metrics: Metrics | None) -> float:
+    if val_metrics is None:
+        return -math.inf
+    m = val_metrics
+
+    def z(v: float) -> float:
+        return 0.0 if math.isnan(v) else v
+
+    return (
+        z(m.balanced_accuracy)
+        - 2.0 * max(0.0, z(m.false_safe_rate) - 0.05)
+        + 0.5 * z(m.cbf_satisfied)
+        + 0.5 * z(m.command_ranking)
+    )
+
+
 SELECTIONS: dict[str, Callable[[dict[str, float] | None, Metrics | None], float]] = {
     "last": _select_last,
     "val_loss": _select_val_loss,
     "val_score": _select_val_score,
+    "val_balanced": _select_val_balanced,
 }
 """Epoch selection rules by name (``TrainConfig.select``): a score per epoch, higher is better.
 ``"last"`` scores every epoch alike and the last one wins the tie."""
@@ -207,6 +245,17 @@ class Metrics:
         Fraction of those with ``h_next ≥ (1 − γ) h_now``.
     gamma : float
         The γ used for ``cbf_satisfied``.
+    balanced_accuracy : float
+        Mean of ``accuracy_safe`` and ``accuracy_unsafe``.
+    roc_auc : float
+        Chance that a safe sample gets a higher h than an unsafe one (ties count half),
+        over all samples: how well h separates the classes whatever the zero level.
+    n_rank_pairs, command_ranking : int, float
+        Pairs (safe, unsafe) of samples branched from the same state (same ``drive_id`` and
+        ``step``: the same patch, another command), and the fraction of them where the safe
+        command gets the higher h (ties count half).
+    n_rank_states : int
+        States with at least one such pair.
     """
 
     n: int
@@ -219,6 +268,11 @@ class Metrics:
     n_safe_transitions: int
     cbf_satisfied: float
     gamma: float
+    balanced_accuracy: float = math.nan
+    roc_auc: float = math.nan
+    n_rank_pairs: int = 0
+    command_ranking: float = math.nan
+    n_rank_states: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN → None)."""
@@ -289,6 +343,8 @@ class _Tensors:
     u_next: torch.Tensor
     unsafe: torch.Tensor
     pair: torch.Tensor
+    next_unsafe: torch.Tensor
+    group: torch.Tensor
 
     @classmethod
     def of(cls, ds: TransitionDataset, device: torch.device, dtype: torch.dtype) -> _Tensors:
@@ -302,7 +358,27 @@ class _Tensors:
             u_next=t(ds.u_next),
             unsafe=t(ds.label_unsafe, torch.bool),
             pair=t(ds.safe_transition, torch.bool),
+            next_unsafe=t(ds.next_unsafe, torch.bool),
+            group=t(state_groups(ds), torch.long),
         )
+
+
+def state_groups(ds: TransitionDataset) -> np.ndarray:
+    """Group id per sample: equal exactly for samples of the same drive and instant (the same branched state)."""
+    keys = np.stack([np.asarray(ds.drive_id, dtype=np.int64), np.asarray(ds.step, dtype=np.int64)], axis=1)
+    if keys.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return inverse.reshape(-1).astype(np.int64)
+
+
+def _rank_hinge(h: torch.Tensor, group: torch.Tensor, unsafe: torch.Tensor, margin: float) -> torch.Tensor:
+    """mean ReLU(margin − (h_safe − h_unsafe)) over (safe, unsafe) pairs of one group; exactly 0 without pairs."""
+    pairs = (group[:, None] == group[None, :]) & ~unsafe[:, None] & unsafe[None, :]
+    if not bool(pairs.any()):
+        return h.sum() * 0.0
+    diff = h[:, None] - h[None, :]
+    return torch.relu(margin - diff[pairs]).mean()
 
 
 def _check_dataset(ds: Any, model_config: TCBFConfig, what: str) -> None:
@@ -313,22 +389,60 @@ def _check_dataset(ds: Any, model_config: TCBFConfig, what: str) -> None:
         raise InputError(f"{what} has patches of {ds.metadata.patch_shape}, the model takes {shape}")
 
 
-def _batch_loss(model: TCBF, data: _Tensors, idx: torch.Tensor, loss: LossConfig, flip: torch.Tensor | None):
+def _batch_loss(
+    model: TCBF, data: _Tensors, idx: torch.Tensor, config: TrainConfig, flip: torch.Tensor | None
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The batch's total loss and its terms (the three T-CBF terms, then ranking and t+1 terms if weighted)."""
+    loss = config.loss
     p_t, u_t = data.patch_t[idx], data.u_t[idx]
     pair = data.pair[idx]
-    p_n, u_n = data.patch_next[idx][pair], data.u_next[idx][pair]
+    # the t+1 pairs: every sample's with the t+1 terms, else only the safe transitions'
+    nxt = torch.ones_like(pair) if config.next_weight > 0 else pair
+    p_n, u_n = data.patch_next[idx][nxt], data.u_next[idx][nxt]
     if flip is not None:
         sign = torch.tensor([1.0, -1.0], dtype=u_t.dtype, device=u_t.device)
         p_t = torch.where(flip[:, None, None], p_t.flip(-1), p_t)
         u_t = torch.where(flip[:, None], u_t * sign, u_t)
-        f_n = flip[pair]
+        f_n = flip[nxt]
         p_n = torch.where(f_n[:, None, None], p_n.flip(-1), p_n)
         u_n = torch.where(f_n[:, None], u_n * sign, u_n)
     h = model(torch.cat([p_t, p_n]), torch.cat([u_t, u_n]))
     b = len(idx)
-    h_t, h_next = h[:b], h[b:]
+    h_t, h_n_all = h[:b], h[b:]
+    h_next = h_n_all[pair[nxt]]
     unsafe = data.unsafe[idx]
-    return tcbf_loss(h_t[unsafe], h_t[~unsafe], h_next, h_t[pair], c=loss.c, eps=loss.eps, gamma=loss.gamma)
+    terms = tcbf_loss(h_t[unsafe], h_t[~unsafe], h_next, h_t[pair], c=loss.c, eps=loss.eps, gamma=loss.gamma)
+    total = terms.total
+    parts = terms.item()
+    if config.rank_weight > 0:
+        rank = config.rank_weight * _rank_hinge(h_t, data.group[idx], unsafe, config.rank_margin)
+        total = total + rank
+        parts["rank"] = float(rank.detach())
+    if config.next_weight > 0:
+        n_unsafe = data.next_unsafe[idx]
+        nterm = config.next_weight * (
+            loss.c[0] * _hinge(h_n_all[n_unsafe] + loss.eps[0]) + loss.c[1] * _hinge(loss.eps[1] - h_n_all[~n_unsafe])
+        )
+        total = total + nterm
+        parts["next"] = float(nterm.detach())
+    parts["total"] = float(total.detach())
+    return total, parts
+
+
+def _hinge(x: torch.Tensor) -> torch.Tensor:
+    return torch.relu(x).mean() if x.numel() else x.sum()
+
+
+def _order(n: int, group: torch.Tensor, by_group: bool, gen: torch.Generator) -> torch.Tensor:
+    """An epoch's sample order: a permutation, or whole groups in a random order (for the ranking term)."""
+    perm = torch.randperm(n, generator=gen)
+    if not by_group or n == 0:
+        return perm
+    g = group.cpu()
+    rank = torch.randperm(int(g.max()) + 1, generator=gen)
+    # groups in random order, samples shuffled inside each (the permutation breaks ties)
+    key = rank[g[perm]].double() * n + torch.arange(n, dtype=torch.float64)
+    return perm[torch.argsort(key)]
 
 
 @torch.no_grad()
@@ -357,6 +471,10 @@ def _metrics(h_t: torch.Tensor, h_next: torch.Tensor, data: _Tensors, gamma: flo
     h_now = h_t[data.pair]
     n_tr = int(h_now.numel())
     ok = int((h_next >= (1.0 - gamma) * h_now).sum())
+    h_np = h_t.detach().cpu().double().numpy()
+    unsafe_np = unsafe.cpu().numpy()
+    n_pairs, n_states, ranking = command_ranking(h_np, data.group.cpu().numpy(), unsafe_np)
+    acc_s, acc_u = _fraction(correct_safe, n_safe), _fraction(correct_unsafe, n_unsafe)
     return Metrics(
         n=n,
         n_safe=n_safe,
@@ -368,7 +486,56 @@ def _metrics(h_t: torch.Tensor, h_next: torch.Tensor, data: _Tensors, gamma: flo
         n_safe_transitions=n_tr,
         cbf_satisfied=_fraction(ok, n_tr),
         gamma=float(gamma),
+        balanced_accuracy=0.5 * (acc_s + acc_u),
+        roc_auc=roc_auc(h_np, unsafe_np),
+        n_rank_pairs=n_pairs,
+        command_ranking=ranking,
+        n_rank_states=n_states,
     )
+
+
+def roc_auc(h: np.ndarray, unsafe: np.ndarray) -> float:
+    """P(h_safe > h_unsafe) over all (safe, unsafe) pairs, ties counted half (NaN without both classes)."""
+    from scipy.stats import rankdata
+
+    h = np.asarray(h, dtype=np.float64)
+    unsafe = np.asarray(unsafe, dtype=bool)
+    n_u = int(unsafe.sum())
+    n_s = unsafe.size - n_u
+    if n_u == 0 or n_s == 0:
+        return math.nan
+    ranks = rankdata(h)
+    return float((ranks[~unsafe].sum() - n_s * (n_s + 1) / 2.0) / (n_s * n_u))
+
+
+def command_ranking(h: np.ndarray, group: np.ndarray, unsafe: np.ndarray) -> tuple[int, int, float]:
+    """(pairs, states, fraction): over (safe, unsafe) pairs of the same group, how often the safe one has the higher h.
+
+    Ties count half; the fraction is NaN without pairs.
+    """
+    h = np.asarray(h, dtype=np.float64)
+    group = np.asarray(group)
+    unsafe = np.asarray(unsafe, dtype=bool)
+    if h.size == 0:
+        return 0, 0, math.nan
+    order = np.argsort(group, kind="stable")
+    g, hh, uu = group[order], h[order], unsafe[order]
+    starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+    ends = np.r_[starts[1:], g.size]
+    pairs = states = 0
+    wins = 0.0
+    for a, b in zip(starts, ends):
+        if b - a < 2:
+            continue
+        u = uu[a:b]
+        if u.all() or not u.any():
+            continue
+        hs, hu = hh[a:b][~u], hh[a:b][u]
+        diff = hs[:, None] - hu[None, :]
+        wins += float((diff > 0).sum()) + 0.5 * float((diff == 0).sum())
+        pairs += diff.size
+        states += 1
+    return pairs, states, (wins / pairs if pairs else math.nan)
 
 
 def evaluate_tcbf(
@@ -535,17 +702,23 @@ def _train(
         for epoch in bar:
             t0 = time.perf_counter()
             model.train()
-            perm = torch.randperm(n, generator=gen).to(device)
-            sums = {"total": 0.0, "unsafe": 0.0, "safe": 0.0, "cbf": 0.0}
+            perm = _order(n, train.group, config.rank_weight > 0, gen).to(device)
+            if config.rank_weight > 0:
+                group_flip = torch.rand(int(train.group.max()) + 1, generator=gen) < 0.5
+            sums: dict[str, float] = {}
             for start in range(0, n, config.batch_size):
                 idx = perm[start : start + config.batch_size]
-                flip = (torch.rand(len(idx), generator=gen) < 0.5).to(device) if config.mirror else None
-                terms = _batch_loss(model, train, idx, loss_cfg, flip)
+                flip = None
+                if config.mirror and config.rank_weight > 0:  # a whole state is mirrored or not: pairs stay pairs
+                    flip = group_flip[train.group[idx].cpu()].to(device)
+                elif config.mirror:
+                    flip = (torch.rand(len(idx), generator=gen) < 0.5).to(device)
+                total, parts = _batch_loss(model, train, idx, config, flip)
                 opt.zero_grad(set_to_none=True)
-                terms.total.backward()
+                total.backward()
                 opt.step()
-                for k, v in terms.item().items():
-                    sums[k] += v * len(idx)
+                for k, v in parts.items():
+                    sums[k] = sums.get(k, 0.0) + v * len(idx)
             train_terms = {k: v / n for k, v in sums.items()}
             val_terms = val_metrics = None
             if val is not None:
@@ -562,6 +735,8 @@ def _train(
             if val_metrics is not None:
                 postfix["val_acc"] = f"{val_metrics.accuracy:.3f}"
                 postfix["val_false_safe"] = f"{val_metrics.false_safe_rate:.3f}"
+                if val_metrics.n_rank_pairs:
+                    postfix["val_rank"] = f"{val_metrics.command_ranking:.3f}"
             bar.set_postfix(postfix)
         bar.close()
         # set at the first epoch unless every epoch scored NaN (a diverged val_loss)

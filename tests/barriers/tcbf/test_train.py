@@ -11,6 +11,9 @@ from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
 from safefilter.barriers.tcbf.train import (
     SELECTIONS,
     Metrics,
+    command_ranking,
+    roc_auc,
+    state_groups,
     calibrate_offset,
     with_offset,
     TrainConfig,
@@ -130,7 +133,13 @@ def test_metrics_exact_for_constant_barriers():
         n_safe_transitions=n_tr,
         cbf_satisfied=1.0,  # 1 ≥ 0.9 · 1
         gamma=0.1,
+        balanced_accuracy=0.5,
+        roc_auc=0.5,  # every h ties
+        n_rank_pairs=0,  # every sample is its own state here
+        command_ranking=safe_everywhere.command_ranking,
+        n_rank_states=0,
     )
+    assert np.isnan(safe_everywhere.command_ranking)
     unsafe_everywhere = evaluate_tcbf(_constant_model(-1.0), ds, gamma=0.1)
     assert unsafe_everywhere.accuracy_unsafe == 1.0 and unsafe_everywhere.false_safe_rate == 0.0
     assert unsafe_everywhere.accuracy_safe == 0.0
@@ -176,3 +185,63 @@ def test_patch_shape_mismatch_is_an_input_error():
         train_tcbf(ds, None, FAST, progress=False)
     with pytest.raises(InputError):
         evaluate_tcbf(TCBF(), ds)
+
+
+# ------------------------------------------------------------------ ranking, AUC, branched data
+def test_roc_auc_and_command_ranking_are_exact_on_small_cases():
+    h = np.array([0.9, 0.1, 0.5, 0.5, -0.2])
+    unsafe = np.array([False, True, False, True, True])
+    # safe {0.9, 0.5} vs unsafe {0.1, 0.5, -0.2}: 0.9 beats 3, 0.5 beats 2 and ties 1 → 5.5 / 6
+    assert roc_auc(h, unsafe) == pytest.approx(5.5 / 6, abs=1e-15)
+    assert np.isnan(roc_auc(h, np.zeros(5, dtype=bool)))
+    group = np.array([0, 0, 1, 1, 2])
+    # group 0: 0.9 > 0.1 (win); group 1: 0.5 = 0.5 (half); group 2: one class only
+    assert command_ranking(h, group, unsafe) == (2, 2, 0.75)
+    assert command_ranking(h, np.arange(5), unsafe)[0] == 0 and np.isnan(command_ranking(h, np.arange(5), unsafe)[2])
+
+
+def _branched(n_states: int = 40, *, seed: int = 0):
+    """Per state one patch and four commands: on a cliff patch driving forward is unsafe, stopping or reversing safe."""
+    base = synthetic(n_testbeds=n_states // 4, per_testbed=8, seed=seed)
+    rng = np.random.default_rng(seed)
+    idx = np.repeat(np.arange(n_states) * 2 + 1, 4) % len(base)  # cliff patches (odd samples are cliffs)
+    flat = np.repeat(np.arange(n_states) * 2, 4) % len(base)
+    pick = np.where(np.repeat(np.arange(n_states) % 2 == 0, 4), idx, flat)
+    ds = base.subset(pick)
+    v = np.tile([0.0, -0.4, 0.5, 1.0], n_states).astype(np.float32)
+    u = np.stack([v, rng.uniform(-0.3, 0.3, v.size).astype(np.float32)], axis=1)
+    cliff = base.label_unsafe[pick]
+    unsafe = cliff & (v > 0)
+    from dataclasses import replace
+
+    return replace(
+        ds,
+        u_t=u,
+        u_next=u,
+        label_unsafe=unsafe,
+        next_unsafe=unsafe,
+        unsafe_reason=np.where(unsafe, 1, 0).astype(np.uint8),
+        drive_id=np.repeat(np.arange(n_states), 4),
+        step=np.zeros(4 * n_states, dtype=np.int64),
+        testbed_id=np.repeat(np.arange(n_states) // 4, 4),
+    )
+
+
+def test_state_groups_name_the_branched_state():
+    ds = _branched(8)
+    g = state_groups(ds)
+    assert g.shape == (32,) and len(np.unique(g)) == 8
+    assert np.all(g.reshape(8, 4) == g.reshape(8, 4)[:, :1])
+
+
+def test_ranking_and_next_terms_train_and_are_reported():
+    train = _branched(48, seed=0)
+    val = _branched(16, seed=1)
+    cfg = TrainConfig(epochs=8, lr=3e-3, batch_size=32, seed=0, num_threads=1, rank_weight=1.0, next_weight=0.5)
+    result = train_tcbf(train, val, cfg, progress=False)
+    assert {"rank", "next"} <= set(result.history[-1].train)
+    m = result.metrics
+    assert m is not None and m.n_rank_states == 8 and m.n_rank_pairs == 8 * 2 * 2
+    assert m.command_ranking >= 0.9  # the safe commands (stop, reverse) above driving into the drop
+    with pytest.raises(ConfigError):
+        TrainConfig(rank_weight=-1.0)
