@@ -51,6 +51,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "safefilter.commands.collect",
     "safefilter.commands.train",
     "safefilter.commands.safe_region",
+    "safefilter.commands.model_card",
 )
 
 

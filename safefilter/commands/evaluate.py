@@ -36,6 +36,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output folder (default out/evaluate)")
     p.add_argument("--testbeds", type=int, default=None, help="testbeds per difficulty (default 10; 1 with --quick)")
     p.add_argument("--testbed-offset", type=int, default=0, help="skip the eval split's first seeds of each difficulty, e.g. 10 for a second, fresh set " "(default 0: seeds 10000-10009)")
+    p.add_argument("--split", choices=("eval", "train"), default="eval", help="seed split of the generated testbeds: eval (default; final runs only) or train (for choices: models, gamma, thresholds)")
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated (default low,medium,high)")
     p.add_argument("--timeout", type=float, default=None, help="episode time limit [s] (default 60; 30 with --quick)")
     p.add_argument("--workers", type=int, default=1, help="episodes in parallel over processes (default 1)")
@@ -85,6 +86,8 @@ def _command_line(args: argparse.Namespace, planners: list[str], n_tb: int, time
         parts += ["--testbeds", str(n_tb), "--difficulties", args.difficulties]
         if args.testbed_offset:
             parts += ["--testbed-offset", str(args.testbed_offset)]
+        if args.split != "eval":
+            parts += ["--split", args.split]
     return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -156,7 +159,7 @@ def _run(args: argparse.Namespace) -> int:
         )
     else:
         diffs = [d.strip() for d in args.difficulties.split(",") if d.strip()]
-        testbeds = generated_testbeds(n_tb, diffs, offset=args.testbed_offset)
+        testbeds = generated_testbeds(n_tb, diffs, offset=args.testbed_offset, split=args.split)
     specs = episode_specs(testbeds, planners, timeout_s=timeout, map=args.map, tcbf_model=tcbf_model)
 
     out: Path = args.out

@@ -50,6 +50,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rank-margin", type=float, default=0.1, help="margin of the ranking term (default 0.1)")
     p.add_argument("--next-weight", type=float, default=0.0, help="weight of the safe/unsafe terms on the t+1 pair (default 0: off)")
     p.add_argument("--workers", type=int, default=1, help="processes rebuilding patches from branch logs (default 1)")
+    p.add_argument("--baseline-model", type=Path, default=None, help="a saved T-CBF (.json) scored on the same held-out and test samples, for comparison (e.g. the shipped model)")
     p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
@@ -216,6 +217,18 @@ def _run(args: argparse.Namespace) -> int:
             "data_sha256": [_sha256(p) for p in args.test_data],
             "testbeds": len(np.unique(test.testbed_id)),
         }
+    baseline: dict[str, Any] | None = None
+    if args.baseline_model is not None:
+        from safefilter.barriers.tcbf import load_model
+
+        base = load_model(args.baseline_model)
+        baseline = {
+            "model": str(args.baseline_model),
+            "held_out_unbalanced": evaluate_tcbf(base, held_full, gamma=args.gamma).to_dict(),
+            "held_out_by_difficulty": _by_difficulty(base, held_full, args.gamma),
+        }
+        if args.test_data:
+            baseline["test"] = {"all": evaluate_tcbf(base, test, gamma=args.gamma).to_dict()}
     seconds = time.perf_counter() - t0
     split = {
         "seed": args.seed,
@@ -251,6 +264,7 @@ def _run(args: argparse.Namespace) -> int:
         "held_out_unbalanced": unbalanced.to_dict(),
         "held_out_by_difficulty": _by_difficulty(model, held_full, args.gamma),
         "test": test_metrics,
+        "baseline": baseline,
         "split": split,
         "targets": {
             "false_safe_rate_max": 0.05,
@@ -314,6 +328,13 @@ def _run(args: argparse.Namespace) -> int:
                 f"{t['accuracy']:.3f} (balanced {_fmt(t['balanced_accuracy'])}), false-safe {t['false_safe_rate']:.3f}, "
                 f"CBF condition {t['cbf_satisfied']:.3f}, AUC {_fmt(t['roc_auc'])}, ranking {_fmt(t['command_ranking'])}"
             )
+    if baseline is not None:
+        b = baseline["held_out_unbalanced"]
+        print(
+            f"baseline {args.baseline_model} on the same held-out samples: balanced accuracy "
+            f"{_fmt(b['balanced_accuracy'])}, false-safe {_fmt(b['false_safe_rate'])}, CBF {_fmt(b['cbf_satisfied'])}, "
+            f"AUC {_fmt(b['roc_auc'])}, ranking {_fmt(b['command_ranking'])}"
+        )
     print(f"wrote {files.weights}, {files.config}, {files.metrics}")
 
     if args.dynamics_epochs > 0:

@@ -149,9 +149,10 @@ class BranchLog:
         """
         if not logs:
             raise InputError("concat needs at least one branch log")
-        names = {tuple(log.metadata.get("difficulty_names", ())) for log in logs}
-        if len(names) > 1:
-            raise InputError(f"branch logs with different difficulty names cannot be joined: {sorted(names)}")
+        # terrain kinds are only ever appended to the names, so a shorter list must be a prefix of the longest
+        names = sorted({tuple(log.metadata.get("difficulty_names", ())) for log in logs}, key=len)
+        if any(n != names[-1][: len(n)] for n in names):
+            raise InputError(f"branch logs with different difficulty names cannot be joined: {names}")
         arrays = {name: np.concatenate([log.arrays[name] for log in logs], axis=0) for name in LOG_FIELDS}
         seeds = np.concatenate(
             [np.full(log.n_drives, int(log.metadata.get("seed", -1)), dtype=np.int64) for log in logs]
@@ -160,6 +161,7 @@ class BranchLog:
         if np.unique(pairs, axis=0).shape[0] != pairs.shape[0]:
             raise InputError("branch logs repeat a (seed, drive) pair: the same drives were joined twice")
         meta = dict(logs[0].metadata)
+        meta["difficulty_names"] = list(names[-1])
         meta["parts"] = [{k: v for k, v in log.metadata.items() if k != "parts"} for log in logs]
         return cls(arrays, meta)
 
@@ -171,7 +173,8 @@ class BranchLog:
             p = p.with_name(p.name + ".npz")
         header = {"format": LOG_FORMAT, "version": _VERSION, "metadata": self.metadata}
         tmp = p.with_name(p.name + ".tmp.npz")
-        np.savez_compressed(tmp, __header__=np.array(json.dumps(header)), **self.arrays)
+        payload: dict[str, Any] = {"__header__": np.array(json.dumps(header)), **self.arrays}
+        np.savez_compressed(tmp, **payload)
         os.replace(tmp, p)
         return p
 

@@ -56,6 +56,7 @@ import numpy as np
 
 from safefilter.data.labels import LabelConfig, label_drive
 from safefilter.errors import ConfigError, SimulationError
+from safefilter.sim.events import tilt_angle
 
 __all__ = ["BRANCH_KINDS", "BranchConfig", "BranchOutcome", "branch_commands", "run_branch"]
 
@@ -138,7 +139,8 @@ class BranchConfig:
         extra = sorted(set(data) - known)
         if extra:
             raise ConfigError(f"unknown BranchConfig fields: {extra}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**values)
 
 
 def branch_commands(rng: np.random.Generator, u_drive, config: BranchConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -194,6 +196,37 @@ class BranchOutcome:
     end: str
 
 
+_SLACK = 1e-6
+
+
+def _may_close(t_list: list, s_list: list, path: float, elapsed: float, labels: LabelConfig) -> bool:
+    """A necessary condition for the labels of t and t+1 to have become certain at the latest instant.
+
+    Labelling costs milliseconds, a control step of physics about ten; this cheap test skips
+    the labelling where it cannot close anything, so a branch ends at exactly the instant it
+    would end if every instant were labelled: instant t's window has closed in time or
+    distance (from then on every instant is labelled), or an angle criterion is met now, or
+    the robot has stayed within the stuck distance over the stuck window (a stuck window may
+    end now).
+    """
+    c = labels.criteria
+    lookahead_m = math.inf if labels.lookahead_m is None else labels.lookahead_m
+    if elapsed >= labels.lookahead_s - _SLACK or path >= lookahead_m - _SLACK:
+        return True
+    roll, pitch = float(s_list[-1][3]), float(s_list[-1][4])
+    if abs(roll) >= c.roll_thresh - _SLACK or abs(pitch) >= c.pitch_thresh - _SLACK:
+        return True
+    if float(tilt_angle(roll, pitch)) >= c.tilt_thresh - _SLACK:
+        return True
+    t_now = t_list[-1]
+    j = int(np.searchsorted(np.asarray(t_list), t_now - c.stuck_window + _SLACK, side="right")) - 1
+    if j >= 0:
+        d = math.hypot(float(s_list[-1][0]) - float(s_list[j][0]), float(s_list[-1][1]) - float(s_list[j][1]))
+        if d < c.stuck_distance + _SLACK:
+            return True
+    return False
+
+
 def run_branch(
     env: Any,
     times: np.ndarray,
@@ -233,6 +266,7 @@ def run_branch(
     end = "max_steps"
     lab = None
     steps = 0
+    path = 0.0  # driven since t [m]
     for k in range(config.max_steps):
         world.set_command(a[0], a[1])
         try:
@@ -251,7 +285,8 @@ def run_branch(
         if not (extent[0] <= x <= extent[1] and extent[2] <= y <= extent[3]):
             end = "off_map"
             break
-        if steps >= 2:
+        path += math.hypot(x - float(s_list[-2][0]), y - float(s_list[-2][1]))
+        if steps >= 2 and _may_close(t_list, s_list, path, steps * dt, labels):
             lab = label_drive(np.array(t_list), np.array(s_list), np.array(u_list), labels)
             if lab.certain[H - 1] and lab.certain[H]:
                 end = "certain"

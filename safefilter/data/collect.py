@@ -66,7 +66,7 @@ from safefilter.data.labels import LabelConfig, label_drive
 from safefilter.errors import ConfigError, SimulationError
 from safefilter.sim.events import EventDetector
 from safefilter.sim.localmap import LocalMapConfig, local_heightmap
-from safefilter.terrain.generate import DIFFICULTIES, Testbed, generate, testbed_seeds
+from safefilter.terrain.generate import TERRAIN_KINDS, Testbed, generate, testbed_seeds
 from safefilter.terrain.patches import PatchSpec, extract_patches
 
 logger = logging.getLogger(__name__)
@@ -90,7 +90,7 @@ class CollectConfig:
     Attributes
     ----------
     difficulties : tuple of str
-        Testbed difficulties, taken in turn by consecutive drives.
+        Testbed kinds (rock difficulties or natural families, :data:`~safefilter.terrain.TERRAIN_KINDS`), taken in turn by consecutive drives.
     testbeds_per_difficulty : int
         Distinct training testbeds per difficulty (seeds of the "train" split,
         from ``testbed_offset`` on); drives cycle through them.
@@ -141,7 +141,7 @@ class CollectConfig:
         if not diffs:
             raise ConfigError("CollectConfig.difficulties must name at least one difficulty")
         for d in diffs:
-            if d not in DIFFICULTIES or d not in DIFFICULTY_NAMES:
+            if d not in TERRAIN_KINDS or d not in DIFFICULTY_NAMES:
                 raise ConfigError(f"unknown difficulty {d!r}; choose from {list(DIFFICULTY_NAMES)}")
         object.__setattr__(self, "difficulties", diffs)
         for name in ("testbeds_per_difficulty", "max_steps"):

@@ -26,6 +26,7 @@ Three steps (the question the labels answer: :mod:`safefilter.data.branches`):
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -61,7 +62,7 @@ from safefilter.terrain.patches import PatchSpec, extract_patches
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["run_branched_drive", "collect_branches", "load_logs", "build_dataset", "CHUNK_PATTERN"]
+__all__ = ["run_branched_drive", "collect_branches", "load_logs", "build_dataset", "terrain_digest", "CHUNK_PATTERN"]
 
 CHUNK_PATTERN = "chunk_{:06d}.npz"
 """File name of chunk i of a collection folder."""
@@ -169,8 +170,16 @@ def run_branched_drive(
     return arrays, stats
 
 
-def _run(args: tuple[DriveSpec, CollectConfig, BranchConfig]) -> tuple[dict[str, np.ndarray], DriveStats]:
-    return run_branched_drive(*args)
+def terrain_digest(difficulty: str, testbed_seed: int) -> str:
+    """A short sha256 of a generated testbed's heights: a log records it, the rebuild checks it."""
+    heights = np.ascontiguousarray(_testbed(difficulty, int(testbed_seed)).heightmap.heights, dtype=np.float64)
+    return hashlib.sha256(heights.tobytes()).hexdigest()[:16]
+
+
+def _run(args: tuple[DriveSpec, CollectConfig, BranchConfig]) -> tuple[dict[str, np.ndarray], DriveStats, str]:
+    spec = args[0]
+    arrays, stats = run_branched_drive(*args)
+    return arrays, stats, terrain_digest(spec.difficulty, spec.testbed_seed)
 
 
 def _metadata(seed: int, config: CollectConfig, branch: BranchConfig, extra: dict[str, Any]) -> dict[str, Any]:
@@ -247,13 +256,13 @@ def collect_branches(
         todo.append(i)
     jobs = [(s, config, branch) for i in todo for s in chunks[i]]
     bar = tqdm(total=len(jobs), desc="branched drives", unit="drive", disable=not progress)
-    pending: list[tuple[dict[str, np.ndarray], DriveStats]] = []
+    pending: list[tuple[dict[str, np.ndarray], DriveStats, str]] = []
     samples = unsafe = 0
     order = iter(todo)
     current = next(order, None)
     t_chunk = time.perf_counter()
 
-    def _accept(result: tuple[dict[str, np.ndarray], DriveStats]) -> None:
+    def _accept(result: tuple[dict[str, np.ndarray], DriveStats, str]) -> None:
         nonlocal current, samples, unsafe, t_chunk
         pending.append(result)
         samples += result[1].samples
@@ -270,6 +279,7 @@ def collect_branches(
                     "chunk": current,
                     "drives": [s.index for s in chunks[current]],
                     "drive_stats": [asdict(r[1]) for r in pending],
+                    "terrain_sha256": {str(r[1].index): r[2] for r in pending},
                     "seconds": time.perf_counter() - t_chunk,
                     "workers": workers,
                     "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -326,10 +336,15 @@ def _configs(meta: dict[str, Any]) -> tuple[LocalMapConfig, PatchSpec, float, st
         raise FileFormatError(f"branch log metadata lacks the collection config: {exc}") from exc
 
 
-def _drive_patches(args: tuple[dict[str, Any], str, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
+def _drive_patches(args: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
     """patch_t, patch_next of one drive's kept branches (module docstring)."""
-    meta, difficulty, testbed_seed, obs, obs_count, states, b_step, b_next = args
+    meta, difficulty, testbed_seed, digest, obs, obs_count, states, b_step, b_next = args
     local_cfg, patch_spec, _, _ = _configs(meta)
+    if digest is not None and terrain_digest(difficulty, testbed_seed) != digest:
+        raise FileFormatError(
+            f"the {difficulty!r} testbed of seed {testbed_seed} is not the terrain this log was collected on "
+            "(the generator changed since): collect again"
+        )
     hm = _testbed(difficulty, int(testbed_seed)).heightmap
     mapper = LocalMapper(local_cfg, hm)
     n = b_step.shape[0]
@@ -371,6 +386,9 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
     keep = A["branch_certain"].all(axis=1) & np.isfinite(A["branch_state_next"]).all(axis=1)
     s_off, o_off = log.step_offsets(), log.obs_offsets()
     index_of = {int(d): i for i, d in enumerate(A["drive_id"])}
+    digests: dict[str, str] = {}
+    for part in parts or [meta]:
+        digests.update(part.get("terrain_sha256") or {})
     jobs, rows_of = [], []
     for i in range(log.n_drives):
         rows = np.flatnonzero(keep & (A["branch_drive"] == A["drive_id"][i]))
@@ -382,6 +400,7 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
                 meta,
                 names[int(A["drive_difficulty"][i])],
                 int(A["drive_testbed"][i]),
+                digests.get(str(int(A["drive_id"][i]))),
                 A["observations"][o_off[i] : o_off[i + 1]],
                 A["step_obs_count"][s0:s1],
                 A["step_state"][s0:s1],

@@ -111,7 +111,7 @@ SCHEMA_VERSION = 1
 FORMAT = "safefilter.transitions"
 """The ``format`` tag in a dataset file's metadata."""
 
-DIFFICULTY_NAMES: tuple[str, ...] = ("low", "medium", "high")
+DIFFICULTY_NAMES: tuple[str, ...] = ("low", "medium", "high", "hills", "side_slope", "ridges")
 """Default difficulty codes: ``difficulty == 0`` is "low", etc."""
 
 REASON_FLAGS: dict[str, int] = {"pitch": 1, "roll": 2, "tilt": 4, "immobilized": 8, "other": 16}

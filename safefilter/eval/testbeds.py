@@ -73,14 +73,23 @@ class TestbedSpec:
 
 
 def generated_testbeds(
-    n_per_difficulty: int = 10, difficulties: Sequence[str] = ("low", "medium", "high"), *, offset: int = 0
+    n_per_difficulty: int = 10,
+    difficulties: Sequence[str] = ("low", "medium", "high"),
+    *,
+    offset: int = 0,
+    split: str = "eval",
 ) -> list[TestbedSpec]:
-    """``n`` testbeds per difficulty from the eval seed split (never used in training)."""
+    """``n`` testbeds per difficulty from a seed split.
+
+    ``split="eval"`` (default) gives the eval testbeds (never used in training); ``split="train"``
+    gives training-split testbeds, for choices (models, γ, thresholds) made in the closed loop —
+    pick an ``offset`` past the seeds any collection drove on.
+    """
     from safefilter.terrain.generate import testbed_seeds
 
     out = []
     for diff in difficulties:
-        for s in testbed_seeds(diff, n_per_difficulty, split="eval", offset=offset):
+        for s in testbed_seeds(diff, n_per_difficulty, split=split, offset=offset):
             terrain = {"kind": "generated", "difficulty": diff, "seed": int(s)}
             out.append(TestbedSpec(f"{diff}-{s}", diff, int(s), terrain))
     return out

@@ -1,6 +1,6 @@
-"""Procedural rock testbeds modelled on the T-CBF paper's 3.1 m × 5 m rock bed.
+"""Procedural testbeds: rock beds modelled on the T-CBF paper's 3.1 m × 5 m rock bed, and natural ground.
 
-``generate(difficulty, seed=...)`` builds a :class:`Testbed`: a
+``generate(kind, seed=...)`` builds a :class:`Testbed`: a
 :class:`~safefilter.terrain.HeightMap` at 0.02 m per cell (the MuJoCo world's
 hfield cell size), a start pose and a goal. The bed runs along x (5 m, start
 near x = 0, goal near x = 5 m) and across y (3.1 m).
@@ -22,20 +22,29 @@ one is hazardous; :func:`generate` checks both with
 generator) until they hold. Start and goal sit on pads cleared of rocks; a
 flat floor band at z = 0 runs around the map's edge.
 
+Natural families (:mod:`~safefilter.terrain.natural`, names in
+:data:`NATURAL_FAMILIES`): ``"hills"``, ``"side_slope"`` and ``"ridges"`` share
+the layout, the pads, the floor band and the seed scheme. :data:`GENERATORS`
+maps every name in :data:`TERRAIN_KINDS` (the rock difficulties, then the
+natural families) to its generator; :func:`generate` looks the name up there.
+
 Seeds
 -----
-``generate(d, seed=s)`` draws from ``numpy.random.default_rng([s, code(d)])``,
-so equal seeds give unrelated testbeds at different difficulties and the same
-testbed on every call. Training uses seeds ``[0, 10_000)`` and evaluation
-``[10_000, 20_000)`` (:func:`testbed_seeds`, :func:`seed_split`), so the two
-never share a testbed.
+``generate(d, seed=s)`` draws from ``numpy.random.default_rng([s, code(d)])``
+(``code`` is :attr:`DifficultyParams.code` for rocks, the family's ``code`` for
+natural terrain; all distinct), so equal seeds give unrelated testbeds at
+different kinds and the same testbed on every call. Training uses seeds
+``[0, 10_000)`` and evaluation ``[10_000, 20_000)`` (:func:`testbed_seeds`,
+:func:`seed_split`), so the two never share a testbed.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Protocol, cast
 
 import numpy as np
 from scipy import ndimage
@@ -50,6 +59,10 @@ __all__ = [
     "Hazard",
     "Testbed",
     "DIFFICULTIES",
+    "NATURAL_FAMILIES",
+    "TERRAIN_KINDS",
+    "TerrainGenerator",
+    "GENERATORS",
     "generate",
     "testbed_seeds",
     "seed_split",
@@ -282,12 +295,16 @@ class Testbed:
     goal : (float, float)
         (x [m], y [m]).
     difficulty : str
+        The terrain kind that built it: a rock difficulty or a natural family
+        (a name in :data:`TERRAIN_KINDS`).
     seed : int
         The seed that reproduces it with :func:`generate`.
     hazards : list[Hazard]
-        Ledges, mounds, gaps and the line hazards (not every steep rock).
+        Ledges, mounds, gaps and the line hazards (not every steep rock); on
+        natural terrain hilltops, the steepest spots of slopes, ridge crests
+        (kind "mound") and gullies (kind "gap").
     lane : ndarray (N, 2) or None
-        Waypoints [m] of the gentle lane (medium, high).
+        Waypoints [m] of the gentle lane (medium, high; None on natural terrain).
     attempts : int
         Draws needed to satisfy the checks.
     """
@@ -315,21 +332,21 @@ _SPLITS = {"train": TRAIN_SEEDS, "eval": EVAL_SEEDS}
 def testbed_seeds(difficulty: str, n: int, *, split: str = "eval", offset: int = 0) -> list[int]:
     """``n`` seeds of a split: train ``[0, 10_000)``, eval ``[10_000, 20_000)`` (never overlapping).
 
-    The numbers are the same for every difficulty (``generate`` mixes the
-    difficulty into the random stream); ``difficulty`` is checked so a typo
-    fails here rather than later.
+    The numbers are the same for every terrain kind (``generate`` mixes the
+    kind into the random stream); ``difficulty`` is checked so a typo fails
+    here rather than later.
 
     Parameters
     ----------
     difficulty : str
-        A key of :data:`DIFFICULTIES`.
+        A terrain kind: a name in :data:`TERRAIN_KINDS` (rock difficulty or natural family).
     n : int
         How many seeds.
     split : {"train", "eval"}
     offset : int
         Skip the split's first ``offset`` seeds.
     """
-    _params(difficulty)
+    _generator(difficulty)
     if split not in _SPLITS:
         raise ConfigError(f"split must be one of {sorted(_SPLITS)}, got {split!r}")
     seeds = _SPLITS[split]
@@ -358,6 +375,44 @@ def _params(difficulty: str) -> DifficultyParams:
         return DIFFICULTIES[difficulty]
     except (KeyError, TypeError):
         raise ConfigError(f"unknown difficulty {difficulty!r}; choose one of {sorted(DIFFICULTIES)}") from None
+
+
+def _generator(kind: str) -> TerrainGenerator:
+    try:
+        return GENERATORS[kind]
+    except (KeyError, TypeError):
+        raise ConfigError(f"unknown terrain kind {kind!r}; choose one of {list(TERRAIN_KINDS)}") from None
+
+
+def _seed(seed: int | None) -> int:
+    """A valid seed (``None``: one drawn from the OS); ConfigError for anything else."""
+    if seed is None:
+        seed = int(cast(int, np.random.SeedSequence().entropy) % (2**63))  # int when drawn from the OS
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+Drawn = tuple[HeightMap, tuple[float, float, float], tuple[float, float], list[Hazard], np.ndarray | None]
+"""One draw: height map, start (x, y, yaw), goal (x, y), hazards and lane (or None)."""
+
+
+def _draw_until(
+    kind: str,
+    code: int,
+    seed: int | None,
+    max_attempts: int,
+    draw: Callable[[np.random.Generator], Drawn | None],
+) -> Testbed:
+    """Draw from ``default_rng([seed, code])`` until ``draw`` returns a testbed (None: it failed its checks)."""
+    s = _seed(seed)
+    rng = np.random.default_rng([s, int(code)])
+    for attempt in range(1, max_attempts + 1):
+        drawn = draw(rng)
+        if drawn is not None:
+            hm, start, goal, hazards, lane = drawn
+            return Testbed(hm, start, goal, kind, s, hazards, lane, attempt)
+    raise TerrainError(f"no {kind!r} testbed with seed {s} passed the traversability checks in {max_attempts} draws")
 
 
 # ---------------------------------------------------------------------- shapes
@@ -635,6 +690,26 @@ def _check(hm: HeightMap, start, goal, hazards, p: DifficultyParams, limits: Tra
     return True
 
 
+def _generate_rocks(
+    difficulty: str,
+    *,
+    seed: int | None = None,
+    layout: TestbedLayout | None = None,
+    limits: TraversabilityLimits | None = None,
+    max_attempts: int = 20,
+) -> Testbed:
+    """A rock testbed of one difficulty (the generator behind ``generate("low" | "medium" | "high")``)."""
+    p = _params(difficulty)
+    lay = TestbedLayout() if layout is None else layout
+    lim = limits or TraversabilityLimits()
+
+    def draw(rng: np.random.Generator) -> Drawn | None:
+        hm, start, goal, hazards, lane = _draw(rng, p, lay)
+        return (hm, start, goal, hazards, lane) if _check(hm, start, goal, hazards, p, lim) else None
+
+    return _draw_until(difficulty, p.code, seed, max_attempts, draw)
+
+
 def generate(
     difficulty: str,
     *,
@@ -643,12 +718,14 @@ def generate(
     limits: TraversabilityLimits | None = None,
     max_attempts: int = 20,
 ) -> Testbed:
-    """A seeded rock testbed of the given difficulty (see the module docstring).
+    """A seeded testbed of the given terrain kind (see the module docstring).
 
     Parameters
     ----------
-    difficulty : {"low", "medium", "high"}
-        A key of :data:`DIFFICULTIES`.
+    difficulty : str
+        A name in :data:`TERRAIN_KINDS`: a rock difficulty ("low", "medium",
+        "high"; keys of :data:`DIFFICULTIES`) or a natural family ("hills",
+        "side_slope", "ridges"; see :mod:`~safefilter.terrain.natural`).
     seed : int, optional
         Non-negative; ``None`` draws one (recorded in ``Testbed.seed``).
     layout : TestbedLayout, optional
@@ -662,21 +739,37 @@ def generate(
     Raises
     ------
     ConfigError
-        Unknown difficulty or a bad seed.
+        Unknown terrain kind or a bad seed.
     TerrainError
         No draw passed the checks within ``max_attempts``.
     """
-    p = _params(difficulty)
-    layout = TestbedLayout() if layout is None else layout
-    if seed is None:
-        seed = int(cast(int, np.random.SeedSequence().entropy) % (2**63))  # int when drawn from the OS
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
-    rng = np.random.default_rng([int(seed), p.code])
-    for attempt in range(1, max_attempts + 1):
-        hm, start, goal, hazards, lane = _draw(rng, p, layout)
-        if _check(hm, start, goal, hazards, p, limits or TraversabilityLimits()):
-            return Testbed(hm, start, goal, difficulty, int(seed), hazards, lane, attempt)
-    raise TerrainError(
-        f"no {difficulty!r} testbed with seed {seed} passed the traversability checks in {max_attempts} draws"
-    )
+    return _generator(difficulty)(seed=seed, layout=layout, limits=limits, max_attempts=max_attempts)
+
+
+class TerrainGenerator(Protocol):
+    """What :data:`GENERATORS` holds: ``generator(seed=..., layout=..., limits=..., max_attempts=...)`` → Testbed."""
+
+    def __call__(
+        self,
+        *,
+        seed: int | None = None,
+        layout: TestbedLayout | None = None,
+        limits: TraversabilityLimits | None = None,
+        max_attempts: int = 20,
+    ) -> Testbed: ...
+
+
+# The natural families build on the classes above, so their module is imported last (it imports this one).
+from safefilter.terrain import natural as _natural  # noqa: E402
+
+NATURAL_FAMILIES: tuple[str, ...] = _natural.NATURAL_FAMILIES
+"""Names of the natural terrain families ("hills", "side_slope", "ridges")."""
+
+GENERATORS: dict[str, TerrainGenerator] = {
+    **{d: functools.partial(_generate_rocks, d) for d in DIFFICULTIES},
+    **{f: functools.partial(_natural.generate_natural, f) for f in NATURAL_FAMILIES},
+}
+"""Registry: terrain kind name → generator; :func:`generate` dispatches through it."""
+
+TERRAIN_KINDS: tuple[str, ...] = tuple(GENERATORS)
+"""Every name :func:`generate` accepts: the rock difficulties (low, medium, high), then the natural families."""

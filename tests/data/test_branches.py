@@ -190,6 +190,13 @@ def test_collection_in_chunks_resumes_and_refuses_another_config(tmp_path):
     after = BranchLog.load(paths[1]).arrays
     for name in LOG_FIELDS:
         np.testing.assert_array_equal(after[name], before[name])
+    # each chunk names the terrain it drove on; a rebuild on another terrain is refused
+    meta = BranchLog.load(paths[0]).metadata
+    assert set(meta["terrain_sha256"]) == {"0", "1"}
+    bad = BranchLog.load(paths[0])
+    bad.metadata["terrain_sha256"]["0"] = "0" * 16
+    with pytest.raises(FileFormatError, match="generator changed"):
+        build_dataset(BranchLog.concat([bad]), progress=False)
     with pytest.raises(ConfigError, match="branch_config"):
         collect_branches(
             3, seed=2, out_dir=tmp_path, config=cfg, branch=BranchConfig(every=5), chunk_size=2, progress=False
@@ -197,3 +204,15 @@ def test_collection_in_chunks_resumes_and_refuses_another_config(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileFormatError):
         load_logs([tmp_path / "empty"])
+
+
+def test_skipping_the_labelling_where_nothing_can_close_changes_nothing(monkeypatch):
+    import safefilter.data.branches as branches
+
+    cfg = CollectConfig(max_steps=14, difficulties=("high",), testbeds_per_difficulty=1)
+    spec = plan_drives(1, seed=7, config=cfg)[0]
+    fast, _ = run_branched_drive(spec, cfg, BranchConfig(every=5, n_random=1))
+    monkeypatch.setattr(branches, "_may_close", lambda *args: True)  # label after every step
+    slow, _ = run_branched_drive(spec, cfg, BranchConfig(every=5, n_random=1))
+    for name in LOG_FIELDS:
+        np.testing.assert_array_equal(fast[name], slow[name])

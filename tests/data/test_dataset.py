@@ -12,6 +12,7 @@ import pytest
 from safefilter.data.dataset import (
     FIELDS,
     REASON_FLAGS,
+    DIFFICULTY_NAMES,
     DatasetMetadata,
     TransitionDataset,
     balance,
@@ -94,7 +95,7 @@ def test_construction_coerces_and_freezes():
         (lambda a: a["patch_next"].__setitem__((1, 1, 1), np.inf), "±inf"),
         (lambda a: a.update(unsafe_reason=np.zeros_like(a["unsafe_reason"])), "unsafe_reason must be non-zero"),
         (lambda a: a["unsafe_reason"].__setitem__(np.argmax(a["label_unsafe"]), 64), "outside REASON_FLAGS"),
-        (lambda a: a["difficulty"].__setitem__(0, 3), "difficulty codes"),
+        (lambda a: a["difficulty"].__setitem__(0, len(DIFFICULTY_NAMES)), "difficulty codes"),
         (lambda a: a["testbed_id"].__setitem__(0, -1), "testbed_id must be"),
         (lambda a: a["testbed_id"].__setitem__(0, 5), "drive 0 has more than one testbed"),
         (lambda a: a.update(label_unsafe=np.full(60, 2)), "boolean"),

@@ -222,7 +222,7 @@ class TCBFBarrier(Barrier):
             patch = extract_patches_torch(
                 map_tensor, state[[0, 1, 5]][None], self.patch_spec, z_ref=state[2:3], nan_unknown=True
             ).heights
-            h_now = float(self.model(patch, u_last)[0])
+            h_now = float(self.model(patch, u_last, state[3:5][None])[0])
         prep = _Prepared(map_tensor, hf, state, state[2], z_stay, h_now)
         obs.cache[self._key] = prep
         return prep
@@ -245,7 +245,7 @@ class TCBFBarrier(Barrier):
         patches = extract_patches_torch(
             prep.map_tensor, nxt[:, [0, 1, 5]], self.patch_spec, z_ref=z_ref, nan_unknown=True
         ).heights
-        return self.model(patches, U).reshape(batch)
+        return self.model(patches, U, nxt[:, 3:5]).reshape(batch)
 
     def predicted_poses(self, obs: TerrainObservation, u: Any) -> np.ndarray:
         """The dynamics model's next states (..., 6) for commands ``u`` (..., 2) (for plots and checks)."""

@@ -141,6 +141,14 @@ class TCBFConfig:
         output_offset``. 0 after training; :func:`~safefilter.barriers.tcbf.calibrate_offset`
         raises it so that a validation set's false-safe rate meets a target
         (a more cautious zero level of the same network).
+    attitude_inputs : bool
+        The robot's own attitude is an input besides the patch and the command: the command
+        encoder sees ``(v / v_scale, ω / omega_scale, roll / attitude_scale, pitch / attitude_scale)``
+        and :meth:`TCBF.forward` needs ``attitude`` (roll, pitch) [rad] of the patch's instant
+        (in the barrier: measured for ``h_now``, the dynamics model's prediction for ``h_next``).
+        False (the paper's input: patch and command only) by default.
+    attitude_scale : float
+        [rad].
     """
 
     rows: int = 100
@@ -161,10 +169,13 @@ class TCBFConfig:
     conservative_unknown: bool = True
     ground_fill: float = -0.06
     output_offset: float = 0.0
+    attitude_inputs: bool = False
+    attitude_scale: float = 0.5
 
     def __post_init__(self) -> None:
-        if not isinstance(self.conservative_unknown, bool):
-            raise ConfigError(f"TCBFConfig.conservative_unknown must be a bool, got {self.conservative_unknown!r}")
+        for name in ("conservative_unknown", "attitude_inputs"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"TCBFConfig.{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("conv_channels", "conv_kernels", "conv_strides", "encoder_hidden", "head_hidden"):
             object.__setattr__(self, name, _tuple_of_ints(getattr(self, name), name))
         for name in ("rows", "cols", "feature_dim", "encoder_dim"):
@@ -172,7 +183,7 @@ class TCBFConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value or value < 1:
                 raise ConfigError(f"TCBFConfig.{name} must be a positive integer, got {value!r}")
             object.__setattr__(self, name, int(value))
-        for name in ("height_clip", "v_scale", "omega_scale"):
+        for name in ("height_clip", "v_scale", "omega_scale", "attitude_scale"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ConfigError(f"TCBFConfig.{name} must be a positive finite number, got {value!r}")
@@ -324,7 +335,8 @@ class TCBF(nn.Module):
         self.cnn = nn.Sequential(*convs)
         oh, ow = config.conv_output_size()
         self.features = nn.Linear(c_in * oh * ow, config.feature_dim)
-        self.encoder = _mlp([2, *config.encoder_hidden, config.encoder_dim], config.activation, last_activation=True)
+        n_in = 4 if config.attitude_inputs else 2
+        self.encoder = _mlp([n_in, *config.encoder_hidden, config.encoder_dim], config.activation, last_activation=True)
         self.head = HEADS[config.head](config)
         self.register_buffer(
             "command_scale", torch.tensor([config.v_scale, config.omega_scale], dtype=torch.float32), persistent=False
@@ -354,11 +366,15 @@ class TCBF(nn.Module):
         heights = known.clamp(-cfg.height_clip, cfg.height_clip) * (1.0 / cfg.height_clip)
         return torch.stack([heights, mask.to(patch.dtype)], dim=1)
 
-    def encode_command(self, u: torch.Tensor) -> torch.Tensor:
-        """ψ(u), shape (B, encoder_dim)."""
-        return self.encoder(u / self.command_scale.to(u.dtype))
+    def encode_command(self, u: torch.Tensor, attitude: torch.Tensor | None = None) -> torch.Tensor:
+        """ψ(u) (or ψ(u, attitude) with ``attitude_inputs``), shape (B, encoder_dim)."""
+        x = u / self.command_scale.to(u.dtype)
+        if self.config.attitude_inputs:
+            assert attitude is not None  # forward checks it
+            x = torch.cat([x, attitude / self.config.attitude_scale], dim=1)
+        return self.encoder(x)
 
-    def forward(self, patch: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def forward(self, patch: torch.Tensor, u: torch.Tensor, attitude: torch.Tensor | None = None) -> torch.Tensor:
         """Barrier value.
 
         Parameters
@@ -367,6 +383,9 @@ class TCBF(nn.Module):
             Terrain heights relative to the robot [m]; NaN = unknown.
         u : Tensor, shape (B, 2)
             Commands (v [m/s], ω [rad/s]); must be finite.
+        attitude : Tensor, shape (B, 2), optional
+            (roll, pitch) [rad] of the robot at the patch's instant; required exactly when
+            ``config.attitude_inputs`` (ignored otherwise).
 
         Returns
         -------
@@ -383,19 +402,29 @@ class TCBF(nn.Module):
         dtype = self.features.weight.dtype
         patch = patch.to(dtype)
         u = u.to(dtype)
-        h = self._h(patch, u)
+        if cfg.attitude_inputs:
+            if not isinstance(attitude, torch.Tensor) or attitude.shape != u.shape:
+                raise InputError(
+                    f"this T-CBF takes the robot's attitude: attitude must be a ({u.shape[0]}, 2) tensor of "
+                    f"(roll, pitch) [rad], got {getattr(attitude, 'shape', attitude)!r}"
+                )
+            attitude = attitude.to(dtype)
+        else:
+            attitude = None
+        h = self._h(patch, u, attitude)
         if cfg.conservative_unknown:
             partly_unknown = torch.isnan(patch).flatten(1).any(dim=1)
             if bool(partly_unknown.any()):
                 idx = partly_unknown.nonzero().squeeze(1)
-                h_flat = self._h(torch.nan_to_num(patch[idx], nan=cfg.ground_fill), u[idx])
+                att = None if attitude is None else attitude[idx]
+                h_flat = self._h(torch.nan_to_num(patch[idx], nan=cfg.ground_fill), u[idx], att)
                 h = h.index_put((idx,), torch.minimum(h[idx], h_flat))
         if cfg.output_offset:
             h = h - cfg.output_offset
         return h
 
-    def _h(self, patch: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def _h(self, patch: torch.Tensor, u: torch.Tensor, attitude: torch.Tensor | None = None) -> torch.Tensor:
         """The network itself: (B, rows, cols) relative heights (NaN allowed), (B, 2) commands → (B,)."""
         x = self.cnn(self.normalize(patch))
         features = self.features(x.flatten(1))
-        return self.head(features, self.encode_command(u))
+        return self.head(features, self.encode_command(u, attitude))

@@ -345,6 +345,8 @@ class _Tensors:
     pair: torch.Tensor
     next_unsafe: torch.Tensor
     group: torch.Tensor
+    att_t: torch.Tensor
+    att_next: torch.Tensor
 
     @classmethod
     def of(cls, ds: TransitionDataset, device: torch.device, dtype: torch.dtype) -> _Tensors:
@@ -360,6 +362,8 @@ class _Tensors:
             pair=t(ds.safe_transition, torch.bool),
             next_unsafe=t(ds.next_unsafe, torch.bool),
             group=t(state_groups(ds), torch.long),
+            att_t=t(np.asarray(ds.state_t)[:, 3:5]),
+            att_next=t(np.asarray(ds.state_next)[:, 3:5]),
         )
 
 
@@ -399,14 +403,19 @@ def _batch_loss(
     # the t+1 pairs: every sample's with the t+1 terms, else only the safe transitions'
     nxt = torch.ones_like(pair) if config.next_weight > 0 else pair
     p_n, u_n = data.patch_next[idx][nxt], data.u_next[idx][nxt]
+    a_t, a_n = data.att_t[idx], data.att_next[idx][nxt]
     if flip is not None:
+        # a left-right reflection negates ω and roll (the second entry of each)
         sign = torch.tensor([1.0, -1.0], dtype=u_t.dtype, device=u_t.device)
+        roll_sign = torch.tensor([-1.0, 1.0], dtype=u_t.dtype, device=u_t.device)
         p_t = torch.where(flip[:, None, None], p_t.flip(-1), p_t)
         u_t = torch.where(flip[:, None], u_t * sign, u_t)
+        a_t = torch.where(flip[:, None], a_t * roll_sign, a_t)
         f_n = flip[nxt]
         p_n = torch.where(f_n[:, None, None], p_n.flip(-1), p_n)
         u_n = torch.where(f_n[:, None], u_n * sign, u_n)
-    h = model(torch.cat([p_t, p_n]), torch.cat([u_t, u_n]))
+        a_n = torch.where(f_n[:, None], a_n * roll_sign, a_n)
+    h = model(torch.cat([p_t, p_n]), torch.cat([u_t, u_n]), torch.cat([a_t, a_n]))
     b = len(idx)
     h_t, h_n_all = h[:b], h[b:]
     h_next = h_n_all[pair[nxt]]
@@ -449,12 +458,15 @@ def _order(n: int, group: torch.Tensor, by_group: bool, gen: torch.Generator) ->
 def _predict(model: TCBF, data: _Tensors, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
     """h(patch_t, u_t) for every sample and h(patch_next, u_next) for the safe transitions."""
     n = data.u_t.shape[0]
-    h_t = [model(data.patch_t[i : i + batch_size], data.u_t[i : i + batch_size]) for i in range(0, n, batch_size)]
-    pair_idx = torch.nonzero(data.pair).flatten()
-    h_n = [
-        model(data.patch_next[pair_idx[i : i + batch_size]], data.u_next[pair_idx[i : i + batch_size]])
-        for i in range(0, len(pair_idx), batch_size)
+    h_t = [
+        model(data.patch_t[i : i + batch_size], data.u_t[i : i + batch_size], data.att_t[i : i + batch_size])
+        for i in range(0, n, batch_size)
     ]
+    pair_idx = torch.nonzero(data.pair).flatten()
+    h_n = []
+    for i in range(0, len(pair_idx), batch_size):
+        j = pair_idx[i : i + batch_size]
+        h_n.append(model(data.patch_next[j], data.u_next[j], data.att_next[j]))
     dtype = model.features.weight.dtype
     cat = lambda xs: torch.cat(xs) if xs else torch.zeros(0, dtype=dtype, device=data.u_t.device)  # noqa: E731
     return cat(h_t), cat(h_n)

@@ -24,7 +24,7 @@ from safefilter.barriers.tcbf import (
 from safefilter.data.dataset import REASON_FLAGS, DatasetMetadata, TransitionDataset, balance, split_by_testbed
 from safefilter.dynamics import HeightField, KinodynamicModel
 from safefilter.dynamics.learned import ForwardDynamicsNet, LearnedDynamicsConfig, LearnedKinodynamicModel
-from safefilter.errors import BarrierError, ConfigError
+from safefilter.errors import BarrierError, ConfigError, InputError
 from safefilter.terrain import HeightMap, MapTensor, PatchSpec, extract_patches, extract_patches_torch, generate
 
 F64 = torch.float64
@@ -276,3 +276,29 @@ def test_load_default_returns_the_shipped_model_and_its_metrics_match_the_files(
     assert size < 1_000_000
     obs = observation(smooth_map(unknown_strip=False))
     assert np.isfinite(TCBFBarrier.from_file().h_now(obs))
+
+
+def test_attitude_inputs_reach_the_network_measured_now_and_predicted_next():
+    torch.manual_seed(3)
+    model = TCBF(TCBFConfig(attitude_inputs=True))
+    barrier = TCBFBarrier(model)
+    hm = smooth_map()
+    obs = observation(hm)
+    s = obs.state
+    assert abs(s[3]) + abs(s[4]) > 1e-3  # the smooth map tilts the robot
+    patch = torch.tensor(extract_patches(hm, s[[0, 1, 5]], PatchSpec(), z_ref=s[2], nan_unknown=True).heights[None])
+    last = torch.tensor(obs.last_command[None], dtype=torch.float32)
+    with torch.no_grad():
+        att = torch.tensor(s[3:5][None], dtype=torch.float32)
+        assert barrier.h_now(obs) == pytest.approx(float(model(patch, last, att)[0]), abs=1e-5)
+        level = float(model(patch, last, torch.zeros(1, 2))[0])
+        assert abs(level - barrier.h_now(obs)) > 1e-6  # the attitude changes h
+        # h_next reads the attitude the dynamics model predicts for u
+        u = torch.tensor([0.6, 0.2])
+        nxt = torch.tensor(barrier.predicted_poses(obs, u.numpy()[None]), dtype=torch.float32)
+        z_ref = s[2] + (float(nxt[0, 2]) - float(barrier.predicted_poses(obs, np.zeros((1, 2)))[0, 2]))
+        p_next = extract_patches(hm, nxt[0, [0, 1, 5]].numpy(), PatchSpec(), z_ref=z_ref, nan_unknown=True).heights
+        expect = float(model(torch.tensor(p_next[None]), u[None], nxt[:, 3:5])[0])
+        assert float(barrier.h_next(obs, u)) == pytest.approx(expect, abs=2e-4)
+    with pytest.raises(InputError, match="attitude"):
+        model(patch, last)
