@@ -410,20 +410,23 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
         )
         rows_of.append(rows)
     bar = tqdm(total=len(jobs), desc="patches", unit="drive", disable=not progress)
-    results = []
+    # drives of one testbed one after another: each terrain is generated once per process
+    order = sorted(range(len(jobs)), key=lambda k: (jobs[k][1], jobs[k][2]))
+    done: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     try:
         if workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                results.append(_drive_patches(job))
+            for k in order:
+                done[k] = _drive_patches(jobs[k])
                 bar.update(1)
         else:
             ctx = multiprocessing.get_context("spawn")
             with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
-                for out in pool.imap(_drive_patches, jobs, chunksize=2):
-                    results.append(out)
+                for k, out in zip(order, pool.imap(_drive_patches, [jobs[k] for k in order], chunksize=4)):
+                    done[k] = out
                     bar.update(1)
     finally:
         bar.close()
+    results = [done[k] for k in range(len(jobs))]
     rows = np.concatenate(rows_of) if rows_of else np.zeros(0, dtype=np.int64)
     if results:
         patch_t = np.concatenate([r[0] for r in results])

@@ -46,3 +46,33 @@ def test_train_with_selection_and_calibration_writes_a_calibrated_model(data, tm
 )
 def test_train_rejects_inconsistent_selection_options(data, tmp_path, extra):
     assert main(["train", "--data", str(data), "--out", str(tmp_path), "--epochs", "1", "--no-progress", *extra]) == 2
+
+
+def test_collect_branches_then_train_on_the_folder_then_model_card(tmp_path, capsys):
+    """The v2 pipeline end to end at toy size: branched drives → branch-log folder → training → model card."""
+    logs = tmp_path / "logs"
+    assert main(["collect", "--branches", "--out", str(logs), "--drives", "4", "--seed", "3", "--max-steps", "12",
+                 "--difficulties", "medium,high", "--testbeds", "2", "--branch-every", "4", "--chunk-size", "2",
+                 "--no-progress"]) == 0
+    assert sorted(p.name for p in logs.iterdir()) == ["chunk_000000.npz", "chunk_000001.npz"]
+    out = tmp_path / "model"
+    assert main(["train", "--data", str(logs), "--out", str(out), "--epochs", "1", "--batch-size", "16",
+                 "--holdout", "0.5", "--balance", "none", "--rank-weight", "1", "--next-weight", "0.5",
+                 "--model-config", TINY, "--name", "v2", "--no-progress"]) == 0
+    capsys.readouterr()
+    # any saved model can be the baseline: train again against the first one
+    assert main(["train", "--data", str(logs), "--out", str(out), "--epochs", "1", "--batch-size", "16",
+                 "--holdout", "0.5", "--balance", "none", "--rank-weight", "1", "--model-config", TINY,
+                 "--name", "v2b", "--no-progress", "--baseline-model", str(out / "v2.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "command ranking" in printed and "baseline" in printed
+    metrics = json.loads((out / "v2b.metrics.json").read_text())["metrics"]
+    assert metrics["baseline"]["model"].endswith("v2.json")
+    for key in ("balanced_accuracy", "roc_auc", "command_ranking", "n_rank_pairs"):
+        assert key in metrics["held_out_unbalanced"]
+    info = json.loads((out / "v2b.json").read_text())
+    assert info["provenance"]["data_creation"][0]["source"] == "branch log"
+    card = tmp_path / "card.md"
+    assert main(["model-card", str(out / "v2b.json"), "--out", str(card)]) == 0
+    text = card.read_text()
+    assert "### Probes" in text and "ledge_15cm" in text and "baseline `v2.json`" in text
