@@ -150,6 +150,19 @@ def _run(args: argparse.Namespace) -> int:
             )
     lines += ["", "### Metrics", ""] + metrics_table(metrics)
     lines += ["", "### Targets (held-out testbeds, all samples)", ""] + targets_lines(metrics)
+    curve = metrics.get("tradeoff_held_out")
+    if curve:
+        lines += ["", "### Trade-off (held-out testbeds, all samples; extra offset δ on the model as shipped)", ""]
+        lines += ["| δ | false-safe | safe called safe | balanced accuracy |", "|---|---|---|---|"]
+        fs = curve["false_safe"]
+        for target in (0.20, 0.10, 0.05, 0.02, 0.01):
+            ok = [i for i, v in enumerate(fs) if v <= target + 1e-12]
+            if ok:
+                i = ok[0]
+                lines.append(
+                    f"| {curve['delta'][i]:+.3f} | {fs[i]:.3f} | {curve['safe_accuracy'][i]:.3f} | "
+                    f"{curve['balanced_accuracy'][i]:.3f} |"
+                )
     lines += ["", "### Probes", ""] + probe_lines(model)
     text = "\n".join(lines) + "\n"
     if args.out is not None:

@@ -217,6 +217,11 @@ def _run(args: argparse.Namespace) -> int:
             "data_sha256": [_sha256(p) for p in args.test_data],
             "testbeds": len(np.unique(test.testbed_id)),
         }
+    tradeoff = None
+    if 0 < unbalanced.n_unsafe < unbalanced.n:
+        from safefilter.barriers.tcbf.tradeoff import tradeoff_curve
+
+        tradeoff = tradeoff_curve(model, held_full)
     baseline: dict[str, Any] | None = None
     if args.baseline_model is not None:
         from safefilter.barriers.tcbf import load_model
@@ -265,6 +270,7 @@ def _run(args: argparse.Namespace) -> int:
         "held_out_by_difficulty": _by_difficulty(model, held_full, args.gamma),
         "test": test_metrics,
         "baseline": baseline,
+        "tradeoff_held_out": tradeoff.to_dict() if tradeoff is not None else None,
         "split": split,
         "targets": {
             "false_safe_rate_max": 0.05,
@@ -328,6 +334,17 @@ def _run(args: argparse.Namespace) -> int:
                 f"{t['accuracy']:.3f} (balanced {_fmt(t['balanced_accuracy'])}), false-safe {t['false_safe_rate']:.3f}, "
                 f"CBF condition {t['cbf_satisfied']:.3f}, AUC {_fmt(t['roc_auc'])}, ranking {_fmt(t['command_ranking'])}"
             )
+    if tradeoff is not None:
+        from safefilter.barriers.tcbf.tradeoff import plot_tradeoff
+
+        png = plot_tradeoff(
+            tradeoff,
+            args.out / f"{args.name}.tradeoff.png",
+            title=f"{args.name}: held-out testbeds, all samples",
+            chosen=unbalanced.false_safe_rate,
+        )
+        d5, b5 = tradeoff.at_false_safe(0.05)
+        print(f"trade-off (held out): at false-safe ≤ 0.05 (extra offset {d5:+.3f}) balanced accuracy {b5:.3f}; {png}")
     if baseline is not None:
         b = baseline["held_out_unbalanced"]
         print(

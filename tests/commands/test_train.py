@@ -74,5 +74,6 @@ def test_collect_branches_then_train_on_the_folder_then_model_card(tmp_path, cap
     assert info["provenance"]["data_creation"][0]["source"] == "branch log"
     card = tmp_path / "card.md"
     assert main(["model-card", str(out / "v2b.json"), "--out", str(card)]) == 0
+    assert (out / "v2b.tradeoff.png").exists() == (metrics["tradeoff_held_out"] is not None)
     text = card.read_text()
     assert "### Probes" in text and "ledge_15cm" in text and "baseline `v2.json`" in text

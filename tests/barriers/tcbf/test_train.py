@@ -245,3 +245,17 @@ def test_ranking_and_next_terms_train_and_are_reported():
     assert m.command_ranking >= 0.9  # the safe commands (stop, reverse) above driving into the drop
     with pytest.raises(ConfigError):
         TrainConfig(rank_weight=-1.0)
+
+
+def test_tradeoff_curve_is_exact_for_a_constant_barrier():
+    from safefilter.barriers.tcbf.tradeoff import tradeoff_curve
+
+    ds = synthetic(n_testbeds=2, per_testbed=10)
+    curve = tradeoff_curve(_constant_model(0.3), ds, deltas=np.array([-0.1, 0.2, 0.3, 0.31, 1.0]))
+    # h − δ ≥ 0 ⇔ δ ≤ 0.3 (float32 0.3 is a hair above 0.3)
+    np.testing.assert_array_equal(curve.false_safe, [1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(curve.safe_accuracy, [1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(curve.balanced_accuracy, [0.5] * 5)
+    assert curve.at_false_safe(0.05) == (0.31, 0.5)
+    with pytest.raises(InputError):
+        tradeoff_curve(_constant_model(0.3), ds.subset(~ds.label_unsafe))
