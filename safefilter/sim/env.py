@@ -100,8 +100,9 @@ class TerrainEnv(gym.Env):
     Parameters
     ----------
     difficulty : str
-        Testbed difficulty for :func:`safefilter.terrain.generate` (``"low"``, ``"medium"``,
-        ``"high"``), used when no height map is given.
+        Terrain kind for :func:`safefilter.terrain.generate` (the rock difficulties ``"low"``,
+        ``"medium"``, ``"high"`` or a natural family ``"hills"``, ``"side_slope"``, ``"ridges"``),
+        used when no height map is given.
     heightmap : HeightMap, optional
         A fixed terrain for every episode (``reset`` options still override it). With it,
         ``start`` defaults to 0.4 m inside the map's low-x edge facing +x, mid-y, and
