@@ -50,7 +50,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pair-seed", type=int, default=0, help="seed of the pair choice (default 0)")
     p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "YAW"), default=None, help="start pose on the DEM [m, m, rad] (with --goal)")
     p.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"), default=None, help="goal on the DEM [m]")
-    p.add_argument("--tcbf-model", type=Path, default=None, help="a saved T-CBF model for tcbf and tcbf_planner (default: the one shipped with the package)")
+    p.add_argument("--tcbf-model", type=Path, default=None, help="a saved T-CBF model (.json) or the name of a shipped one (e.g. tcbf_v1) for tcbf and tcbf_planner (default: the shipped tcbf_default)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     # fmt: on
@@ -133,6 +133,14 @@ def _run(args: argparse.Namespace) -> int:
 
     notes = []
     tcbf_model = None if args.tcbf_model is None else str(args.tcbf_model)
+    if tcbf_model is not None and not Path(tcbf_model).exists() and Path(tcbf_model).name == tcbf_model:
+        from safefilter.barriers.tcbf.io import shipped_model_path
+        from safefilter.errors import FileFormatError
+
+        try:  # a shipped model by name, e.g. tcbf_v1
+            tcbf_model = str(shipped_model_path(tcbf_model))
+        except FileFormatError as exc:
+            return _fail(str(exc))
     unavailable = {p: why for p in planners if (why := planner_available(p, tcbf_model=tcbf_model)) is not None}
     if unavailable:
         if explicit:

@@ -381,6 +381,8 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
     meta = log.metadata
     parts = meta.get("parts") or []
     names = tuple(meta.get("difficulty_names") or DIFFICULTY_NAMES)
+    if names == DIFFICULTY_NAMES[: len(names)]:  # kinds are only appended: today's names keep the codes
+        names = DIFFICULTY_NAMES
     _, patch_spec, dt, labels_json = _configs(meta)
     A = log.arrays
     keep = A["branch_certain"].all(axis=1) & np.isfinite(A["branch_state_next"]).all(axis=1)

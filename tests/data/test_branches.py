@@ -9,7 +9,7 @@ from safefilter.data.branch_log import LOG_FIELDS, BranchLog
 from safefilter.data.branches import BRANCH_KINDS, BranchConfig, branch_commands, run_branch
 from safefilter.data.collect import CollectConfig, plan_drives, run_drive, start_drive
 from safefilter.data.counterfactual import build_dataset, collect_branches, load_logs, run_branched_drive
-from safefilter.data.dataset import REASON_FLAGS
+from safefilter.data.dataset import DIFFICULTY_NAMES, REASON_FLAGS
 from safefilter.errors import ConfigError, FileFormatError, InputError
 
 CFG = CollectConfig(max_steps=30, difficulties=("medium", "high"), testbeds_per_difficulty=2)
@@ -129,6 +129,7 @@ def test_samples_are_branches_with_both_labels_certain(drives):
     a = log.arrays
     kept = a["branch_certain"].all(axis=1)
     assert len(ds) == int(kept.sum())
+    assert ds.metadata.difficulty_names == DIFFICULTY_NAMES  # a log of fewer kinds keeps its codes, today's names
     np.testing.assert_array_equal(ds.u_t, ds.u_next)  # the held command at t and at t+1
     np.testing.assert_array_equal(ds.label_unsafe, a["branch_unsafe"][kept, 0])
     np.testing.assert_array_equal(ds.next_unsafe, a["branch_unsafe"][kept, 1])

@@ -17,6 +17,7 @@ from safefilter.barriers.tcbf.io import (
     load_model,
     read_model_info,
     save_model,
+    shipped_model_path,
 )
 from safefilter.barriers.tcbf.loss import LossConfig, LossTerms, tcbf_loss
 from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
@@ -54,5 +55,6 @@ __all__ = [
     "load_model",
     "read_model_info",
     "default_model_path",
+    "shipped_model_path",
     "load_default",
 ]

@@ -48,6 +48,7 @@ __all__ = [
     "load_model",
     "read_model_info",
     "default_model_path",
+    "shipped_model_path",
     "load_default",
 ]
 
@@ -369,7 +370,24 @@ def load_model(path: str | os.PathLike) -> TCBF:
 
 def default_model_path() -> Path:
     """Where the shipped default model's JSON lives (``safefilter/models/tcbf_default.json``)."""
-    return Path(str(resources.files("safefilter"))) / "models" / f"{DEFAULT_MODEL_NAME}.json"
+    return shipped_model_path(DEFAULT_MODEL_NAME)
+
+
+def shipped_model_path(name: str = DEFAULT_MODEL_NAME) -> Path:
+    """The JSON of a model shipped in ``safefilter/models/`` by name (e.g. ``"tcbf_v1"``, the first model).
+
+    Raises
+    ------
+    FileFormatError
+        No shipped model of that name (the names there are listed); the default model's path
+        is returned even when absent (:func:`load_default` says so).
+    """
+    models = Path(str(resources.files("safefilter"))) / "models"
+    path = models / f"{name}.json"
+    if name != DEFAULT_MODEL_NAME and not path.is_file():
+        names = sorted(p.stem for p in models.glob("tcbf*.json"))
+        raise FileFormatError(f"no shipped T-CBF model named {name!r}; shipped: {names}")
+    return path
 
 
 def load_default() -> TCBF:
