@@ -82,7 +82,7 @@ def plot_tradeoff(curve: TradeoffCurve, path: str | Path, *, title: str = "", ch
     ax = fig.add_subplot(1, 1, 1)
     ax.plot(curve.false_safe, curve.safe_accuracy, "-", color="tab:blue", label="moving the zero level")
     i0 = int(np.argmin(np.abs(curve.delta)))
-    ax.plot(curve.false_safe[i0], curve.safe_accuracy[i0], "o", color="tab:blue", label="as trained (δ = 0)")
+    ax.plot(curve.false_safe[i0], curve.safe_accuracy[i0], "o", color="tab:blue", label="the model as saved (δ = 0)")
     if chosen is not None:
         ax.axvline(chosen, color="tab:red", ls="--", lw=1, label=f"false-safe {chosen:.3f} (model as shipped)")
     ax.axvline(0.05, color="0.5", ls=":", lw=1, label="target 0.05")

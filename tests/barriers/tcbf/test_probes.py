@@ -44,13 +44,7 @@ def test_run_probes_judges_each_command_by_its_expectation():
 
 
 # --------------------------------------------------------------- the shipped model
-_V1 = "the v1 model learned from drive-following labels: it barely depends on the command (T-CBF v2 issue)"
-SHIPPED_FAILS: dict[str, str] = {
-    "ledge_15cm v=0.5 w=0": _V1,
-    "ledge_15cm v=1 w=0": _V1,
-    "rib_25cm v=0.5 w=0": _V1,
-    "rib_25cm v=1 w=0": _V1,
-}
+SHIPPED_FAILS: dict[str, str] = {}
 """(probe, command) cases the shipped model is known to get wrong, with why; see MODEL_CARD.md."""
 
 
