@@ -35,14 +35,19 @@ from safefilter.eval.benchmark import (  # the names every version of the packag
 _SKIP = {"trace"}
 
 
-def spec_of(record: dict) -> EpisodeSpec | None:
-    """The spec a record of a generated testbed was produced from (None for DEM testbeds)."""
+def spec_of(record: dict, tcbf_model: str | None = None) -> EpisodeSpec | None:
+    """The spec a record of a generated testbed was produced from (None for DEM testbeds).
+
+    ``tcbf_model`` replaces the record's model (records with none used the model shipped then:
+    ``tcbf_v1`` for every record made before 2026-12-17).
+    """
     difficulty, _, seed = record["testbed"].rpartition("-")
     if difficulty not in ("low", "medium", "high") or not seed.isdigit():
         return None
     terrain = {"kind": "generated", "difficulty": difficulty, "seed": int(seed)}
     testbed = TestbedSpec(record["testbed"], difficulty, int(seed), terrain)
-    return EpisodeSpec(record["planner"], testbed, float(record["timeout_s"]), record["map"], record.get("tcbf_model"))
+    model = tcbf_model if tcbf_model is not None else record.get("tcbf_model")
+    return EpisodeSpec(record["planner"], testbed, float(record["timeout_s"]), record["map"], model)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,7 +56,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--planners", default="", help="comma-separated planners to rerun (default: all)")
     ap.add_argument("--limit", type=int, default=0, help="at most this many episodes per planner (0: all)")
     ap.add_argument("--save", type=Path, default=None, help="append the reruns' records to this file")
+    ap.add_argument("--tcbf-model", default=None, help="the T-CBF model to rerun with: a .json or a shipped name (records made before 2026-12-17: tcbf_v1)")
     args = ap.parse_args(argv)
+    tcbf_model = args.tcbf_model
+    if tcbf_model is not None and not Path(tcbf_model).exists():
+        from safefilter.barriers.tcbf.io import shipped_model_path
+
+        tcbf_model = str(shipped_model_path(tcbf_model))
     records = load_records(args.episodes)
     wanted = {p for p in args.planners.split(",") if p}
     counts: dict[str, int] = {}
@@ -62,11 +73,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.limit and counts.get(rec["planner"], 0) >= args.limit:
             continue
         counts[rec["planner"]] = counts.get(rec["planner"], 0) + 1
-        spec = spec_of(rec)
+        spec = spec_of(rec, tcbf_model)
         if spec is None:
             print(f"{rec['planner']:>22} {rec['testbed']:<14} skipped (not a generated testbed)")
             continue
-        if spec.key != rec["key"]:
+        if spec.key != rec["key"] and args.tcbf_model is None:  # with --tcbf-model the model is the caller's word
             print(f"{rec['planner']:>22} {rec['testbed']:<14} skipped (the spec's key differs: model or policy changed)")
             continue
         new = run_episode_spec(spec)
