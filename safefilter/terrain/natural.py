@@ -97,7 +97,8 @@ from scipy import ndimage
 
 from safefilter.errors import ConfigError
 from safefilter.terrain.analysis import TraversabilityLimits, analyze
-from safefilter.terrain.generate import (
+from safefilter.terrain.heightmap import HeightMap
+from safefilter.terrain.testbed import (
     Drawn,
     Hazard,
     Range,
@@ -110,7 +111,6 @@ from safefilter.terrain.generate import (
     _smoothstep,
     _u,
 )
-from safefilter.terrain.heightmap import HeightMap
 
 __all__ = [
     "HillsParams",
