@@ -350,6 +350,27 @@ def start_drive(spec: DriveSpec, config: CollectConfig) -> tuple[Any, Any, str, 
     return env, driver, kind, obs, info
 
 
+def drive_stop(
+    detector: EventDetector,
+    times: list[float],
+    state: np.ndarray,
+    command: np.ndarray,
+    event_at: int | None,
+    episode_over: bool,
+    info: dict,
+    config: CollectConfig,
+) -> tuple[int | None, str | None]:
+    """After instant ``len(times) − 1`` of a drive: the first label-event instant so far, and why the drive
+    stops now (an environment event, ``"label_event"`` ``post_event_steps`` after the first label event) or None."""
+    if event_at is None and detector.update(times[-1], state, command) in ("rollover", "immobilized"):
+        event_at = len(times) - 1
+    if episode_over:
+        return event_at, str(info["event"])
+    if event_at is not None and len(times) - 1 - event_at >= config.post_event_steps:
+        return event_at, "label_event"
+    return event_at, None
+
+
 def run_drive(spec: DriveSpec, config: CollectConfig) -> tuple[dict[str, np.ndarray], DriveStats]:
     """Drive one drive and return its samples (the schema's arrays) and statistics.
 
@@ -383,13 +404,9 @@ def run_drive(spec: DriveSpec, config: CollectConfig) -> tuple[dict[str, np.ndar
         commands.append(cmd)
         local = local_heightmap(obs, res)
         patch_t.append(extract_patches(local, s[[0, 1, 5]], spec_p, z_ref=s[2], nan_unknown=True).heights)
-        if event_at is None and detector.update(times[-1], s, cmd) in ("rollover", "immobilized"):
-            event_at = len(times) - 1
-        if terminated or truncated:
-            end = str(info["event"])
-            break
-        if event_at is not None and len(times) - 1 - event_at >= config.post_event_steps:
-            end = "label_event"
+        event_at, stop = drive_stop(detector, times, s, cmd, event_at, terminated or truncated, info, config)
+        if stop is not None:
+            end = stop
             break
 
     T = len(times)

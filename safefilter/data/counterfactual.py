@@ -51,6 +51,7 @@ from safefilter.data.collect import (
     _init_worker,
     _rng,
     _testbed,
+    drive_stop,
     plan_drives,
     start_drive,
 )
@@ -125,13 +126,9 @@ def run_branched_drive(
         states.append(s)
         commands.append(cmd)
         obs_count.append(len(mapper.observations))
-        if event_at is None and detector.update(times[-1], s, cmd) in ("rollover", "immobilized"):
-            event_at = len(times) - 1
-        if terminated or truncated:
-            end = str(info["event"])
-            break
-        if event_at is not None and len(times) - 1 - event_at >= config.post_event_steps:
-            end = "label_event"
+        event_at, stop = drive_stop(detector, times, s, cmd, event_at, terminated or truncated, info, config)
+        if stop is not None:
+            end = stop
             break
     n_b = len(rows["step"])
     observations = mapper.observations
