@@ -4,7 +4,14 @@ over pluggable control barrier functions (T-CBF for vertically challenging terra
 
 from safefilter import errors
 from safefilter._version import __version__
-from safefilter.barriers import Barrier, FunctionBarrier, Linearization, UnicycleCircleBarrier, check_barrier
+from safefilter.barriers import (
+    Barrier,
+    ControlAffineBarrier,
+    FunctionBarrier,
+    Linearization,
+    UnicycleCircleBarrier,
+    check_barrier,
+)
 from safefilter.errors import *  # noqa: F403
 from safefilter.filter import BatchFilterResult, FilterResult, FilterStatus, SafetyFilter
 from safefilter.loop.episode import EpisodeResult, run_episode  # MuJoCo-free: the env is imported by the caller
@@ -18,6 +25,7 @@ __all__ = [
     "FilterStatus",
     "Barrier",
     "FunctionBarrier",
+    "ControlAffineBarrier",
     "Linearization",
     "UnicycleCircleBarrier",
     "check_barrier",

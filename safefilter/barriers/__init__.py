@@ -3,7 +3,9 @@
 * :class:`Barrier` — the autograd barrier (abstract base): implement ``h_now`` and ``h_next`` (torch).
 * :class:`GradientBarrier` — a barrier with its own numpy gradient: ``h_now``,
   ``evaluate_next``, ``linearize`` (and optionally ``linearize_batch``).
-* :class:`FunctionBarrier` — a barrier from two callables.
+* :class:`FunctionBarrier` — a barrier from two callables (scalar, or a vector of m rows).
+* :class:`ControlAffineBarrier` — a textbook CBF ``h(x)`` on ``ẋ = f(x) + g(x) u``: one exact
+  row per call; high-order CBFs for relative degree ≥ 2.
 * :class:`UnicycleCircleBarrier` — an analytic distance barrier with its own gradient.
 * :class:`WorkspaceBarrier` — a geofence: the robot's centre stays inside a rectangle.
 * :class:`RollPitchBarrier` — analytic roll/pitch limits at the pose the kinodynamic model predicts.
@@ -17,6 +19,7 @@ The learned T-CBF lives in :mod:`safefilter.barriers.tcbf`.
 from safefilter.barriers.analytic import UnicycleCircleBarrier
 from safefilter.barriers.base import Barrier, GradientBarrier
 from safefilter.barriers.checker import check_barrier
+from safefilter.barriers.control_affine import ControlAffineBarrier, sampled_data_margin
 from safefilter.barriers.function import FunctionBarrier
 from safefilter.barriers.linearization import LazyLinearization, Linearization
 from safefilter.barriers.observation import HeightFieldCache, TerrainObservation
@@ -29,6 +32,8 @@ __all__ = [
     "Linearization",
     "LazyLinearization",
     "FunctionBarrier",
+    "ControlAffineBarrier",
+    "sampled_data_margin",
     "UnicycleCircleBarrier",
     "WorkspaceBarrier",
     "RollPitchBarrier",

@@ -54,6 +54,19 @@ own-gradient kind is called eagerly. :meth:`Barrier.begin_linearize_with_now`
 gives ``h_now`` and the lazy linearization together; override it when the two
 evaluations can share a pass (one batched network call on a GPU).
 
+Vector barriers
+---------------
+One barrier object may stand for m rows (m obstacles, m joint limits): give it
+``row_names`` (m names; :func:`row_names_of` builds them from an int). Then
+``h_now`` returns (m,), ``h_next(obs, u)`` returns (..., m) for u (..., n), and
+every value and gradient gains a row axis: values (m,) or (B, m), gradients
+(m, n) or (B, m, n). The filter gives each row its own QP row, named
+``"name[row]"`` in the result's ``h_now``, ``h_next``, ``margin`` and ``active``.
+The autograd path evaluates ``h_next`` once on the command repeated m times
+(a (m, n) batch; row j of the output's diagonal is ``h_j``), so one backward
+pass gives the whole (m, n) Jacobian; ``h_next`` must therefore broadcast over
+leading batch axes and keep its rows independent.
+
 The filter never calls these methods directly: it goes through
 :mod:`safefilter.barriers.checked`. :func:`~safefilter.barriers.checker.check_barrier`
 is the public checker for plug-ins.
@@ -75,7 +88,40 @@ from safefilter.barriers.checked import (
 from safefilter.barriers.linearization import LazyLinearization, Linearization
 from safefilter.errors import BarrierError, ConfigError
 
-__all__ = ["Barrier", "GradientBarrier", "Linearization", "LazyLinearization", "check_gamma"]
+__all__ = ["Barrier", "GradientBarrier", "Linearization", "LazyLinearization", "check_gamma", "row_names_of"]
+
+
+def row_names_of(rows: Any, name: str = "barrier") -> tuple[str, ...] | None:
+    """The row names of a vector barrier from ``rows``.
+
+    Parameters
+    ----------
+    rows : None, int or sequence of str
+        None: a scalar barrier (returns None). An int m ≥ 1: rows ``"0" … "m-1"``.
+        A sequence of unique, non-empty strings: those names.
+
+    Raises
+    ------
+    ConfigError
+        On anything else (m < 1, duplicate or empty names).
+    """
+    if rows is None:
+        return None
+    if isinstance(rows, (int, np.integer)) and not isinstance(rows, bool):
+        if rows < 1:
+            raise ConfigError(f"barrier {name!r}: rows must be ≥ 1, got {rows}")
+        return tuple(str(i) for i in range(int(rows)))
+    if isinstance(rows, str):
+        raise ConfigError(f"barrier {name!r}: rows must be an int or a sequence of names, got the string {rows!r}")
+    try:
+        names = tuple(rows)
+    except TypeError:
+        raise ConfigError(f"barrier {name!r}: rows must be None, an int or a sequence of names, got {rows!r}") from None
+    if not names or not all(isinstance(r, str) and r for r in names):
+        raise ConfigError(f"barrier {name!r}: row names must be non-empty strings, got {names!r}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"barrier {name!r}: row names must be unique, got {names!r}")
+    return names
 
 
 def check_gamma(gamma: Any, name: str = "barrier") -> float:
@@ -127,6 +173,14 @@ class Barrier(ABC):
         (:class:`GradientBarrier`, or a :class:`~safefilter.barriers.FunctionBarrier`
         given ``grad=``): :meth:`linearize` / :meth:`linearize_batch` /
         :meth:`evaluate_next` are the barrier's own and are called eagerly.
+    row_names : tuple of str or None
+        None for a scalar barrier; the m row names of a vector barrier (see the
+        module notes).
+    exact_rows : bool
+        True when ``h_next`` is affine in u and the barrier gives its rows with
+        :meth:`affine_rows` (e.g. :class:`~safefilter.barriers.ControlAffineBarrier`):
+        a filter whose barriers are all exact solves one QP per projected command
+        and verifies it on the same rows, without the cutting-plane loop.
     """
 
     name: str
@@ -134,6 +188,8 @@ class Barrier(ABC):
     dtype: torch.dtype = torch.float64
     relaxable: bool = True
     own_gradient: bool = False
+    row_names: tuple[str, ...] | None = None
+    exact_rows: bool = False
 
     def __init__(self, *, name: str, gamma: float, dtype: torch.dtype = torch.float64) -> None:
         if not isinstance(name, str) or not name:
@@ -146,6 +202,28 @@ class Barrier(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, gamma={self.gamma})"
+
+    @property
+    def size(self) -> int:
+        """Number of rows: 1 for a scalar barrier, m for a vector barrier."""
+        return 1 if self.row_names is None else len(self.row_names)
+
+    @property
+    def row_keys(self) -> tuple[str, ...]:
+        """The keys of this barrier's rows in a filter result: ``(name,)`` or ``("name[row]", ...)``."""
+        if self.row_names is None:
+            return (self.name,)
+        return tuple(f"{self.name}[{r}]" for r in self.row_names)
+
+    def affine_rows(self, obs: Any) -> tuple[Any, Any, Any]:
+        """``(h_now, A, c)`` with ``h_next(obs, u) = A u + c`` exactly (barriers with ``exact_rows``).
+
+        Shapes: h_now (m,), A (m, n), c (m,), with m = :attr:`size` (1 for a scalar barrier).
+        """
+        raise BarrierError(f"barrier {self.name!r} ({type(self).__name__}) has no affine rows")
+
+    def _out_shape(self, lead: tuple[int, ...]) -> tuple[int, ...]:
+        return lead if self.row_names is None else lead + (len(self.row_names),)
 
     # -- what a barrier must provide -------------------------------------------------
     @abstractmethod
@@ -183,6 +261,9 @@ class Barrier(ABC):
 
     def linearize(self, obs: Any, u0: np.ndarray) -> Linearization:
         """Value and gradient of :meth:`h_next` at ``u0`` (shape (n,)) by autograd."""
+        if self.row_names is not None:
+            lazy = self._autograd_begin_linearize(obs, u0)
+            return Linearization(lazy.value, lazy.gradient())
         u = self._command_tensor(u0).requires_grad_(True)
         if torch.is_grad_enabled():
             h = self.h_next(obs, u)
@@ -202,6 +283,9 @@ class Barrier(ABC):
         depends only on row ``i`` of the input (true for batched models without
         cross-sample coupling, e.g. no batch norm in training mode).
         """
+        if self.row_names is not None:
+            lazy = self._autograd_begin_linearize_batch(obs, U0)
+            return lazy.value, lazy.gradient()
         U = self._command_tensor(U0).requires_grad_(True)
         with torch.enable_grad():
             h = self.h_next(obs, U)
@@ -228,6 +312,8 @@ class Barrier(ABC):
 
     def _autograd_begin_linearize(self, obs: Any, u0: np.ndarray) -> LazyLinearization:
         """The autograd implementation of :meth:`begin_linearize`."""
+        if self.row_names is not None:
+            return self._vector_begin_linearize(obs, np.asarray(u0)[None, :], single=True)
         u = self._command_tensor(u0).requires_grad_(True)
         with torch.enable_grad():
             h = self.h_next(obs, u)
@@ -252,7 +338,8 @@ class Barrier(ABC):
         costs about as much as two batches of 1, so the default does not batch;
         it makes the two checked calls itself, so an error names the piece that failed.
         """
-        return checked_h_now(self, obs), checked_begin_linearize(self, obs, u0)
+        rows = None if self.row_names is None else len(self.row_names)
+        return checked_h_now(self, obs, rows), checked_begin_linearize(self, obs, u0, rows)
 
     def begin_linearize_batch(self, obs: Any, U0: np.ndarray) -> LazyLinearization:
         """Values (B,) of :meth:`h_next` at the rows of ``U0`` (B, n) now, gradients (B, n) on demand.
@@ -264,8 +351,36 @@ class Barrier(ABC):
             return LazyLinearization(values, grad=grads)
         return self._autograd_begin_linearize_batch(obs, U0)
 
+    def _vector_begin_linearize(self, obs: Any, U0: np.ndarray, *, single: bool) -> LazyLinearization:
+        """Vector barrier, commands U0 (B, n): ``h_next`` once on U0 repeated m times.
+
+        The output (m, B, m) has ``h_j(U0[b])`` at [j, b, j]; the gradient of the sum of
+        that diagonal with respect to the (m, B, n) input has ``∇h_j(U0[b])`` at [j, b].
+        Values (B, m), gradients (B, m, n); with ``single`` the leading B = 1 is dropped.
+        """
+        m = len(self.row_names or ())
+        B, n = U0.shape
+        U = self._command_tensor(np.broadcast_to(U0, (m, B, n))).requires_grad_(True)
+        with torch.enable_grad():
+            h = self.h_next(obs, U)
+            check_tensor_shape(self, "h_next", h, (m, B, m))
+            diag = torch.diagonal(h, dim1=0, dim2=2)  # (B, m)
+        values = diag.detach().numpy().astype(np.float64)
+        value = values[0] if single else values
+        if not h.requires_grad:
+            return LazyLinearization(value, grad=np.zeros((m, n) if single else (B, m, n)))
+
+        def grad() -> np.ndarray:
+            (g,) = torch.autograd.grad(diag.sum(), U, allow_unused=True)
+            G = np.zeros((B, m, n)) if g is None else g.numpy().astype(np.float64).transpose(1, 0, 2)
+            return G[0] if single else G
+
+        return LazyLinearization(value, grad_fn=grad)
+
     def _autograd_begin_linearize_batch(self, obs: Any, U0: np.ndarray) -> LazyLinearization:
         """The autograd implementation of :meth:`begin_linearize_batch`."""
+        if self.row_names is not None:
+            return self._vector_begin_linearize(obs, np.asarray(U0), single=False)
         U = self._command_tensor(U0).requires_grad_(True)
         with torch.enable_grad():
             h = self.h_next(obs, U)
@@ -344,7 +459,8 @@ class GradientBarrier(Barrier):
         whose observations describe B robots overrides this.
         """
         lins = [self.linearize(obs, row) for row in np.asarray(U0, dtype=np.float64)]
+        B, n = np.shape(U0)
         return (
-            np.array([float(lin.value) for lin in lins]),
-            np.array([np.asarray(lin.grad, dtype=np.float64) for lin in lins]).reshape(np.shape(U0)),
+            np.array([np.asarray(lin.value, dtype=np.float64) for lin in lins]).reshape(self._out_shape((B,))),
+            np.array([np.asarray(lin.grad, dtype=np.float64) for lin in lins]).reshape(self._out_shape((B,)) + (n,)),
         )

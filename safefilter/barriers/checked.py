@@ -6,6 +6,11 @@ barrier and the method), and checks that every output is finite and of the
 expected shape: a float for one command, a float64 array (B,) or (B, n) for a
 batch. A :class:`~safefilter.errors.BarrierError` raised by the barrier itself
 passes through unchanged.
+
+Vector barriers (``barrier.row_names`` set: m rows from one object) are called
+with ``rows=m``: every value gains a trailing axis of m (``h_now`` (m,), values
+(m,) or (B, m), gradients (m, n) or (B, m, n)). ``rows=None`` (the default) is
+the scalar contract above.
 """
 
 from __future__ import annotations
@@ -52,6 +57,7 @@ __all__ = [
     "checked_gradient",
     "checked_next",
     "checked_next_batch",
+    "checked_affine_rows",
     "check_tensor_shape",
 ]
 
@@ -113,38 +119,60 @@ def _vector(barrier: Barrier, what: str, v: Any, shape: tuple[int, ...], *, broa
     return a
 
 
-def checked_h_now(barrier: Barrier, obs: Any) -> float:
-    """``barrier.h_now(obs)`` as a finite float."""
+def _value(barrier: Barrier, what: str, v: Any, rows: int | None) -> Any:
+    """A finite float (``rows`` None) or a finite (rows,) array."""
+    if rows is None:
+        return _scalar(barrier, what, v)
+    return _vector(barrier, what, v, (rows,))
+
+
+def checked_h_now(barrier: Barrier, obs: Any, rows: int | None = None) -> Any:
+    """``barrier.h_now(obs)`` as a finite float (or a finite (rows,) array for a vector barrier)."""
     v = _call(barrier, "h_now", barrier.h_now, obs)
-    return _scalar(barrier, "h_now", v)
+    return _value(barrier, "h_now", v, rows)
 
 
-def checked_h_now_batch(barrier: Barrier, obs: Any, batch: int) -> np.ndarray:
-    """``barrier.h_now(obs)`` as a finite (B,) array (a scalar is shared by every row)."""
+def checked_h_now_batch(barrier: Barrier, obs: Any, batch: int, rows: int | None = None) -> np.ndarray:
+    """``barrier.h_now(obs)`` as a finite (B,) array (a scalar is shared by every row);
+    (B, rows) for a vector barrier (a (rows,) value is shared by every row)."""
     v = _call(barrier, "h_now", barrier.h_now, obs)
-    return _vector(barrier, "h_now", v, (batch,), broadcast=True)
+    if rows is None:
+        return _vector(barrier, "h_now", v, (batch,), broadcast=True)
+    if isinstance(v, torch.Tensor):
+        v = v.detach().to(torch.float64).numpy()
+    if np.shape(v) == (rows,):
+        v = np.broadcast_to(np.asarray(v, dtype=np.float64), (batch, rows))
+    return _vector(barrier, "h_now", v, (batch, rows))
 
 
-def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float, np.ndarray]:
-    """``barrier.linearize(obs, u0)`` as (finite float, finite float64 (n,) gradient)."""
+def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | None = None) -> tuple[Any, np.ndarray]:
+    """``barrier.linearize(obs, u0)`` as (finite float, finite float64 (n,) gradient);
+    ((rows,), (rows, n)) for a vector barrier."""
     value, grad = _call(barrier, "linearize", _value_and_grad, barrier, obs, u0)
-    value = _scalar(barrier, "linearize (value)", value)
-    if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != u0.shape:
-        grad = _vector(barrier, "linearize (gradient)", grad, u0.shape)
+    value = _value(barrier, "linearize (value)", value, rows)
+    gshape = u0.shape if rows is None else (rows, u0.shape[0])
+    if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != gshape:
+        grad = _vector(barrier, "linearize (gradient)", grad, gshape)
+    elif rows is not None:
+        if not np.isfinite(grad).all():
+            raise BarrierError(f"barrier {barrier.name!r}: linearize (gradient) returned non-finite values")
     elif not all(map(math.isfinite, grad.tolist())):
         raise BarrierError(f"barrier {barrier.name!r}: linearize (gradient) returned non-finite values")
     return value, grad
 
 
-def checked_begin_linearize(barrier: Barrier, obs: Any, u0: np.ndarray) -> LazyLinearization:
-    """``barrier.begin_linearize(obs, u0)`` with a finite float value (the gradient: :func:`checked_gradient`)."""
+def checked_begin_linearize(barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | None = None) -> LazyLinearization:
+    """``barrier.begin_linearize(obs, u0)`` with a finite float value (a (rows,) array for a
+    vector barrier; the gradient: :func:`checked_gradient`)."""
     lazy = _call(barrier, "h_next (begin_linearize)", barrier.begin_linearize, obs, u0)
     _check_lazy(barrier, lazy)
-    lazy.value = _scalar(barrier, "h_next", lazy.value)
+    lazy.value = _value(barrier, "h_next", lazy.value, rows)
     return lazy
 
 
-def checked_begin_linearize_with_now(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[float, LazyLinearization]:
+def checked_begin_linearize_with_now(
+    barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | None = None
+) -> tuple[Any, LazyLinearization]:
     """``barrier.begin_linearize_with_now(obs, u0)`` as (finite h_now, lazy linearization with a finite value).
 
     The default :meth:`~safefilter.barriers.Barrier.begin_linearize_with_now` makes two
@@ -152,15 +180,21 @@ def checked_begin_linearize_with_now(barrier: Barrier, obs: Any, u0: np.ndarray)
     """
     now, lazy = _call(barrier, "begin_linearize_with_now", barrier.begin_linearize_with_now, obs, u0)
     _check_lazy(barrier, lazy)
-    lazy.value = _scalar(barrier, "h_next", lazy.value)
-    return _scalar(barrier, "h_now", now), lazy
+    lazy.value = _value(barrier, "h_next", lazy.value, rows)
+    return _value(barrier, "h_now", now, rows), lazy
 
 
-def checked_begin_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> LazyLinearization:
-    """``barrier.begin_linearize_batch(obs, U0)`` with finite (B,) values."""
+def _batch_shape(U0: np.ndarray, rows: int | None) -> tuple[int, ...]:
+    return (U0.shape[0],) if rows is None else (U0.shape[0], rows)
+
+
+def checked_begin_linearize_batch(
+    barrier: Barrier, obs: Any, U0: np.ndarray, rows: int | None = None
+) -> LazyLinearization:
+    """``barrier.begin_linearize_batch(obs, U0)`` with finite (B,) values ((B, rows) for a vector barrier)."""
     lazy = _call(barrier, "begin_linearize_batch", barrier.begin_linearize_batch, obs, U0)
     _check_lazy(barrier, lazy)
-    lazy.value = _vector(barrier, "h_next (batch values)", lazy.value, (U0.shape[0],))
+    lazy.value = _vector(barrier, "h_next (batch values)", lazy.value, _batch_shape(U0, rows))
     return lazy
 
 
@@ -184,21 +218,44 @@ def _check_lazy(barrier: Barrier, lazy: Any) -> None:
         )
 
 
-def checked_linearize_batch(barrier: Barrier, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``barrier.linearize_batch(obs, U0)`` as finite (B,) values and (B, n) gradients."""
+def checked_linearize_batch(
+    barrier: Barrier, obs: Any, U0: np.ndarray, rows: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``barrier.linearize_batch(obs, U0)`` as finite (B,) values and (B, n) gradients
+    ((B, rows) and (B, rows, n) for a vector barrier)."""
     values, grads = _call(barrier, "linearize_batch", barrier.linearize_batch, obs, U0)
-    values = _vector(barrier, "linearize_batch (values)", values, (U0.shape[0],))
-    grads = _vector(barrier, "linearize_batch (gradients)", grads, U0.shape)
+    shape = _batch_shape(U0, rows)
+    values = _vector(barrier, "linearize_batch (values)", values, shape)
+    grads = _vector(barrier, "linearize_batch (gradients)", grads, shape + (U0.shape[1],))
     return values, grads
 
 
-def checked_next(barrier: Barrier, obs: Any, u: np.ndarray) -> float:
-    """``barrier.evaluate_next(obs, u)`` for one command (n,) as a finite float."""
+def checked_next(barrier: Barrier, obs: Any, u: np.ndarray, rows: int | None = None) -> Any:
+    """``barrier.evaluate_next(obs, u)`` for one command (n,) as a finite float ((rows,) for a vector barrier)."""
     v = _call(barrier, "evaluate_next", barrier.evaluate_next, obs, u)
-    return _scalar(barrier, "evaluate_next", v)
+    return _value(barrier, "evaluate_next", v, rows)
 
 
-def checked_next_batch(barrier: Barrier, obs: Any, U: np.ndarray) -> np.ndarray:
-    """``barrier.evaluate_next(obs, U)`` for commands (B, n) as a finite (B,) array."""
+def checked_next_batch(barrier: Barrier, obs: Any, U: np.ndarray, rows: int | None = None) -> np.ndarray:
+    """``barrier.evaluate_next(obs, U)`` for commands (B, n) as a finite (B,) array ((B, rows) for a vector barrier)."""
     v = _call(barrier, "evaluate_next", barrier.evaluate_next, obs, U)
-    return _vector(barrier, "evaluate_next", v, (U.shape[0],))
+    return _vector(barrier, "evaluate_next", v, _batch_shape(U, rows))
+
+
+def checked_affine_rows(barrier: Any, obs: Any, rows: int, n: int) -> tuple[list, list, list]:
+    """``barrier.affine_rows(obs)`` as plain lists: h_now (rows,), A (rows × n), c (rows,), all finite.
+
+    Lists, not arrays: the exact-row path of the filter works on a few numbers and
+    avoids numpy's per-call overhead.
+    """
+    h, A, c = _call(barrier, "affine_rows", barrier.affine_rows, obs)
+    fast = all(type(a) is np.ndarray and a.dtype == np.float64 for a in (h, A, c))
+    if not (fast and h.shape == (rows,) and A.shape == (rows, n) and c.shape == (rows,)):
+        h = _vector(barrier, "affine_rows (h_now)", h, (rows,))
+        A = _vector(barrier, "affine_rows (A)", A, (rows, n))
+        c = _vector(barrier, "affine_rows (c)", c, (rows,))
+    hl, Al, cl = h.tolist(), A.tolist(), c.tolist()
+    total = sum(hl) + sum(cl) + sum(map(sum, Al))
+    if total - total != 0.0:  # NaN or inf somewhere
+        raise BarrierError(f"barrier {barrier.name!r}: affine_rows returned non-finite values")
+    return hl, Al, cl

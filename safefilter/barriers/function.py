@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch
 
-from safefilter.barriers.base import Barrier
+from safefilter.barriers.base import Barrier, row_names_of
 from safefilter.barriers.linearization import Linearization
 from safefilter.errors import BarrierError, ConfigError
 
@@ -36,6 +36,14 @@ class FunctionBarrier(Barrier):
         under ``torch.no_grad``); batches call it row by row.
     dtype : torch.dtype
         Dtype of the command tensor passed to ``h_next`` (float64 default).
+    rows : int or sequence of str, optional
+        Make this a **vector barrier** of m rows (m obstacles, m limits): ``h_now``
+        returns (m,), ``h_next(obs, u (..., n))`` returns (..., m) and must
+        broadcast over leading axes; ``grad`` (if given) returns (m, n). Each row
+        gets its own QP row, keyed ``"name[row]"`` in results (an int m names
+        the rows ``"0" … "m-1"``).
+    relaxable : bool
+        False makes it a hard barrier (never relaxed by the slack policy).
 
     Examples
     --------
@@ -54,8 +62,14 @@ class FunctionBarrier(Barrier):
         name: str,
         grad: Callable[[Any, np.ndarray], np.ndarray] | None = None,
         dtype: torch.dtype = torch.float64,
+        rows: int | Sequence[str] | None = None,
+        relaxable: bool = True,
     ) -> None:
         super().__init__(name=name, gamma=gamma, dtype=dtype)
+        self.row_names = row_names_of(rows, name)
+        if not isinstance(relaxable, bool):
+            raise ConfigError(f"barrier {name!r}: relaxable must be True or False, got {relaxable!r}")
+        self.relaxable = relaxable
         for label, fn in (("h_now", h_now), ("h_next", h_next)):
             if not callable(fn):
                 raise ConfigError(f"barrier {name!r}: {label} must be callable, got {type(fn).__name__}")
@@ -77,10 +91,11 @@ class FunctionBarrier(Barrier):
         if self._grad is None:
             return super().linearize(obs, u0)
         value = self.evaluate_next(obs, u0)
-        if np.shape(value) != ():
-            raise BarrierError(f"barrier {self.name!r}: h_next returned shape {np.shape(value)}, expected ()")
+        shape = self._out_shape(())
+        if np.shape(value) != shape:
+            raise BarrierError(f"barrier {self.name!r}: h_next returned shape {np.shape(value)}, expected {shape}")
         grad = np.asarray(self._grad(obs, np.array(u0, dtype=np.float64)), dtype=np.float64)
-        return Linearization(float(value), grad)
+        return Linearization(float(value) if shape == () else np.asarray(value, dtype=np.float64), grad)
 
     def linearize_batch(self, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._grad is None:

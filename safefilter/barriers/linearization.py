@@ -24,13 +24,13 @@ class Linearization:
 
     Attributes
     ----------
-    value : float
-        ``h_next(obs, u0)``.
-    grad : ndarray, shape (n,), float64
+    value : float or ndarray (m,)
+        ``h_next(obs, u0)`` (an array of m rows for a vector barrier).
+    grad : ndarray, shape (n,) or (m, n), float64
         ``∂h_next/∂u`` at ``u0`` [h per unit of each command component].
     """
 
-    value: float
+    value: Any
     grad: np.ndarray
 
 

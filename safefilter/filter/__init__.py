@@ -4,6 +4,7 @@
 module                 owns
 =====================  ==============================================================
 ``results``            :class:`FilterStatus`, :class:`FilterResult`, :class:`BatchFilterResult`
+``conflict``           :func:`find_conflict`: why a QP is infeasible (:class:`Conflict`, an IIS)
 ``policies``           :class:`PolicyContext`, :class:`PolicyOutcome`, the policy registry
 ``rows``               the cut row of a linearized condition (written once)
 ``solving``            the filter's backends and their declared fast paths
@@ -13,6 +14,7 @@ module                 owns
 =====================  ==============================================================
 """
 
+from safefilter.filter.conflict import Conflict, find_conflict
 from safefilter.filter.policies import (
     INFEASIBILITY_POLICIES,
     Policy,
@@ -29,6 +31,8 @@ __all__ = [
     "BatchFilterResult",
     "FilterStatus",
     "FilterTimings",
+    "Conflict",
+    "find_conflict",
     "PolicyContext",
     "PolicyOutcome",
     "Policy",

@@ -62,24 +62,39 @@ class Evaluator(Protocol):
 
 
 class SingleEvaluator:
-    """One command, one observation: the barriers' single-command checked calls."""
+    """One command, one observation: the barriers' single-command checked calls.
 
-    __slots__ = ("barriers", "obs", "seconds")
+    ``sizes`` holds None per scalar barrier and the row count m per vector barrier;
+    values and gradients come out as one row per scalar barrier and m per vector one.
+    """
 
-    def __init__(self, barriers: Sequence[Any], obs: Any) -> None:
+    __slots__ = ("barriers", "obs", "sizes", "vector", "seconds")
+
+    def __init__(self, barriers: Sequence[Any], obs: Any, sizes: Sequence[int | None] | None = None) -> None:
         self.barriers = barriers
         self.obs = obs
+        self.sizes = tuple(sizes) if sizes is not None else (None,) * len(barriers)
+        self.vector = any(r is not None for r in self.sizes)
         self.seconds = 0.0
 
     def linearize(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = perf_counter()
-        lins = [checked_linearize(bar, self.obs, U[0]) for bar in self.barriers]
+        lins = [checked_linearize(bar, self.obs, U[0], r) for bar, r in zip(self.barriers, self.sizes)]
         self.seconds += perf_counter() - t
+        if self.vector:
+            n = U.shape[1]
+            V = np.concatenate([np.reshape(v, -1) for v, _ in lins]) if lins else np.empty(0)
+            G = np.concatenate([np.reshape(g, (-1, n)) for _, g in lins]) if lins else np.empty((0, n))
+            return V[:, None], G[:, None, :]
         return np.array([[v] for v, _ in lins]), np.array([[g] for _, g in lins])
 
     def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
         t = perf_counter()
-        out = np.array([[checked_next(bar, self.obs, U[0])] for bar in self.barriers])
+        if self.vector:
+            vals = [checked_next(bar, self.obs, U[0], r) for bar, r in zip(self.barriers, self.sizes)]
+            out = (np.concatenate([np.reshape(v, -1) for v in vals]) if vals else np.empty(0))[:, None]
+        else:
+            out = np.array([[checked_next(bar, self.obs, U[0])] for bar in self.barriers])
         self.seconds += perf_counter() - t
         return out
 
@@ -92,13 +107,21 @@ class BatchEvaluator:
     The engine's command j is batch row ``index[j]``.
     """
 
-    __slots__ = ("barriers", "obs", "base", "index", "seconds")
+    __slots__ = ("barriers", "obs", "base", "index", "sizes", "seconds")
 
-    def __init__(self, barriers: Sequence[Any], obs: Any, base: np.ndarray, index: np.ndarray) -> None:
+    def __init__(
+        self,
+        barriers: Sequence[Any],
+        obs: Any,
+        base: np.ndarray,
+        index: np.ndarray,
+        sizes: Sequence[int | None] | None = None,
+    ) -> None:
         self.barriers = barriers
         self.obs = obs
         self.base = base
         self.index = index
+        self.sizes = tuple(sizes) if sizes is not None else (None,) * len(barriers)
         self.seconds = 0.0
 
     def _full(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -110,17 +133,29 @@ class BatchEvaluator:
     def linearize(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = perf_counter()
         full, at = self._full(rows, U)
-        m, (B, n) = len(self.barriers), full.shape
+        m, (B, n) = sum(1 if r is None else r for r in self.sizes), full.shape
         V, G = np.empty((m, B)), np.empty((m, B, n))
-        for i, bar in enumerate(self.barriers):
-            V[i], G[i] = checked_linearize_batch(bar, self.obs, full)
+        i = 0
+        for bar, r in zip(self.barriers, self.sizes):
+            v, g = checked_linearize_batch(bar, self.obs, full, r)
+            if r is None:
+                V[i], G[i] = v, g
+                i += 1
+            else:  # (B, r), (B, r, n)
+                V[i : i + r], G[i : i + r] = v.T, g.transpose(1, 0, 2)
+                i += r
         self.seconds += perf_counter() - t
         return V[:, at], G[:, at]
 
     def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
         t = perf_counter()
         full, at = self._full(rows, U)
-        V = np.array([checked_next_batch(bar, self.obs, full) for bar in self.barriers]).reshape(-1, full.shape[0])
+        B = full.shape[0]
+        parts = [
+            np.reshape(checked_next_batch(bar, self.obs, full, r), (B, -1)).T
+            for bar, r in zip(self.barriers, self.sizes)
+        ]
+        V = np.concatenate(parts) if parts else np.empty((0, B))
         self.seconds += perf_counter() - t
         return V[:, at]
 

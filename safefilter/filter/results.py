@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from safefilter.filter.conflict import Conflict, PendingConflict
 from safefilter.qp.problem import QPStatus
 
 __all__ = ["FilterStatus", "FilterTimings", "FilterResult", "BatchFilterResult"]
@@ -44,6 +45,11 @@ class FilterTimings:
     """The whole call."""
 
 
+def _short(x: float) -> str:
+    """A number in a one-line summary: 4 significant digits, no ``-0``."""
+    return f"{float(x) + 0.0:.4g}"
+
+
 @dataclass(slots=True)
 class FilterResult:
     """Outcome of :meth:`SafetyFilter.filter`.
@@ -75,6 +81,15 @@ class FilterResult:
         Human-readable account (why a fallback happened, clipping ...).
     clipped : bool
         ``u_nom`` lay outside the box and was clipped before filtering.
+    conflict : Conflict or None
+        When the last QP was infeasible: the barrier rows (and box sides) that cannot
+        hold together, an irreducible infeasible subset of that QP's rows (None
+        otherwise). Computed on first access (a few small LPs), so a control loop
+        that never reads it never pays for it.
+
+    ``str(result)`` is one line: status, ``u`` rounded, the smallest margin and the
+    conflict if any (``"projected u=[0.2, 0.2] min margin 0"``); ``repr`` is the
+    dataclass repr.
     """
 
     u: np.ndarray
@@ -89,11 +104,25 @@ class FilterResult:
     timings: FilterTimings
     message: str
     clipped: bool
+    _conflict: Conflict | PendingConflict | None = None
+
+    @property
+    def conflict(self) -> Conflict | None:
+        """See the class notes (computed on first access)."""
+        if isinstance(self._conflict, PendingConflict):
+            self._conflict = self._conflict.resolve()
+        return self._conflict
 
     @property
     def min_margin(self) -> float:
         """Smallest margin over the barriers (``inf`` without barriers)."""
         return min(self.margin.values(), default=math.inf)
+
+    def __str__(self) -> str:
+        """One line, e.g. ``fallback_brake u=[0, 0] min margin -0.05: infeasible: 'wall' conflicts with u[0] ≤ 1``."""
+        u = ", ".join(_short(x) for x in np.asarray(self.u, dtype=np.float64).ravel())
+        line = f"{self.status.value} u=[{u}] min margin {_short(self.min_margin)}"
+        return line if self.conflict is None else f"{line}: {self.conflict}"
 
 
 @dataclass(slots=True)
@@ -116,6 +145,9 @@ class BatchFilterResult:
     message : str
         Counts per status and the reasons of any fallbacks.
     clipped : ndarray of bool, shape (B,)
+    conflict : ndarray of object, shape (B,)
+        Per row, the :class:`Conflict` of its last QP when that was infeasible, else
+        None (computed on first access).
     """
 
     u: np.ndarray
@@ -130,6 +162,17 @@ class BatchFilterResult:
     timings: FilterTimings
     message: str
     clipped: np.ndarray
+    _conflict: dict | np.ndarray | None = None
+
+    @property
+    def conflict(self) -> np.ndarray:
+        """See the class notes (computed on first access)."""
+        if not isinstance(self._conflict, np.ndarray):
+            out = np.full(self.u.shape[0], None, dtype=object)
+            for i, pending in (self._conflict or {}).items():
+                out[i] = pending.resolve()
+            self._conflict = out
+        return self._conflict
 
     @classmethod
     def nothing_verified(

@@ -101,6 +101,7 @@ import numpy as np
 
 from safefilter.barriers.base import Barrier, check_gamma
 from safefilter.barriers.checked import (
+    checked_affine_rows,
     checked_begin_linearize_batch,
     checked_begin_linearize_with_now,
     checked_gradient,
@@ -118,10 +119,12 @@ from safefilter.filter.config import (
     prepare_command,
     prepare_commands,
 )
+from safefilter.filter.conflict import PendingConflict
 from safefilter.filter.engine import BatchEvaluator, EngineRun, EngineSettings, SingleEvaluator, run_cuts
 from safefilter.filter.policies import INFEASIBILITY_POLICIES, CheckedOutcome, PolicyContext, pad_cuts
 from safefilter.filter.results import BatchFilterResult, FilterResult, FilterStatus, FilterTimings
 from safefilter.filter.solving import FilterSolver
+from safefilter.qp.problem import QPStatus
 from safefilter.validation import check_positive
 
 __all__ = ["SafetyFilter"]
@@ -214,7 +217,14 @@ class SafetyFilter:
         on_barrier_error: str = "raise",
     ) -> None:
         self._barriers = check_barriers(barriers)
-        self._names = tuple(b.name for b in self._barriers)
+        # one QP row per scalar barrier, m per vector barrier; results are keyed by row
+        self._rows = tuple(None if b.row_names is None else len(b.row_names) for b in self._barriers)
+        self._names = tuple(key for b in self._barriers for key in b.row_keys)
+        if len(set(self._names)) != len(self._names):
+            raise ConfigError(f"the barriers' row keys must be unique, got {self._names}")
+        self._vector = any(r is not None for r in self._rows)
+        # every barrier exact (h_next affine in u): one QP on the exact rows, no cutting planes
+        self._exact = bool(self._barriers) and all(getattr(b, "exact_rows", False) for b in self._barriers)
         self._gammas = tuple(check_gamma(b.gamma, b.name) for b in self._barriers)
         self._lb, self._ub = check_box(u_min, u_max)
         n = self._lb.shape[0]
@@ -258,13 +268,15 @@ class SafetyFilter:
             restart_at_backup=restart_at_backup,
             time_budget=self.time_budget,
         )
-        self._relaxable = np.array([bool(getattr(b, "relaxable", True)) for b in self._barriers], dtype=bool)
+        self._relaxable = np.array(
+            [bool(getattr(b, "relaxable", True)) for b in self._barriers for _ in b.row_keys], dtype=bool
+        )
         self._hard = np.flatnonzero(~self._relaxable)
         # constant pieces of the single-command fast path (plain lists: no numpy round trip)
         self._shape = (n,)
         self._lb_list, self._ub_list = self._lb.tolist(), self._ub.tolist()
         self._at_nominal = linearize_at == "nominal"
-        self._thr_factor = np.array([1.0 - g for g in self._gammas])
+        self._thr_factor = np.array([1.0 - g for b, g in zip(self._barriers, self._gammas) for _ in b.row_keys])
         self._thr_list = self._thr_factor.tolist()
         self._no_active = dict.fromkeys(self._names, False)
         self._last_u: np.ndarray | None = None
@@ -307,7 +319,7 @@ class SafetyFilter:
             return self._filter_one(u_nom, obs)
         except BarrierError as exc:
             _, ubar, clipped = prepare_command(u_nom, self._lb_list, self._ub_list)
-            nan = [math.nan] * len(self._barriers)
+            nan = [math.nan] * len(self._names)
             return self._finish(
                 self.backup.copy(),
                 FilterStatus.FALLBACK_BARRIER_ERROR,
@@ -351,23 +363,30 @@ class SafetyFilter:
         """
         t_start = perf_counter()
         unom, ubar, clipped = prepare_command(u_nom, self._lb_list, self._ub_list)
+        if self._exact:
+            done = self._filter_exact(unom, ubar, clipped, obs, t_start)
+            if done is not None:
+                return done
         barriers = self._barriers
         ntol = -self.tol
 
         # h_now and h_next(ū); with linearize_at="nominal" the value comes from a lazy
         # linearization whose backward pass runs only if a QP is needed
         t = perf_counter()
+        rows = self._rows
         if self._at_nominal or self._last_u is None:
             h_now, lazies = [], []
-            for bar in barriers:
-                hn, lz = checked_begin_linearize_with_now(bar, obs, ubar)
+            for bar, r in zip(barriers, rows):
+                hn, lz = checked_begin_linearize_with_now(bar, obs, ubar, r)
                 h_now.append(hn)
                 lazies.append(lz)
             h_bar = [lz.value for lz in lazies]
         else:
-            h_now = [checked_h_now(bar, obs) for bar in barriers]
-            h_bar = [checked_next(bar, obs, ubar) for bar in barriers]
+            h_now = [checked_h_now(bar, obs, r) for bar, r in zip(barriers, rows)]
+            h_bar = [checked_next(bar, obs, ubar, r) for bar, r in zip(barriers, rows)]
             lazies = None
+        if self._vector:  # flat lists of rows
+            h_now, h_bar = _flat(h_now), _flat(h_bar)
         thr = [f * h for f, h in zip(self._thr_list, h_now)]
         barrier_s = perf_counter() - t
 
@@ -391,17 +410,25 @@ class SafetyFilter:
 
         # the first linearization: at ū (the lazy gradients) or at the last command
         t = perf_counter()
-        m = len(barriers)
+        m = len(self._names)
         if lazies is not None:
-            grads = [checked_gradient(bar, lz, self._shape) for bar, lz in zip(barriers, lazies)]
+            grads = [
+                checked_gradient(bar, lz, self._shape if r is None else (r, self.n))
+                for bar, lz, r in zip(barriers, lazies, rows)
+            ]
             U0, V0 = ubar, h_bar
         else:
             U0 = ubar if self._last_u is None else self._last_u
-            lins = [checked_linearize(bar, obs, U0) for bar in barriers]
+            lins = [checked_linearize(bar, obs, U0, r) for bar, r in zip(barriers, rows)]
             grads, V0 = [g for _, g in lins], [v for v, _ in lins]
+            if self._vector:
+                V0 = _flat(V0)
+        G0 = (
+            np.concatenate([np.reshape(g, (-1, self.n)) for g in grads]) if self._vector and grads else np.array(grads)
+        )
         barrier_s += perf_counter() - t
         thr_a = np.array(thr).reshape(m, 1)
-        ev = SingleEvaluator(barriers, obs)
+        ev = SingleEvaluator(barriers, obs, self._rows)
         run = run_cuts(
             ev,
             self._solver,
@@ -410,7 +437,7 @@ class SafetyFilter:
             thr_a,
             U0[None, :],
             np.array(V0).reshape(m, 1),
-            np.array(grads).reshape(m, 1, self.n),
+            G0.reshape(m, 1, self.n),
             t_start,
             vectorized=False,
         )
@@ -437,7 +464,7 @@ class SafetyFilter:
         last = None if self._last_u is None else self._last_u[None, :]
         pol = self._apply_policy(ev, run, np.zeros(1, dtype=np.int64), unom[None, :], thr_a, last, None)
         message = f"{run.reasons[0]}; {pol.message}"
-        return self._finish(
+        result = self._finish(
             pol.U[0],
             pol.status[0],
             h_now,
@@ -453,6 +480,94 @@ class SafetyFilter:
             message,
             clipped,
         )
+        result._conflict = self._pending_conflicts(run)[0] if run.solver_status[0] is QPStatus.INFEASIBLE else None
+        return result
+
+    def _filter_exact(
+        self, unom: np.ndarray, ubar: np.ndarray, clipped: bool, obs: Any, t_start: float
+    ) -> FilterResult | None:
+        """Every barrier gives exact affine rows ``h_next(u) = A u + c``: PASSED, or one QP whose
+        answer is verified on the same rows (PROJECTED). None hands the call to the general path
+        (the QP failed, the time budget is spent, or the answer does not verify), which then
+        reaches the same rows again and applies the policy."""
+        t = perf_counter()
+        n = self.n
+        if len(self._barriers) == 1:
+            r = self._rows[0]
+            H, A, C = checked_affine_rows(self._barriers[0], obs, 1 if r is None else r, n)
+        else:
+            H, A, C = [], [], []
+            for bar, r in zip(self._barriers, self._rows):
+                h, a, c = checked_affine_rows(bar, obs, 1 if r is None else r, n)
+                H += h
+                A += a
+                C += c
+        thr = [f * h for f, h in zip(self._thr_list, H)]
+        barrier_s = perf_counter() - t
+        u = ubar.tolist()
+        ntol = -self.tol
+        if n == 2:
+            u0, u1 = u
+            value = [a[0] * u0 + a[1] * u1 + c for a, c in zip(A, C)]
+        else:
+            value = [sum(ai * ui for ai, ui in zip(a, u)) + c for a, c in zip(A, C)]
+        if all(v - r >= ntol for v, r in zip(value, thr)) and not (clipped and self._weights_kind == "matrix"):
+            msg = "clipped into the box" if clipped else ""
+            return self._finish(
+                ubar,
+                FilterStatus.PASSED,
+                H,
+                value,
+                thr,
+                self._no_active,
+                0.0,
+                0,
+                None,
+                barrier_s,
+                0.0,
+                t_start,
+                msg,
+                clipped,
+            )
+        if self.time_budget is not None and perf_counter() - t_start > self.time_budget:
+            return None
+        b = [r - c for r, c in zip(thr, C)]
+        t = perf_counter()
+        settings = self._settings
+        x, st = self._solver.solve_lists(settings.P, (-(unom @ self._W)).tolist(), A, b, settings.lb, settings.ub)
+        qp_s = perf_counter() - t
+        if x is None:  # not usable: the general path decides
+            return None
+        value = [sum(ai * xi for ai, xi in zip(a, x)) + c for a, c in zip(A, C)]
+        if not all(v - r >= ntol for v, r in zip(value, thr)):
+            return None
+        tol = self.tol
+        active = {k: v - r <= tol * (1.0 + abs(bb)) for k, v, r, bb in zip(self._names, value, thr, b)}
+        msg = "clipped into the box; projected" if clipped else ""
+        return self._finish(
+            np.array(x),
+            FilterStatus.PROJECTED,
+            H,
+            value,
+            thr,
+            active,
+            0.0,
+            1,
+            st,
+            barrier_s,
+            qp_s,
+            t_start,
+            msg,
+            clipped,
+        )
+
+    def _pending_conflicts(self, run: EngineRun) -> list:
+        """Per policy row of ``run``: the :class:`PendingConflict` of its cuts (every row of the
+        last QP it was given), to be resolved when a result's ``conflict`` is read."""
+        m, n = len(self._names), self.n
+        cuts_A, cuts_b = pad_cuts(run.cuts, m, n)
+        names = tuple(self._names[i % m] for i in range(cuts_A.shape[1]))
+        return [PendingConflict(cuts_A[j], cuts_b[j], self._lb, self._ub, names) for j in range(cuts_A.shape[0])]
 
     def _finish(
         self,
@@ -505,7 +620,7 @@ class SafetyFilter:
         (``[0]`` for one command); ``Unom`` (k, n), ``thr`` (m, k).
         """
         local = np.asarray(run.policy_rows, dtype=np.int64)
-        k, m, n = rows.size, len(self._barriers), self.n
+        k, m, n = rows.size, len(self._names), self.n
         cuts_A, cuts_b = pad_cuts(run.cuts, m, n)
         ctx = PolicyContext(
             u_nom=Unom,
@@ -607,15 +722,16 @@ class SafetyFilter:
         Unom, Ubar, clipped = prepare_commands(u_nom, self._lb, self._ub)
         B, n = Ubar.shape
         barriers = self._barriers
-        m = len(barriers)
         names = self._names
+        m = len(names)
+        rows = self._rows
 
         t = perf_counter()
-        Hn = np.array([checked_h_now_batch(bar, obs, B) for bar in barriers]).reshape(m, B)
+        Hn = _stack_rows([checked_h_now_batch(bar, obs, B, r) for bar, r in zip(barriers, rows)], B)
         Thr = self._thr_factor[:, None] * Hn
         # values now, gradients (a backward pass) only if some row needs a QP
-        lazies = [checked_begin_linearize_batch(bar, obs, Ubar) for bar in barriers]
-        V = np.array([lz.value for lz in lazies]).reshape(m, B)
+        lazies = [checked_begin_linearize_batch(bar, obs, Ubar, r) for bar, r in zip(barriers, rows)]
+        V = _stack_rows([lz.value for lz in lazies], B)
         barrier_s = perf_counter() - t
         qp_s = 0.0
 
@@ -627,6 +743,7 @@ class SafetyFilter:
         slack = np.zeros(B)
         active = np.zeros((m, B), dtype=bool)
         message = ""
+        conflicts: dict = {}
 
         passed = (V - Thr >= -self.tol).all(axis=0)
         if self._weights_kind == "matrix":
@@ -634,12 +751,17 @@ class SafetyFilter:
         pending = np.flatnonzero(~passed)
         if pending.size:
             t = perf_counter()
-            G = np.empty((m, B, n))
-            for i, (bar, lz) in enumerate(zip(barriers, lazies)):
-                G[i] = checked_gradient(bar, lz, (B, n))
+            G = _stack_rows(
+                [
+                    checked_gradient(bar, lz, (B, n) if r is None else (B, r, n))
+                    for bar, lz, r in zip(barriers, lazies, rows)
+                ],
+                B,
+                n,
+            )
             barrier_s += perf_counter() - t
             del lazies  # frees the autograd graphs
-            ev = BatchEvaluator(barriers, obs, Ubar, pending)
+            ev = BatchEvaluator(barriers, obs, Ubar, pending, rows)
             run = run_cuts(
                 ev,
                 self._solver,
@@ -671,6 +793,10 @@ class SafetyFilter:
                 solver_status[prow] = pol.solver_status
                 qp_s += pol.qp_s
                 message = f"policy {self.on_infeasible!r} for {prow.size} row(s): {run.reasons[0]}; {pol.message}"
+                infeasible = [j for j, i in enumerate(run.policy_rows) if run.solver_status[i] is QPStatus.INFEASIBLE]
+                if infeasible:
+                    kept = self._pending_conflicts(run)
+                    conflicts = {int(prow[j]): kept[j] for j in infeasible}
             barrier_s += ev.seconds
 
         self._last_batch_u = U.copy()
@@ -690,4 +816,32 @@ class SafetyFilter:
             timings=FilterTimings(barrier_s, qp_s, perf_counter() - t_start),
             message=summary + (f"; {message}" if message else ""),
             clipped=clipped,
+            _conflict=conflicts,
         )
+
+
+def _flat(values: list) -> list:
+    """Per-barrier values (floats, or (r,) arrays of vector barriers) as one flat list of rows."""
+    out: list = []
+    for v in values:
+        if type(v) is float:
+            out.append(v)
+        else:
+            out.extend(np.asarray(v, dtype=np.float64).reshape(-1).tolist())
+    return out
+
+
+def _stack_rows(blocks: list, B: int, n: int | None = None) -> np.ndarray:
+    """Per-barrier batch arrays — (B,) / (B, n) for a scalar barrier, (B, r) / (B, r, n) for a vector
+    one — as one (M, B) / (M, B, n) array of rows."""
+    tail = () if n is None else (n,)
+    parts = []
+    for a in blocks:
+        a = np.asarray(a, dtype=np.float64)
+        if a.shape == (B,) + tail:
+            parts.append(a[None])
+        else:  # (B, r, ...) → (r, B, ...)
+            parts.append(np.moveaxis(a, 1, 0))
+    if not parts:
+        return np.empty((0, B) + tail)
+    return np.concatenate(parts)

@@ -146,6 +146,26 @@ class FilterSolver:
                 X[i] = x
         return X, statuses, reasons
 
+    def solve_lists(
+        self, P: np.ndarray, q: list, A: list, b: list, lb: np.ndarray, ub: np.ndarray
+    ) -> tuple[list | None, QPStatus]:
+        """One QP on plain lists (q (nv,), A (r, nv), b (r,)) with the filter's ``P`` and box:
+        the backend's list path when it has one (trusted, like :meth:`solve`'s), else :meth:`solve`.
+        Returns ``(x or None, status)``."""
+        nv = len(q)
+        backend = self._backends.get(nv) or self.backend(nv)
+        if capabilities_of(backend).lists:
+            const = self._lists.get(nv)
+            if const is None or const[0] is not P or const[1] is not lb or const[2] is not ub:
+                const = self._lists[nv] = (P, lb, ub, P.tolist(), lb.tolist(), ub.tolist())
+            x, status, _ = backend.solve_lists(const[3], q, A, b, const[4], const[5])
+            return x, status
+        X, statuses, _ = self.solve(
+            P, np.array([q]), np.array(A).reshape(1, len(b), nv), np.array([b]), lb, ub, vectorized=False
+        )
+        x = X[0].tolist()
+        return (None if x[0] != x[0] else x), statuses[0]
+
     def _solve_batch(self, backend: Any, name: str, P, q, A, b, lb, ub) -> tuple[np.ndarray, list, list]:
         k, nv = q.shape
         try:
