@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -36,7 +35,7 @@ def check_barrier(
 ) -> None:
     """Exercise a barrier and check its pieces agree with each other.
 
-    Checks that ``h_now`` is a finite scalar; ``evaluate_next`` and
+    Checks that ``h_now`` is a finite scalar (an (m,) array for a vector barrier); ``evaluate_next`` and
     ``linearize`` give finite values of the right shape; the lazy linearization
     (``begin_linearize_with_now``, what the filter calls) agrees with ``h_now``
     and ``linearize``; the linearization's
@@ -71,40 +70,41 @@ def check_barrier(
     check_gamma(barrier.gamma, barrier.name)
     u = np.asarray(u, dtype=np.float64).reshape(-1)
     n = u.shape[0]
-    checked_h_now(barrier, obs)
-    value = checked_next(barrier, obs, u)
-    lin_value, grad = checked_linearize(barrier, obs, u)
-    if not math.isclose(lin_value, value, rel_tol=rtol, abs_tol=atol):
+    rows = None if getattr(barrier, "row_names", None) is None else len(barrier.row_names)  # type: ignore[arg-type]
+    gshape = u.shape if rows is None else (rows, n)
+
+    def close(a: Any, b: Any) -> bool:
+        return bool(np.allclose(a, b, rtol=rtol, atol=atol))
+
+    h_now = checked_h_now(barrier, obs, rows)
+    value = checked_next(barrier, obs, u, rows)
+    lin_value, grad = checked_linearize(barrier, obs, u, rows)
+    if not close(lin_value, value):
         raise BarrierError(f"barrier {barrier.name!r}: linearize value {lin_value} != evaluate_next {value}")
-    now, lazy = checked_begin_linearize_with_now(barrier, obs, u)
-    lazy_grad = checked_gradient(barrier, lazy, u.shape)
-    if not (
-        math.isclose(lazy.value, value, rel_tol=rtol, abs_tol=atol)
-        and math.isclose(now, checked_h_now(barrier, obs), rel_tol=rtol, abs_tol=atol)
-        and np.allclose(lazy_grad, grad, rtol=rtol, atol=atol)
-    ):
+    now, lazy = checked_begin_linearize_with_now(barrier, obs, u, rows)
+    lazy_grad = checked_gradient(barrier, lazy, gshape)
+    if not (close(lazy.value, value) and close(now, h_now) and close(lazy_grad, grad)):
         raise BarrierError(
             f"barrier {barrier.name!r}: begin_linearize_with_now (h_now {now}, value {lazy.value}, gradient "
             f"{lazy_grad}) differs from h_now / linearize (value {lin_value}, gradient {grad})"
         )
-    fd = np.empty(n)
+    fd = np.empty(gshape[::-1])  # (n,) or (n, rows)
     for k in range(n):
         du = np.zeros(n)
         du[k] = eps
-        fd[k] = (checked_next(barrier, obs, u + du) - checked_next(barrier, obs, u - du)) / (2 * eps)
-    if not np.allclose(grad, fd, rtol=rtol, atol=atol):
+        fd[k] = (np.asarray(checked_next(barrier, obs, u + du, rows)) - checked_next(barrier, obs, u - du, rows)) / (
+            2 * eps
+        )
+    fd = fd.T
+    if not close(grad, fd):
         raise BarrierError(f"barrier {barrier.name!r}: gradient {grad} differs from finite differences {fd}")
     rng = np.random.default_rng(seed)
     U = u + 0.1 * rng.standard_normal((batch_size, n))
-    values, grads = checked_linearize_batch(barrier, obs, U)
-    next_b = checked_next_batch(barrier, obs, U)
+    values, grads = checked_linearize_batch(barrier, obs, U, rows)
+    next_b = checked_next_batch(barrier, obs, U, rows)
     for i in range(batch_size):
-        v_i, g_i = checked_linearize(barrier, obs, U[i])
-        if not (
-            math.isclose(values[i], v_i, rel_tol=rtol, abs_tol=atol)
-            and math.isclose(next_b[i], v_i, rel_tol=rtol, abs_tol=atol)
-            and np.allclose(grads[i], g_i, rtol=rtol, atol=atol)
-        ):
+        v_i, g_i = checked_linearize(barrier, obs, U[i], rows)
+        if not (close(values[i], v_i) and close(next_b[i], v_i) and close(grads[i], g_i)):
             raise BarrierError(
                 f"barrier {barrier.name!r}: batch row {i} (value {values[i]}, evaluate {next_b[i]}, "
                 f"gradient {grads[i]}) differs from the single call (value {v_i}, gradient {g_i})"
