@@ -25,6 +25,15 @@ Sections, every number measured in this process (median and p99 over many calls)
    batch of 2 (against the same evaluations done by hand).
 5. **filter_batch() of 1024 commands** with the analytic barrier (1024 robots):
    µs per command of the QP part (``timings.qp_s``; target ≤ 2) and of the whole call.
+6. **filter(), a control-affine CBF** (``ControlAffineBarrier``: kinematic unicycle,
+   h = ‖p − c‖² − r², one exact row) with ∇h supplied (numpy; target ≤ 20 µs) and by
+   autograd (target ≤ 80 µs), on commands that project and that pass; reference: the
+   closed-form QP alone on the same row, in the same run.
+7. **m disc obstacles as one vector barrier** (``ControlAffineBarrier(rows=m)``, ∇h
+   supplied) for m = 1, 10, 50, 200 on every installed backend (target: 50 rows
+   ≤ 150 µs on OSQP or Clarabel), beside the same 50 discs as 50 scalar discrete-time
+   ``FunctionBarrier`` objects (the only way before vector barriers) and as one
+   vector ``FunctionBarrier`` through autograd.
 
 Run ``python benchmarks/filter_latency.py [--n-iter N] [--skip-qp]``.
 """
@@ -43,7 +52,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from safefilter import FilterStatus, FunctionBarrier, SafetyFilter, UnicycleCircleBarrier
+from safefilter import ControlAffineBarrier, FilterStatus, FunctionBarrier, SafetyFilter, UnicycleCircleBarrier
 from safefilter.barriers.analytic import go_to_goal, unicycle_step
 from safefilter.barriers.base import Barrier, LazyLinearization
 
@@ -324,6 +333,133 @@ def bench_batch(cases, reps: int, batch: int = 1024, seed: int = 0) -> dict:
     )
 
 
+# ------------------------------------------------------------------------------ 6.-7. control-affine
+def unicycle_g(x) -> np.ndarray:
+    th = float(x[2])
+    return np.array([[np.cos(th), 0.0], [np.sin(th), 0.0], [0.0, 1.0]])
+
+
+def disc_barrier(centres: np.ndarray, radius: float, *, grad: bool) -> ControlAffineBarrier:
+    """m discs around a kinematic unicycle (x, y, θ), u = (v, ω): h_j = ‖p − c_j‖² − r², α(h) = h."""
+    m = centres.shape[0]
+    zeros = np.zeros(3)
+    ct = torch.as_tensor(centres)
+
+    def h(x):
+        if isinstance(x, torch.Tensor):
+            return ((x[None, :2] - ct) ** 2).sum(1) - radius**2
+        d = x[None, :2] - centres
+        return (d * d).sum(1) - radius**2
+
+    def grad_h(x):
+        out = np.zeros((m, 3))
+        out[:, :2] = 2.0 * (x[None, :2] - centres)
+        return out
+
+    return ControlAffineBarrier(
+        h, lambda x: zeros, unicycle_g, grad_h=grad_h if grad else None, rows=m if m > 1 else None, name="discs"
+    )
+
+
+def disc_cases(centres: np.ndarray, radius: float, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(state, u_nom) pairs: safe states between the discs, full speed ahead."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        x = np.array([rng.uniform(0.0, 5.0), rng.uniform(-2.0, 2.0), rng.uniform(-np.pi, np.pi)])
+        if (((x[None, :2] - centres) ** 2).sum(1) > (radius + 0.05) ** 2).all():
+            out.append((x, np.array([1.0, rng.uniform(-0.5, 0.5)])))
+    return out
+
+
+def bench_control_affine(n_iter: int, seed: int) -> dict:
+    centre = np.array([[2.0, 0.0]])
+    rng = np.random.default_rng(seed)
+    proj, passing = [], []
+    probe = SafetyFilter([disc_barrier(centre, 0.5, grad=True)], [0.0, -2.0], [1.0, 2.0])
+    while len(proj) < 200 or len(passing) < 200:
+        x = np.array([rng.uniform(0.5, 1.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.5, 0.5)])
+        u = np.array([1.0, rng.uniform(-0.5, 0.5)])
+        st = probe.filter(u, x).status
+        if st is FilterStatus.PROJECTED and len(proj) < 200:
+            proj.append((x, u))
+        elif st is FilterStatus.PASSED and len(passing) < 200:
+            passing.append((x, u))
+    out: dict = {}
+    for label, grad in (("grad_h", True), ("autograd", False)):
+        flt = SafetyFilter([disc_barrier(centre, 0.5, grad=grad)], [0.0, -2.0], [1.0, 2.0])
+        count = n_iter if grad else max(500, n_iter // 5)
+        t = time_interleaved(
+            dict(
+                projected=lambda i: flt.filter(proj[i % 200][1], proj[i % 200][0]),
+                passed=lambda i: flt.filter(passing[i % 200][1], passing[i % 200][0]),
+            ),
+            count,
+        )
+        out[label] = {k: stats(v) for k, v in t.items()}
+    # the closed-form QP alone on the same rows (plain lists, as the filter's exact path hands them)
+    from safefilter.qp.registry import make_solver
+
+    qp = make_solver("closed_form")
+    rows = []
+    for x, u in proj:
+        _, A, c = disc_barrier(centre, 0.5, grad=True).rows_at(x)
+        rows.append((A.tolist(), (-c).tolist(), (-u).tolist()))
+    P, lb, ub = [[1.0, 0.0], [0.0, 1.0]], [0.0, -2.0], [1.0, 2.0]
+    out["qp"] = stats(time_each(lambda i: qp.solve_lists(P, rows[i % 200][2], rows[i % 200][0], rows[i % 200][1], lb, ub), n_iter))
+    return out
+
+
+def bench_many_rows(n_iter: int, seed: int) -> dict:
+    from safefilter.qp.registry import available_solvers
+
+    radius = 0.15
+    rng = np.random.default_rng(seed)
+    all_centres = np.column_stack([rng.uniform(0.0, 5.0, 200), rng.uniform(-2.0, 2.0, 200)])
+    solvers = [s for s in ("closed_form", "osqp", "clarabel") if s in available_solvers()]
+    solvers += [s for s in available_solvers() if s.startswith("qpsolvers:")]
+    table: dict = {}
+    count = max(200, n_iter // 10)
+    for m in (1, 10, 50, 200):
+        centres = all_centres[:m]
+        cases = disc_cases(centres, radius, 200, seed + m)
+        for solver in solvers:
+            flt = SafetyFilter([disc_barrier(centres, radius, grad=True)], [0.0, -2.0], [1.0, 2.0], solver=solver)
+            res = [flt.filter(u, x) for x, u in cases]
+            share = float(np.mean([r.status is FilterStatus.PROJECTED for r in res]))
+            fallbacks = sum(r.status not in (FilterStatus.PASSED, FilterStatus.PROJECTED) for r in res)
+            t = time_each(lambda i: flt.filter(cases[i % 200][1], cases[i % 200][0]), count)
+            table[(m, solver)] = dict(t=stats(t), projected=share, fallbacks=fallbacks)
+    # 50 discs the old way: 50 scalar discrete-time FunctionBarriers (one unicycle step, autograd), and one vector
+    centres = torch.as_tensor(all_centres[:50])
+    cases = disc_cases(all_centres[:50], radius, 200, seed + 50)
+
+    def step(x, u):
+        x = torch.as_tensor(x, dtype=torch.float64)
+        return torch.stack([x[0] + DT * u[..., 0] * torch.cos(x[2]), x[1] + DT * u[..., 0] * torch.sin(x[2])], -1)
+
+    def vec_next(x, u):
+        return ((step(x, u)[..., None, :] - centres) ** 2).sum(-1) - radius**2
+
+    def vec_now(x):
+        return ((torch.as_tensor(x[:2])[None, :] - centres) ** 2).sum(-1) - radius**2
+
+    scalars = [
+        FunctionBarrier(lambda x, j=j: vec_now(x)[j], lambda x, u, j=j: vec_next(x, u)[..., j], gamma=0.5, name=f"d{j}")
+        for j in range(50)
+    ]
+    vector = FunctionBarrier(vec_now, vec_next, gamma=0.5, name="d", rows=50)
+    old = dict(
+        scalar_50=SafetyFilter(scalars, [0.0, -2.0], [1.0, 2.0], solver="osqp"),
+        vector_50=SafetyFilter([vector], [0.0, -2.0], [1.0, 2.0], solver="osqp"),
+    )
+    for k, flt in old.items():
+        res = [flt.filter(u, x) for x, u in cases]
+        t = time_each(lambda i: flt.filter(cases[i % 200][1], cases[i % 200][0]), max(100, n_iter // 50), warmup=10)
+        table[k] = dict(t=stats(t), projected=float(np.mean([r.status is FilterStatus.PROJECTED for r in res])))
+    return dict(table=table, solvers=solvers)
+
+
 # ------------------------------------------------------------------------------ main
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -334,7 +470,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     n = args.n_iter
 
-    steps = ["cases", "qp", "analytic", "autograd", "cnn", "batch"]
+    steps = ["cases", "qp", "analytic", "autograd", "cnn", "batch", "control_affine", "many_rows"]
     bar = tqdm(steps, desc="filter latency", leave=False, file=sys.stderr)
     results: dict = {}
     for step in bar:
@@ -351,6 +487,10 @@ def main(argv: list[str] | None = None) -> None:
             results["cnn"] = bench_cnn(max(200, n // 5), args.seed)
         elif step == "batch":
             results["batch"] = bench_batch(cases, reps=max(20, n // 100), seed=args.seed)
+        elif step == "control_affine":
+            results["control_affine"] = bench_control_affine(n, args.seed)
+        elif step == "many_rows":
+            results["many_rows"] = bench_many_rows(n, args.seed)
 
     print(f"safefilter filter latency — torch {torch.__version__}, 1 thread; µs (median / p99)")
     print(f"cases: {len(cases)} (state, u_nom) pairs where the unicycle example's filter projects\n")
@@ -395,6 +535,28 @@ def main(argv: list[str] | None = None) -> None:
     print(f"   QP part (solve_batch):      {b['qp'][0]:8.3f} / {b['qp'][1]:8.3f}   target ≤ 2")
     print(f"   whole call:                 {b['total'][0]:8.3f} / {b['total'][1]:8.3f}")
     print(f"   filter() one by one:        {b['loop'][0]:8.3f} / {b['loop'][1]:8.3f}")
+    ca = results["control_affine"]
+    print("\n6. filter(), control-affine CBF (unicycle and a disc, one exact row; closed_form)")
+    print(f"   closed-form QP alone:       {ca['qp'][0]:8.2f} / {ca['qp'][1]:8.2f}")
+    for label, target in (("grad_h", 20), ("autograd", 80)):
+        r = ca[label]
+        print(f"   {label:<9} projecting:       {r['projected'][0]:8.2f} / {r['projected'][1]:8.2f}   target ≤ {target}")
+        print(f"   {label:<9} passing:          {r['passed'][0]:8.2f} / {r['passed'][1]:8.2f}")
+    mr = results["many_rows"]
+    print("\n7. m disc obstacles as one vector ControlAffineBarrier (∇h supplied), µs median / p99 "
+          "(share projected; fallbacks)")
+    print("   " + f"{'solver':<20}" + "".join(f"{'m = ' + str(m):>24}" for m in (1, 10, 50, 200)))
+    for solver in mr["solvers"]:
+        cells = []
+        for m in (1, 10, 50, 200):
+            r = mr["table"][(m, solver)]
+            cells.append(f"{r['t'][0]:8.1f} / {r['t'][1]:7.1f} ({r['projected']:.0%}; {r['fallbacks']})")
+        print("   " + f"{solver:<20}" + "".join(f"{c:>24}" for c in cells))
+    print("   target: m = 50 ≤ 150 µs on osqp or clarabel")
+    for k, label in (("scalar_50", "50 scalar FunctionBarriers (autograd, osqp)"),
+                     ("vector_50", "one 50-row FunctionBarrier (autograd, osqp)")):
+        r = mr["table"][k]
+        print(f"   {label:<46} {r['t'][0]:9.1f} / {r['t'][1]:9.1f}   ({r['projected']:.0%} projected)")
 
 
 if __name__ == "__main__":

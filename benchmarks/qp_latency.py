@@ -9,13 +9,18 @@ changed each call (OSQP and Clarabel update their workspace in place).
 Measured, each in this process:
 
 * ``updated``: one instance, ``n_iter`` perturbed problems; median and p99 [µs];
-  ratio to ``closed_form`` at the same m.
+  ratio to ``closed_form`` at the same m. This includes every installed
+  ``qpsolvers:<name>`` (DAQP, PIQP, HiGHS, ... through qpsolvers), which sets its
+  solver up anew on every call (qpsolvers has no update API), so its number is
+  setup + solve, comparable with the ``fresh`` rows of OSQP and Clarabel; they run
+  one thread (``threads=1`` for HiGHS, ``num_threads=1`` for PIQP).
 * ``fresh`` (OSQP, Clarabel): a new instance per call, i.e. setup + solve; ratio
   to the same backend's updated solve.
 * ``batch``: :func:`solve_batch` on B = 1024 problems at once; µs per problem, ratio
   to ``closed_form`` one by one.
 
 Run ``python benchmarks/qp_latency.py [--n-iter N]``; other scripts import :func:`run`.
+cvxpy, the qpsolvers solvers and the fresh-setup runs use ``max(20, n_iter // 10)`` solves.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ BATCH = 1024
 _P = 2.0 * np.diag([1.0, 0.25])
 _LB = np.array([-0.8, -2.0])
 _UB = np.array([2.1, 2.0])
+# keep the qpsolvers solvers that can use threads on one, like every other backend here
+_ONE_THREAD = {"qpsolvers:highs": {"threads": 1}, "qpsolvers:piqp": {"num_threads": 1}}
 
 
 def make_problems(count: int, m: int, *, seed: int = 0) -> list[QP]:
@@ -63,8 +70,13 @@ def _stats(seconds: list[float]) -> tuple[float, float]:
     return float(np.median(arr)), float(np.percentile(arr, 99))
 
 
+def _slow(name: str) -> bool:
+    """Backends timed on fewer solves: cvxpy and the qpsolvers ones (set up every call)."""
+    return name == "cvxpy" or name.startswith("qpsolvers:")
+
+
 def _time_updated(name: str, problems: list[QP]) -> list[float]:
-    backend = make_solver(name)
+    backend = make_solver(name, **_ONE_THREAD.get(name, {}))
     backend.solve(problems[0])  # build the workspace (not timed)
     times = []
     for qp in problems:
@@ -102,8 +114,9 @@ def run(n_iter: int = 2000, *, seed: int = 0, progress: bool = True) -> list[dic
     Parameters
     ----------
     n_iter : int
-        Solves per (backend, m) for the fast backends; cvxpy and the fresh-setup
-        runs use ``max(20, n_iter // 10)``; the batch ``max(5, n_iter // 100)`` reps.
+        Solves per (backend, m) for the fast backends; cvxpy, the qpsolvers solvers
+        and the fresh-setup runs use ``max(20, n_iter // 10)``; the batch
+        ``max(5, n_iter // 100)`` reps.
     seed : int
         Seed of the problem generator.
     progress : bool
@@ -128,7 +141,7 @@ def run(n_iter: int = 2000, *, seed: int = 0, progress: bool = True) -> list[dic
             problems = make_problems(BATCH, m, seed=seed + m)
             times = _time_batch(problems, max(5, n_iter // 100))
         else:
-            count = slow if (name == "cvxpy" or mode == "fresh") else n_iter
+            count = slow if (_slow(name) or mode == "fresh") else n_iter
             problems = make_problems(count, m, seed=seed + m)
             times = (_time_updated if mode == "updated" else _time_fresh)(name, problems)
         med, p99 = _stats(times)
@@ -143,18 +156,19 @@ def run(n_iter: int = 2000, *, seed: int = 0, progress: bool = True) -> list[dic
             ref = "closed_form updated"
             ratio = med / updated[("closed_form", m)]
         results.append(
-            dict(solver=name, mode=mode, n=2, m=m, count=len(times), median_us=med, p99_us=p99,
-                 ratio=ratio, ratio_to=ref)
+            dict(
+                solver=name, mode=mode, n=2, m=m, count=len(times), median_us=med, p99_us=p99, ratio=ratio, ratio_to=ref
+            )
         )
     return results
 
 
 def _table(results: list[dict]) -> str:
-    head = f"{'solver':<12} {'mode':<8} {'m':>3} {'count':>6} {'median µs':>10} {'p99 µs':>10} {'ratio':>8}  ratio to"
+    head = f"{'solver':<20} {'mode':<8} {'m':>3} {'count':>6} {'median µs':>10} {'p99 µs':>10} {'ratio':>8}  ratio to"
     lines = [head, "-" * len(head)]
     for r in results:
         lines.append(
-            f"{r['solver']:<12} {r['mode']:<8} {r['m']:>3} {r['count']:>6} {r['median_us']:>10.2f} "
+            f"{r['solver']:<20} {r['mode']:<8} {r['m']:>3} {r['count']:>6} {r['median_us']:>10.2f} "
             f"{r['p99_us']:>10.2f} {r['ratio']:>8.2f}  {r['ratio_to']}"
         )
     return "\n".join(lines)

@@ -262,7 +262,7 @@ class ControlAffineBarrier(GradientBarrier):
         """h (m,), ψ_{r−1} (m,), ∇ψ_{r−1} (m, d), f (d,) and g (d, n) by autograd (every callable
         gets the state as a float64 tensor)."""
         m, r = self.size, self.relative_degree
-        xt = torch.tensor(x, dtype=torch.float64, requires_grad=True)
+        xt = torch.from_numpy(np.array(x, dtype=np.float64)).requires_grad_(True)
         with torch.enable_grad():
             h0 = self._h(xt)
             if not isinstance(h0, torch.Tensor):
@@ -285,9 +285,29 @@ class ControlAffineBarrier(GradientBarrier):
         return _numpy(h0).reshape(m), _numpy(psi), _numpy(J), _numpy(fx).reshape(x.shape[0]), gx
 
     def _jacobian(self, psi: torch.Tensor, xt: torch.Tensor, *, create_graph: bool) -> torch.Tensor:
-        """∂ψ/∂x (m, d), one backward pass per row."""
+        """∂ψ/∂x (m, d): one backward pass (m = 1), one vectorized backward (m > 1, ``is_grads_batched``),
+        or one backward pass per row where the graph's operations cannot be vectorized."""
+        m = psi.shape[0]
         if not psi.requires_grad:
-            return torch.zeros(psi.shape[0], xt.shape[0], dtype=torch.float64)
+            return torch.zeros(m, xt.shape[0], dtype=torch.float64)
+        if m == 1:
+            (g1,) = torch.autograd.grad(
+                psi[0], xt, retain_graph=create_graph, create_graph=create_graph, allow_unused=True
+            )
+            return (torch.zeros_like(xt) if g1 is None else g1)[None]
+        try:
+            (gb,) = torch.autograd.grad(
+                psi,
+                xt,
+                grad_outputs=torch.eye(m, dtype=psi.dtype),
+                retain_graph=True,
+                create_graph=create_graph,
+                allow_unused=True,
+                is_grads_batched=True,
+            )
+            return torch.zeros(m, xt.shape[0], dtype=torch.float64) if gb is None else gb
+        except RuntimeError:  # an operation without a batching rule: row by row
+            pass
         rows = []
         for j in range(psi.shape[0]):
             (gj,) = torch.autograd.grad(psi[j], xt, retain_graph=True, create_graph=create_graph, allow_unused=True)

@@ -423,9 +423,7 @@ class SafetyFilter:
             grads, V0 = [g for _, g in lins], [v for v, _ in lins]
             if self._vector:
                 V0 = _flat(V0)
-        G0 = (
-            np.concatenate([np.reshape(g, (-1, self.n)) for g in grads]) if self._vector and grads else np.array(grads)
-        )
+        G0 = np.concatenate([np.reshape(g, (-1, self.n)) for g in grads]) if self._vector and grads else np.array(grads)
         barrier_s += perf_counter() - t
         thr_a = np.array(thr).reshape(m, 1)
         ev = SingleEvaluator(barriers, obs, self._rows)

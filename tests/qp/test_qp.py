@@ -21,8 +21,20 @@ from safefilter.qp.backends.batch import STATUS_CODES
 
 SOLVERS = available_solvers()
 ITERATIVE = [s for s in SOLVERS if s != "closed_form"]
-LARGE = [s for s in ("osqp", "clarabel", "cvxpy") if s in SOLVERS]
+QPSOLVERS = [s for s in SOLVERS if s.startswith("qpsolvers:")]  # every installed qpsolvers solver
+LARGE = [s for s in ("osqp", "clarabel", "cvxpy") if s in SOLVERS] + QPSOLVERS
 TOL = 1e-6  # agreement of every backend with the exact answer
+
+# The backends that do not solve every problem of test_backends_match_exact_answer within
+# TOL, as measured here: "tol", the agreement on the problems they solve, and "unsolved",
+# how many of the 10 feasible problems of an (n, m) case they do not solve (reported as
+# SOLVER_ERROR, never INFEASIBLE). Every backend not listed solves all of them within TOL.
+INEXACT: dict[str, dict] = {
+    # ProxQP's primal-infeasibility tolerance (1e-4) cannot be set through qpsolvers' call:
+    # it calls 3 degenerate feasible problems (2-3 rows active, others within 2e-4)
+    # infeasible; on the others it agrees to 4e-9.
+    "qpsolvers:proxqp": {"tol": TOL, "unsolved": {(2, 10): 2, (3, 10): 1}},
+}
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -86,6 +98,10 @@ def exact(qp: QP):
 
 def test_available_solvers_are_the_importable_builtins():
     expected = {"closed_form"} | {s for s in ("osqp", "clarabel", "cvxpy") if importlib.util.find_spec(s)}
+    if importlib.util.find_spec("qpsolvers"):
+        import qpsolvers
+
+        expected |= {f"qpsolvers:{s}" for s in qpsolvers.available_solvers}
     assert set(SOLVERS) == expected
     for name in SOLVERS:
         backend = make_solver(name)
@@ -217,17 +233,23 @@ def test_closed_form_satisfies_kkt_and_matches_cvxpy(n, m):
 def test_backends_match_exact_answer(solver, n, m):
     rng = np.random.default_rng(7 + 10 * n + m)
     backend = make_solver(solver)
-    worst = 0.0
+    known = INEXACT.get(solver, {})
+    worst, unsolved = 0.0, 0
     for _ in range(10):
         qp = random_feasible_qp(rng, n, m, inf_bounds=True)
         ref = exact(qp)
         sol = backend.solve(qp)
+        if sol.status is not QPStatus.OPTIMAL and known.get("unsolved", {}).get((n, m), 0):
+            assert sol.status is QPStatus.SOLVER_ERROR and sol.x is None, sol.info  # never "infeasible"
+            unsolved += 1
+            continue
         assert sol.status is QPStatus.OPTIMAL, sol.info
         worst = max(worst, float(np.max(np.abs(sol.x - ref.x))))
         assert sol.objective == pytest.approx(qp.objective(sol.x), rel=1e-9, abs=1e-9)
         res = kkt_residuals(qp, sol.x, sol.duals_rows, sol.duals_box)
         assert res["stationarity"] < 1e-5 and res["dual_sign"] < 1e-7, res
-    assert worst <= TOL
+    assert worst <= known.get("tol", TOL)
+    assert unsolved <= known.get("unsolved", {}).get((n, m), 0)
 
 
 @pytest.mark.parametrize("m", [5, 15, 30])
@@ -329,7 +351,9 @@ def test_warm_resolves_equal_fresh_solves(solver):
     # structural zeros appear and disappear in A and in P's off-diagonal: the stored
     # (dense) patterns must not change
     P_diag = np.diag(np.diag(base.P))
-    problems.append(QP.build(P_diag, base.q, [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]], [-0.2, -0.3, -1.0], base.lb, base.ub))
+    problems.append(
+        QP.build(P_diag, base.q, [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]], [-0.2, -0.3, -1.0], base.lb, base.ub)
+    )
     problems.append(QP.build(base.P, base.q, [[0.5, 0.7], [0.0, 1.0], [1.0, 1.0]], [0.1, -0.3, 0.2], base.lb, base.ub))
     problems.append(problems[0])  # identical data again: nothing to update
     for qp in problems:
@@ -388,8 +412,7 @@ def test_closed_form_reports_non_positive_definite_P():
 @pytest.mark.parametrize("field", ["q", "A"])
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_non_finite_data_gives_solver_error_not_exception(solver, field):
-    data = dict(P=np.eye(2), q=np.zeros(2), A=np.array([[1.0, 1.0]]), b=np.array([1.0]),
-                lb=-np.ones(2), ub=np.ones(2))
+    data = dict(P=np.eye(2), q=np.zeros(2), A=np.array([[1.0, 1.0]]), b=np.array([1.0]), lb=-np.ones(2), ub=np.ones(2))
     data[field] = data[field].copy()
     data[field].flat[0] = np.nan
     qp = QP(**data)  # bypasses QP.build's validation on purpose
@@ -417,8 +440,14 @@ def test_backend_exception_becomes_solver_error(solver, monkeypatch):
 def test_impossible_box_bounds():
     with pytest.raises(InputError, match=r"\+inf"):
         QP.build(np.eye(2), np.zeros(2), lb=[np.inf, 0.0], ub=[np.inf, 1.0])
-    by_hand = QP(P=np.eye(2), q=np.zeros(2), A=np.zeros((0, 2)), b=np.zeros(0),
-                 lb=np.array([np.inf, 0.0]), ub=np.array([np.inf, 1.0]))
+    by_hand = QP(
+        P=np.eye(2),
+        q=np.zeros(2),
+        A=np.zeros((0, 2)),
+        b=np.zeros(0),
+        lb=np.array([np.inf, 0.0]),
+        ub=np.array([np.inf, 1.0]),
+    )
     assert ClosedFormSolver().solve(by_hand).status is QPStatus.INFEASIBLE
     with pytest.raises(InputError):
         solve_batch(np.eye(2), np.zeros((1, 2)), np.zeros((1, 0, 2)), np.zeros((1, 0)), [np.inf, 0.0], [np.inf, 1.0])
