@@ -117,6 +117,12 @@ def _numpy(v: Any) -> np.ndarray:
     return np.asarray(v, dtype=np.float64)
 
 
+def _shaped(v: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``v`` as a float64 array of ``shape`` (reshaped only when needed)."""
+    a = _numpy(v)
+    return a if a.shape == shape else a.reshape(shape)
+
+
 class ControlAffineBarrier(GradientBarrier):
     """A CBF ``h(x)`` on control-affine dynamics ``ẋ = f(x) + g(x) u``: one exact row per call.
 
@@ -240,20 +246,20 @@ class ControlAffineBarrier(GradientBarrier):
         key = x.tobytes()
         if key == self._key and self._cached is not None:
             return self._cached
-        m = self.size
+        m, d = self.size, x.shape[0]
         if self._grad_h is not None:
-            hv = _numpy(self._h(x)).reshape(m)
-            J = _numpy(self._grad_h(x)).reshape(m, x.shape[0])
+            hv = _shaped(self._h(x), (m,))
+            J = _shaped(self._grad_h(x), (m, d))
             psi = hv
-            fx, gx = _numpy(self._f(x)).reshape(x.shape[0]), _numpy(self._g(x))
+            fx, gx = _shaped(self._f(x), (d,)), _numpy(self._g(x))
         else:
             hv, psi, J, fx, gx = self._autograd_rows(x)
-        if gx.ndim != 2 or gx.shape[0] != x.shape[0]:
-            raise BarrierError(
-                f"barrier {self.name!r}: g(x) must have shape (d, n) = ({x.shape[0]}, n), got {gx.shape}"
-            )
+        if gx.ndim != 2 or gx.shape[0] != d:
+            raise BarrierError(f"barrier {self.name!r}: g(x) must have shape (d, n) = ({d}, n), got {gx.shape}")
         A = J @ gx
-        c = J @ fx + _numpy(self.alphas[-1](psi)).reshape(m) - self.margin
+        c = J @ fx + _shaped(self.alphas[-1](psi), (m,))
+        if self.margin:
+            c -= self.margin
         # (finiteness is checked by the filter's checked calls)
         self._key, self._cached = key, (hv, A, c)
         return hv, A, c

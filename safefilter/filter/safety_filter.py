@@ -279,6 +279,7 @@ class SafetyFilter:
         self._thr_factor = np.array([1.0 - g for b, g in zip(self._barriers, self._gammas) for _ in b.row_keys])
         self._thr_list = self._thr_factor.tolist()
         self._no_active = dict.fromkeys(self._names, False)
+        self._W_cols = self._W.T.tolist()
         self._last_u: np.ndarray | None = None
         self._last_batch_u: np.ndarray | None = None
 
@@ -532,7 +533,9 @@ class SafetyFilter:
         b = [r - c for r, c in zip(thr, C)]
         t = perf_counter()
         settings = self._settings
-        x, st = self._solver.solve_lists(settings.P, (-(unom @ self._W)).tolist(), A, b, settings.lb, settings.ub)
+        un = unom.tolist()
+        q = [-sum(w * v for w, v in zip(col, un)) for col in self._W_cols]  # −Wᵀ u_nom (W symmetric)
+        x, st = self._solver.solve_lists(settings.P, q, A, b, settings.lb, settings.ub)
         qp_s = perf_counter() - t
         if x is None:  # not usable: the general path decides
             return None
