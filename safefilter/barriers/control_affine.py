@@ -10,7 +10,8 @@ It is **linear in u**: one exact QP row, never re-linearized. In the filter's
 terms (:mod:`safefilter.barriers.base`) a :class:`ControlAffineBarrier` is a
 barrier with γ = 1 whose "next value" is the condition's left side
 ``c(x, u) = L_f h + L_g h·u + α(h)``: the filter asks ``c ≥ 0``, its result
-reports ``h_now = h(x)`` and ``h_next = margin = c(x, u)`` at the returned
+reports ``h_now = h(x)`` and ``h_next`` = the result's margin = ``c(x, u) − margin``
+(with the sampled-data margin below; ``c`` itself when it is 0) at the returned
 command [h units per second].
 
 High-order CBFs (relative degree r ≥ 2)
@@ -37,7 +38,17 @@ to ``L · ‖ẋ‖_max · dt`` (L: a Lipschitz constant of ``c`` in x). Asking
 ``c(x, u) ≥ margin`` with ``margin = L · ‖ẋ‖_max · dt``
 (:func:`sampled_data_margin`) keeps ``c ≥ 0`` over the whole period, hence the
 safe set invariant between samples. ``margin = 0`` (default) is the
-continuous-time condition.
+continuous-time condition. A constant margin also acts at rest, where the
+condition reduces to ``α(h) ≥ margin``: it shrinks the safe set (by
+``margin / k`` for ``α(h) = k h``; by ``margin / (k₁k₂)`` for a degree-2 HOCBF
+with linear αs). A callable ``margin(x)`` (float or (m,)) gives a state-dependent
+bound instead, e.g. one that uses the speed at x rather than the worst case.
+
+Backup command
+--------------
+The filter's default backup command is zero. For an acceleration- or
+torque-commanded system (double integrator, arm) zero coasts rather than
+brakes: give the filter a braking ``backup`` where that matters.
 
 Observations
 ------------
@@ -63,6 +74,11 @@ from safefilter.errors import BarrierError, ConfigError
 __all__ = ["ControlAffineBarrier", "sampled_data_margin"]
 
 Alpha = float | Callable[[Any], Any]
+
+#: Above this many rows a vector h's Jacobian uses one vectorized backward pass
+#: (``is_grads_batched``; its first call in a process costs ~1 s of torch set-up),
+#: at or below it one backward pass per row.
+_BATCHED_JACOBIAN_ROWS = 16
 
 #: |L_g ψᵢ| above this (relative to 1 + |L_f ψᵢ|) below the relative degree is an error.
 RELATIVE_DEGREE_TOL = 1e-8
@@ -153,9 +169,10 @@ class ControlAffineBarrier(GradientBarrier):
     rows : int or sequence of str, optional
         For ``h`` returning m values (m obstacles, m limits): a vector barrier,
         one row each, keyed ``"name[row]"`` in results.
-    margin : float
+    margin : float or callable ``(x) -> float or (m,)``
         Sampled-data margin asked of the condition (``c ≥ margin``, see the
-        module notes and :func:`sampled_data_margin`) [h / s]; default 0.
+        module notes and :func:`sampled_data_margin`) [h / s]; default 0. A
+        callable is evaluated at each state (numpy x); its values must be ≥ 0.
     relaxable : bool
         False: a hard barrier, never relaxed by the slack policy.
 
@@ -184,7 +201,7 @@ class ControlAffineBarrier(GradientBarrier):
         name: str,
         grad_h: Callable[[Any], Any] | None = None,
         rows: int | Sequence[str] | None = None,
-        margin: float = 0.0,
+        margin: float | Callable[[Any], Any] = 0.0,
         relaxable: bool = True,
     ) -> None:
         super().__init__(name=name, gamma=1.0)
@@ -211,12 +228,18 @@ class ControlAffineBarrier(GradientBarrier):
             alphas = tuple(_as_alpha(a, f"alpha[{i}]", name) for i, a in enumerate(alpha))
         else:
             alphas = (_as_alpha(alpha, "alpha", name),) * r  # type: ignore[arg-type]
-        try:
-            mg = float(margin)
-        except (TypeError, ValueError):
-            raise ConfigError(f"barrier {name!r}: margin must be a number ≥ 0, got {margin!r}") from None
-        if not (np.isfinite(mg) and mg >= 0):
-            raise ConfigError(f"barrier {name!r}: margin must be a finite number ≥ 0, got {margin!r}")
+        mg: float | Callable[[Any], Any]
+        if callable(margin):
+            mg = margin
+        else:
+            try:
+                mg = float(margin)
+            except (TypeError, ValueError):
+                raise ConfigError(
+                    f"barrier {name!r}: margin must be a number ≥ 0 or a callable, got {margin!r}"
+                ) from None
+            if not (np.isfinite(mg) and mg >= 0):
+                raise ConfigError(f"barrier {name!r}: margin must be a finite number ≥ 0, got {margin!r}")
         if not isinstance(relaxable, bool):
             raise ConfigError(f"barrier {name!r}: relaxable must be True or False, got {relaxable!r}")
         self._h, self._f, self._g, self._grad_h = h, f, g, grad_h
@@ -258,8 +281,13 @@ class ControlAffineBarrier(GradientBarrier):
             raise BarrierError(f"barrier {self.name!r}: g(x) must have shape (d, n) = ({d}, n), got {gx.shape}")
         A = J @ gx
         c = J @ fx + _shaped(self.alphas[-1](psi), (m,))
-        if self.margin:
-            c -= self.margin
+        if callable(self.margin):
+            mx = _numpy(self.margin(x))
+            if not (np.all(mx >= 0) and np.all(np.isfinite(mx))):
+                raise BarrierError(f"barrier {self.name!r}: margin(x) must be finite and ≥ 0, got {mx.tolist()}")
+            c = c - mx
+        elif self.margin:
+            c = c - self.margin
         # (finiteness is checked by the filter's checked calls)
         self._key, self._cached = key, (hv, A, c)
         return hv, A, c
@@ -291,32 +319,29 @@ class ControlAffineBarrier(GradientBarrier):
         return _numpy(h0).reshape(m), _numpy(psi), _numpy(J), _numpy(fx).reshape(x.shape[0]), gx
 
     def _jacobian(self, psi: torch.Tensor, xt: torch.Tensor, *, create_graph: bool) -> torch.Tensor:
-        """∂ψ/∂x (m, d): one backward pass (m = 1), one vectorized backward (m > 1, ``is_grads_batched``),
-        or one backward pass per row where the graph's operations cannot be vectorized."""
+        """∂ψ/∂x (m, d): one backward pass per row, or for more than ``_BATCHED_JACOBIAN_ROWS`` rows
+        one vectorized backward pass (``is_grads_batched``) where the graph's operations allow it."""
         m = psi.shape[0]
         if not psi.requires_grad:
             return torch.zeros(m, xt.shape[0], dtype=torch.float64)
-        if m == 1:
-            (g1,) = torch.autograd.grad(
-                psi[0], xt, retain_graph=create_graph, create_graph=create_graph, allow_unused=True
-            )
-            return (torch.zeros_like(xt) if g1 is None else g1)[None]
-        try:
-            (gb,) = torch.autograd.grad(
-                psi,
-                xt,
-                grad_outputs=torch.eye(m, dtype=psi.dtype),
-                retain_graph=True,
-                create_graph=create_graph,
-                allow_unused=True,
-                is_grads_batched=True,
-            )
-            return torch.zeros(m, xt.shape[0], dtype=torch.float64) if gb is None else gb
-        except RuntimeError:  # an operation without a batching rule: row by row
-            pass
+        if m > _BATCHED_JACOBIAN_ROWS:
+            try:
+                (gb,) = torch.autograd.grad(
+                    psi,
+                    xt,
+                    grad_outputs=torch.eye(m, dtype=psi.dtype),
+                    retain_graph=True,
+                    create_graph=create_graph,
+                    allow_unused=True,
+                    is_grads_batched=True,
+                )
+                return torch.zeros(m, xt.shape[0], dtype=torch.float64) if gb is None else gb
+            except RuntimeError:  # an operation without a batching rule: row by row
+                pass
         rows = []
-        for j in range(psi.shape[0]):
-            (gj,) = torch.autograd.grad(psi[j], xt, retain_graph=True, create_graph=create_graph, allow_unused=True)
+        for j in range(m):
+            keep = create_graph or j < m - 1
+            (gj,) = torch.autograd.grad(psi[j], xt, retain_graph=keep, create_graph=create_graph, allow_unused=True)
             rows.append(torch.zeros_like(xt) if gj is None else gj)
         return torch.stack(rows)
 

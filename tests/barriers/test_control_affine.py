@@ -322,3 +322,24 @@ def test_check_barrier_passes(grad):
 
     check_barrier(unicycle_disc(grad), np.array([1.0, 0.2, 0.3]), np.array([0.5, 0.1]))
     check_barrier(double_integrator_hocbf(1.0, 2.0, True), np.array([0.5, 0.0, 1.0, 0.2]), np.array([0.1, 0.1]))
+
+
+def test_state_dependent_margin():
+    # margin(x) = 0.1·|x₁|: at x = (0.8, 0.5) the cap on u₀ is α h − 0.05
+    wall = ControlAffineBarrier(
+        lambda x: 1.0 - x[0],
+        lambda x: np.zeros(2),
+        lambda x: np.eye(2),
+        grad_h=lambda x: np.array([-1.0, 0.0]),
+        alpha=2.0,
+        margin=lambda x: 0.1 * abs(x[1]),
+        name="wall",
+    )
+    res = SafetyFilter([wall], [-1, -1], [1, 1]).filter([1.0, 0.0], np.array([0.8, 0.5]))
+    np.testing.assert_allclose(res.u, [0.35, 0.0], atol=1e-12)
+    assert abs(res.h_next["wall"]) <= 1e-12  # the reported value is c − margin
+    bad = ControlAffineBarrier(
+        lambda x: 1.0 - x[0], lambda x: np.zeros(2), lambda x: np.eye(2), margin=lambda x: -1.0, name="bad"
+    )
+    with pytest.raises(BarrierError, match="margin"):
+        SafetyFilter([bad], [-1, -1], [1, 1]).filter([1.0, 0.0], np.array([0.8, 0.5]))
