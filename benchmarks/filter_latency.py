@@ -466,11 +466,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n-iter", type=int, default=5000, help="timed calls per measurement")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-qp", action="store_true", help="skip the QP backend section")
+    parser.add_argument(
+        "--sections", default="1,2,3,4,5,6,7", help="comma-separated section numbers to run (default: all)"
+    )
     args = parser.parse_args(argv)
+    wanted = {int(k) for k in args.sections.split(",") if k.strip()}
     torch.set_num_threads(1)
     n = args.n_iter
 
-    steps = ["cases", "qp", "analytic", "autograd", "cnn", "batch", "control_affine", "many_rows"]
+    section_of = dict(qp=1, analytic=2, autograd=3, cnn=4, batch=5, control_affine=6, many_rows=7)
+    steps = ["cases"] + [k for k, v in section_of.items() if v in wanted]
     bar = tqdm(steps, desc="filter latency", leave=False, file=sys.stderr)
     results: dict = {}
     for step in bar:
@@ -494,69 +499,80 @@ def main(argv: list[str] | None = None) -> None:
 
     print(f"safefilter filter latency — torch {torch.__version__}, 1 thread; µs (median / p99)")
     print(f"cases: {len(cases)} (state, u_nom) pairs where the unicycle example's filter projects\n")
-    if results["qp"]:
+    _report(results)
+
+
+def _report(results: dict) -> None:
+    """Print every section that was run."""
+    if results.get("qp"):
         print("1. QP solve, 2 variables (benchmarks/qp_latency.py)")
-        print(f"   {'solver':<12}{'mode':<9}{'m':>3}{'median':>10}{'p99':>10}")
+        print(f"   {'solver':<20}{'mode':<9}{'m':>3}{'median':>10}{'p99':>10}")
         for r in results["qp"]:
-            print(f"   {r['solver']:<12}{r['mode']:<9}{r['m']:>3}{r['median_us']:>10.2f}{r['p99_us']:>10.2f}")
+            print(f"   {r['solver']:<20}{r['mode']:<9}{r['m']:>3}{r['median_us']:>10.2f}{r['p99_us']:>10.2f}")
         print()
-    a = results["analytic"]
-    print("2. filter(), analytic barrier with its own gradient (closed_form)")
-    print(f"   projecting ({a['share_projected']:.0%} PROJECTED): {a['projected'][0]:8.2f} / {a['projected'][1]:8.2f}   target ≤ 50")
-    print(f"   passing through:            {a['passed'][0]:8.2f} / {a['passed'][1]:8.2f}\n")
-    g = results["autograd"]
-    ratio = g["filter"][0] / g["reference"][0]
-    print("3. filter(), the same barrier through autograd")
-    print(f"   filter():                   {g['filter'][0]:8.2f} / {g['filter'][1]:8.2f}")
-    print(f"   h_next fwd + bwd + fwd:     {g['reference'][0]:8.2f} / {g['reference'][1]:8.2f}")
-    print(f"   ratio (medians):            {ratio:8.2f}   target ≤ 2   (max |u − analytic u| {g['max_diff']:.1e})\n")
-    c = results["cnn"]
-    over_needed = c["filter"][0] / c["needed"][0] - 1
-    over_all = c["filter"][0] / c["all_evals"][0] - 1
-    print(f"4. filter(), CNN barrier ({c['n_params']:,} parameters, 100 × 40; status {c['status']}, "
-          f"{c['n_lin']} linearization)")
-    print(f"   CNN forward (check):        {c['fwd'][0]:8.2f} / {c['fwd'][1]:8.2f}")
-    print(f"   CNN fwd + bwd (linearize):  {c['fwd_bwd'][0]:8.2f} / {c['fwd_bwd'][1]:8.2f}")
-    print(f"   fwd+bwd + fwd (needed):     {c['needed'][0]:8.2f} / {c['needed'][1]:8.2f}")
-    print(f"   + h_now fwd (all evals):    {c['all_evals'][0]:8.2f} / {c['all_evals'][1]:8.2f}")
-    print(f"   filter():                   {c['filter'][0]:8.2f} / {c['filter'][1]:8.2f}")
-    print(f"   overhead vs needed:         {over_needed:8.1%}   target ≤ 15 % (h_now's forward counted as overhead)")
-    print(f"   overhead vs all evals:      {over_all:8.1%}   (h_now's forward counted as a needed evaluation)")
-    print(f"   passing command ({c['status_pass']}): filter {c['filter_pass'][0]:8.2f} / {c['filter_pass'][1]:8.2f}; "
-          f"h_now + h_next forwards {c['pass_evals'][0]:8.2f} / {c['pass_evals'][1]:8.2f}; "
-          f"overhead {c['filter_pass'][0] / c['pass_evals'][0] - 1:.1%}")
-    print(f"   h_now batched with h_next(u0) (begin_linearize_with_now, batch of 2; {c['joint_status']}, "
-          f"max |Δu| {c['joint_diff']:.1e}):")
-    print(f"     filter():                 {c['filter_joint'][0]:8.2f} / {c['filter_joint'][1]:8.2f}")
-    print(f"     B=2 fwd+bwd + fwd:        {c['joint_evals'][0]:8.2f} / {c['joint_evals'][1]:8.2f}   "
-          f"(vs {c['all_evals'][0]:.2f} unbatched: {c['joint_evals'][0] / c['all_evals'][0]:.2f}×)\n")
-    b = results["batch"]
-    print(f"5. filter_batch(), 1024 robots, analytic barrier ({b['share_projected']:.0%} PROJECTED), per command")
-    print(f"   QP part (solve_batch):      {b['qp'][0]:8.3f} / {b['qp'][1]:8.3f}   target ≤ 2")
-    print(f"   whole call:                 {b['total'][0]:8.3f} / {b['total'][1]:8.3f}")
-    print(f"   filter() one by one:        {b['loop'][0]:8.3f} / {b['loop'][1]:8.3f}")
-    ca = results["control_affine"]
-    print("\n6. filter(), control-affine CBF (unicycle and a disc, one exact row; closed_form)")
-    print(f"   closed-form QP alone:       {ca['qp'][0]:8.2f} / {ca['qp'][1]:8.2f}")
-    for label, target in (("grad_h", 20), ("autograd", 80)):
-        r = ca[label]
-        print(f"   {label:<9} projecting:       {r['projected'][0]:8.2f} / {r['projected'][1]:8.2f}   target ≤ {target}")
-        print(f"   {label:<9} passing:          {r['passed'][0]:8.2f} / {r['passed'][1]:8.2f}")
-    mr = results["many_rows"]
-    print("\n7. m disc obstacles as one vector ControlAffineBarrier (∇h supplied), µs median / p99 "
-          "(share projected; fallbacks)")
-    print("   " + f"{'solver':<20}" + "".join(f"{'m = ' + str(m):>24}" for m in (1, 10, 50, 200)))
-    for solver in mr["solvers"]:
-        cells = []
-        for m in (1, 10, 50, 200):
-            r = mr["table"][(m, solver)]
-            cells.append(f"{r['t'][0]:8.1f} / {r['t'][1]:7.1f} ({r['projected']:.0%}; {r['fallbacks']})")
-        print("   " + f"{solver:<20}" + "".join(f"{c:>24}" for c in cells))
-    print("   target: m = 50 ≤ 150 µs on osqp or clarabel")
-    for k, label in (("scalar_50", "50 scalar FunctionBarriers (autograd, osqp)"),
-                     ("vector_50", "one 50-row FunctionBarrier (autograd, osqp)")):
-        r = mr["table"][k]
-        print(f"   {label:<46} {r['t'][0]:9.1f} / {r['t'][1]:9.1f}   ({r['projected']:.0%} projected)")
+    if "analytic" in results:
+        a = results["analytic"]
+        print("2. filter(), analytic barrier with its own gradient (closed_form)")
+        print(f"   projecting ({a['share_projected']:.0%} PROJECTED): {a['projected'][0]:8.2f} / {a['projected'][1]:8.2f}   target ≤ 50")
+        print(f"   passing through:            {a['passed'][0]:8.2f} / {a['passed'][1]:8.2f}\n")
+    if "autograd" in results:
+        g = results["autograd"]
+        ratio = g["filter"][0] / g["reference"][0]
+        print("3. filter(), the same barrier through autograd")
+        print(f"   filter():                   {g['filter'][0]:8.2f} / {g['filter'][1]:8.2f}")
+        print(f"   h_next fwd + bwd + fwd:     {g['reference'][0]:8.2f} / {g['reference'][1]:8.2f}")
+        print(f"   ratio (medians):            {ratio:8.2f}   target ≤ 2   (max |u − analytic u| {g['max_diff']:.1e})\n")
+    if "cnn" in results:
+        c = results["cnn"]
+        over_needed = c["filter"][0] / c["needed"][0] - 1
+        over_all = c["filter"][0] / c["all_evals"][0] - 1
+        print(f"4. filter(), CNN barrier ({c['n_params']:,} parameters, 100 × 40; status {c['status']}, "
+              f"{c['n_lin']} linearization)")
+        print(f"   CNN forward (check):        {c['fwd'][0]:8.2f} / {c['fwd'][1]:8.2f}")
+        print(f"   CNN fwd + bwd (linearize):  {c['fwd_bwd'][0]:8.2f} / {c['fwd_bwd'][1]:8.2f}")
+        print(f"   fwd+bwd + fwd (needed):     {c['needed'][0]:8.2f} / {c['needed'][1]:8.2f}")
+        print(f"   + h_now fwd (all evals):    {c['all_evals'][0]:8.2f} / {c['all_evals'][1]:8.2f}")
+        print(f"   filter():                   {c['filter'][0]:8.2f} / {c['filter'][1]:8.2f}")
+        print(f"   overhead vs needed:         {over_needed:8.1%}   target ≤ 15 % (h_now's forward counted as overhead)")
+        print(f"   overhead vs all evals:      {over_all:8.1%}   (h_now's forward counted as a needed evaluation)")
+        print(f"   passing command ({c['status_pass']}): filter {c['filter_pass'][0]:8.2f} / {c['filter_pass'][1]:8.2f}; "
+              f"h_now + h_next forwards {c['pass_evals'][0]:8.2f} / {c['pass_evals'][1]:8.2f}; "
+              f"overhead {c['filter_pass'][0] / c['pass_evals'][0] - 1:.1%}")
+        print(f"   h_now batched with h_next(u0) (begin_linearize_with_now, batch of 2; {c['joint_status']}, "
+              f"max |Δu| {c['joint_diff']:.1e}):")
+        print(f"     filter():                 {c['filter_joint'][0]:8.2f} / {c['filter_joint'][1]:8.2f}")
+        print(f"     B=2 fwd+bwd + fwd:        {c['joint_evals'][0]:8.2f} / {c['joint_evals'][1]:8.2f}   "
+              f"(vs {c['all_evals'][0]:.2f} unbatched: {c['joint_evals'][0] / c['all_evals'][0]:.2f}×)\n")
+    if "batch" in results:
+        b = results["batch"]
+        print(f"5. filter_batch(), 1024 robots, analytic barrier ({b['share_projected']:.0%} PROJECTED), per command")
+        print(f"   QP part (solve_batch):      {b['qp'][0]:8.3f} / {b['qp'][1]:8.3f}   target ≤ 2")
+        print(f"   whole call:                 {b['total'][0]:8.3f} / {b['total'][1]:8.3f}")
+        print(f"   filter() one by one:        {b['loop'][0]:8.3f} / {b['loop'][1]:8.3f}")
+    if "control_affine" in results:
+        ca = results["control_affine"]
+        print("\n6. filter(), control-affine CBF (unicycle and a disc, one exact row; closed_form)")
+        print(f"   closed-form QP alone:       {ca['qp'][0]:8.2f} / {ca['qp'][1]:8.2f}")
+        for label, target in (("grad_h", 20), ("autograd", 80)):
+            r = ca[label]
+            print(f"   {label:<9} projecting:       {r['projected'][0]:8.2f} / {r['projected'][1]:8.2f}   target ≤ {target}")
+            print(f"   {label:<9} passing:          {r['passed'][0]:8.2f} / {r['passed'][1]:8.2f}")
+    if "many_rows" in results:
+        mr = results["many_rows"]
+        print("\n7. m disc obstacles as one vector ControlAffineBarrier (∇h supplied), µs median / p99 "
+              "(share projected; fallbacks)")
+        print("   " + f"{'solver':<20}" + "".join(f"{'m = ' + str(m):>24}" for m in (1, 10, 50, 200)))
+        for solver in mr["solvers"]:
+            cells = []
+            for m in (1, 10, 50, 200):
+                r = mr["table"][(m, solver)]
+                cells.append(f"{r['t'][0]:8.1f} / {r['t'][1]:7.1f} ({r['projected']:.0%}; {r['fallbacks']})")
+            print("   " + f"{solver:<20}" + "".join(f"{c:>24}" for c in cells))
+        print("   target: m = 50 ≤ 150 µs on osqp or clarabel")
+        for k, label in (("scalar_50", "50 scalar FunctionBarriers (autograd, osqp)"),
+                         ("vector_50", "one 50-row FunctionBarrier (autograd, osqp)")):
+            r = mr["table"][k]
+            print(f"   {label:<46} {r['t'][0]:9.1f} / {r['t'][1]:9.1f}   ({r['projected']:.0%} projected)")
 
 
 if __name__ == "__main__":

@@ -535,13 +535,23 @@ class SafetyFilter:
         settings = self._settings
         un = unom.tolist()
         q = [-sum(w * v for w, v in zip(col, un)) for col in self._W_cols]  # −Wᵀ u_nom (W symmetric)
-        x, st = self._solver.solve_lists(settings.P, q, A, b, settings.lb, settings.ub)
+        work = _working_rows(A, value, thr)
+        while True:
+            if work is None:
+                x, st = self._solver.solve_lists(settings.P, q, A, b, settings.lb, settings.ub)
+            else:
+                Aw, bw = [A[j] for j in work], [b[j] for j in work]
+                x, st = self._solver.solve_lists(settings.P, q, Aw, bw, settings.lb, settings.ub)
+            if x is None:  # not usable (a working set's infeasible QP means the full one is): the general path
+                qp_s = perf_counter() - t
+                return None
+            value = [sum(ai * xi for ai, xi in zip(a, x)) + c for a, c in zip(A, C)]
+            if all(v - r >= ntol for v, r in zip(value, thr)):
+                break
+            if work is None:
+                return None
+            work = None  # a row left out is violated at the answer: solve with every row
         qp_s = perf_counter() - t
-        if x is None:  # not usable: the general path decides
-            return None
-        value = [sum(ai * xi for ai, xi in zip(a, x)) + c for a, c in zip(A, C)]
-        if not all(v - r >= ntol for v, r in zip(value, thr)):
-            return None
         tol = self.tol
         active = {k: v - r <= tol * (1.0 + abs(bb)) for k, v, r, bb in zip(self._names, value, thr, b)}
         msg = "clipped into the box; projected" if clipped else ""
@@ -846,3 +856,32 @@ def _stack_rows(blocks: list, B: int, n: int | None = None) -> np.ndarray:
     if not parts:
         return np.empty((0, B) + tail)
     return np.concatenate(parts)
+
+
+#: The exact-row path solves with at most this many rows first (those nearest to ū, every
+#: violated one included) and checks every row at the answer; see :func:`_working_rows`.
+WORKING_ROWS = 8
+
+
+def _working_rows(A: list, value: list, thr: list) -> list | None:
+    """The rows of a first QP when there are many exact rows, or None for all of them.
+
+    The QP over a subset of the rows is a relaxation of the full one: if its answer satisfies
+    every row, it is the full QP's answer. So the rows violated at ū and those whose boundary
+    lies nearest to ū (distance ``(value − threshold) / ‖a‖``) go first, at most
+    :data:`WORKING_ROWS` of them (a fixed count: iterative backends keep one problem shape and
+    are updated, not set up anew); every row is checked at the answer, and a violated one
+    sends the call to one solve with every row. More violated rows than that: all rows at once.
+    """
+    M = len(A)
+    if M <= WORKING_ROWS:
+        return None
+    dist = []
+    for a, v, r in zip(A, value, thr):
+        norm = math.sqrt(sum(ai * ai for ai in a))
+        slack = v - r
+        dist.append(slack / norm if norm > 0 else (math.inf if slack >= 0 else -math.inf))
+    order = sorted(range(M), key=dist.__getitem__)
+    if dist[order[WORKING_ROWS]] < 0:  # more violated rows than the working set holds
+        return None
+    return order[:WORKING_ROWS]

@@ -343,3 +343,53 @@ def test_state_dependent_margin():
     )
     with pytest.raises(BarrierError, match="margin"):
         SafetyFilter([bad], [-1, -1], [1, 1]).filter([1.0, 0.0], np.array([0.8, 0.5]))
+
+
+def test_many_rows_working_set_gives_the_full_qp_answer(monkeypatch):
+    """With more rows than the working set the answer equals the all-rows QP's, also when a row left
+    out of the first solve becomes active (the fallback to every row)."""
+    import safefilter.filter.safety_filter as sf
+
+    # rows a_j·u + d_j ≥ 0 (single integrator at x = 0, α = 1): u₀ ≤ 0.2; u₁ ≤ 0.3 + 0.001 j (8 rows,
+    # nearer to ū = (1, 0) than the last); u₀ + u₁ ≥ 0.4 — satisfied at ū, active at the answer (0.2, 0.2)
+    a = np.array([[-1.0, 0.0]] + [[0.0, -1.0]] * 8 + [[1.0, 1.0]])
+    d = np.array([0.2] + [0.3 + 0.001 * j for j in range(8)] + [-0.4])
+    rows = ControlAffineBarrier(
+        lambda x: a @ x + d, lambda x: np.zeros(2), lambda x: np.eye(2), grad_h=lambda x: a, rows=10, name="r"
+    )
+    flt = SafetyFilter([rows], [-1, -1], [1, 1])
+    res = flt.filter([1.0, 0.0], np.zeros(2))
+    assert res.status is FilterStatus.PROJECTED
+    np.testing.assert_allclose(res.u, [0.2, 0.2], atol=1e-12)
+    assert res.active["r[0]"] and res.active["r[9]"] and not res.active["r[1]"]
+
+    # 60 discs around a unicycle: the same answers as with every row in one QP
+    rng = np.random.default_rng(7)
+    centres = np.column_stack([rng.uniform(0, 5, 60), rng.uniform(-2, 2, 60)])
+
+    def make():
+        return ControlAffineBarrier(
+            lambda x: ((x[None, :2] - centres) ** 2).sum(1) - 0.04,
+            lambda x: np.zeros(3),
+            lambda x: np.array([[np.cos(x[2]), 0.0], [np.sin(x[2]), 0.0], [0.0, 1.0]]),
+            grad_h=lambda x: np.column_stack([2 * (x[None, :2] - centres), np.zeros(60)]),
+            rows=60,
+            name="discs",
+        )
+
+    flt = SafetyFilter([make()], [0.0, -2.0], [1.0, 2.0])
+    states = []
+    while len(states) < 150:
+        x = np.array([rng.uniform(0, 5), rng.uniform(-2, 2), rng.uniform(-np.pi, np.pi)])
+        if (((x[None, :2] - centres) ** 2).sum(1) > 0.06).all():
+            states.append(x)
+    answers = [flt.filter([1.0, 0.3], x) for x in states]
+    monkeypatch.setattr(sf, "WORKING_ROWS", 10**9)
+    ref = SafetyFilter([make()], [0.0, -2.0], [1.0, 2.0])
+    n_proj = 0
+    for x, got in zip(states, answers):
+        want = ref.filter([1.0, 0.3], x)
+        assert got.status == want.status
+        np.testing.assert_allclose(got.u, want.u, atol=1e-9)
+        n_proj += got.status is FilterStatus.PROJECTED
+    assert n_proj >= 30
