@@ -385,29 +385,37 @@ def bench_control_affine(n_iter: int, seed: int) -> dict:
             proj.append((x, u))
         elif st is FilterStatus.PASSED and len(passing) < 200:
             passing.append((x, u))
-    out: dict = {}
-    for label, grad in (("grad_h", True), ("autograd", False)):
-        flt = SafetyFilter([disc_barrier(centre, 0.5, grad=grad)], [0.0, -2.0], [1.0, 2.0])
-        count = n_iter if grad else max(500, n_iter // 5)
-        t = time_interleaved(
-            dict(
-                projected=lambda i: flt.filter(proj[i % 200][1], proj[i % 200][0]),
-                passed=lambda i: flt.filter(passing[i % 200][1], passing[i % 200][0]),
-            ),
-            count,
-        )
-        out[label] = {k: stats(v) for k, v in t.items()}
-    # the closed-form QP alone on the same rows (plain lists, as the filter's exact path hands them)
     from safefilter.qp.registry import make_solver
 
+    # the closed-form QP alone on the same rows (plain lists, as the filter's exact path hands them)
     qp = make_solver("closed_form")
     rows = []
     for x, u in proj:
         _, A, c = disc_barrier(centre, 0.5, grad=True).rows_at(x)
         rows.append((A.tolist(), (-c).tolist(), (-u).tolist()))
     P, lb, ub = [[1.0, 0.0], [0.0, 1.0]], [0.0, -2.0], [1.0, 2.0]
-    out["qp"] = stats(time_each(lambda i: qp.solve_lists(P, rows[i % 200][2], rows[i % 200][0], rows[i % 200][1], lb, ub), n_iter))
-    return out
+    # h's own forward + backward through torch (what autograd must do at least)
+    ct = torch.as_tensor(centre)
+
+    def h_fwd_bwd(i: int) -> None:
+        xt = torch.from_numpy(proj[i % 200][0].copy()).requires_grad_(True)
+        h = ((xt[None, :2] - ct) ** 2).sum(1) - 0.25
+        torch.autograd.grad(h[0], xt)
+
+    own = SafetyFilter([disc_barrier(centre, 0.5, grad=True)], [0.0, -2.0], [1.0, 2.0])
+    auto = SafetyFilter([disc_barrier(centre, 0.5, grad=False)], [0.0, -2.0], [1.0, 2.0])
+    t = time_interleaved(
+        dict(
+            qp=lambda i: qp.solve_lists(P, rows[i % 200][2], rows[i % 200][0], rows[i % 200][1], lb, ub),
+            grad_h_projected=lambda i: own.filter(proj[i % 200][1], proj[i % 200][0]),
+            grad_h_passed=lambda i: own.filter(passing[i % 200][1], passing[i % 200][0]),
+            autograd_projected=lambda i: auto.filter(proj[i % 200][1], proj[i % 200][0]),
+            autograd_passed=lambda i: auto.filter(passing[i % 200][1], passing[i % 200][0]),
+            h_fwd_bwd=h_fwd_bwd,
+        ),
+        max(500, n_iter // 2),
+    )
+    return {k: stats(v) for k, v in t.items()}
 
 
 def bench_many_rows(n_iter: int, seed: int) -> dict:
@@ -551,12 +559,15 @@ def _report(results: dict) -> None:
         print(f"   filter() one by one:        {b['loop'][0]:8.3f} / {b['loop'][1]:8.3f}")
     if "control_affine" in results:
         ca = results["control_affine"]
-        print("\n6. filter(), control-affine CBF (unicycle and a disc, one exact row; closed_form)")
-        print(f"   closed-form QP alone:       {ca['qp'][0]:8.2f} / {ca['qp'][1]:8.2f}")
+        qp, fb = ca["qp"][0], ca["h_fwd_bwd"][0]
+        print("\n6. filter(), control-affine CBF (unicycle and a disc, one exact row; closed_form), interleaved")
+        print(f"   closed-form QP alone:              {ca['qp'][0]:8.2f} / {ca['qp'][1]:8.2f}")
+        print(f"   h forward + backward (torch):      {ca['h_fwd_bwd'][0]:8.2f} / {ca['h_fwd_bwd'][1]:8.2f}")
         for label, target in (("grad_h", 20), ("autograd", 80)):
-            r = ca[label]
-            print(f"   {label:<9} projecting:       {r['projected'][0]:8.2f} / {r['projected'][1]:8.2f}   target ≤ {target}")
-            print(f"   {label:<9} passing:          {r['passed'][0]:8.2f} / {r['passed'][1]:8.2f}")
+            for case in ("projected", "passed"):
+                r = ca[f"{label}_{case}"]
+                ref = f"{r[0] / qp:5.2f}× the QP" + (f", {r[0] / fb:5.2f}× h fwd+bwd" if label == "autograd" else "")
+                print(f"   {label:<9} {case:<10}:            {r[0]:8.2f} / {r[1]:8.2f}   ({ref}; target ≤ {target})")
     if "many_rows" in results:
         mr = results["many_rows"]
         print("\n7. m disc obstacles as one vector ControlAffineBarrier (∇h supplied), µs median / p99 "

@@ -151,10 +151,11 @@ class ControlAffineBarrier(GradientBarrier):
     g : callable ``(x) -> (d, n)``
         Input matrix [state units / s per command unit].
 
-        With ``grad_h`` every callable gets ``x`` as a float64 numpy array;
-        without it (autograd) as a float64 torch tensor, and ``h`` (and ``f``
-        when ``relative_degree ≥ 2``) must be differentiable torch code. Outputs
-        may be numpy or torch.
+        Callables that autograd differentiates get ``x`` as a float64 torch
+        tensor and must be torch code: ``h`` when no ``grad_h`` is given, and
+        ``f`` when ``relative_degree ≥ 2``. Every other call (``g`` always,
+        ``f`` at relative degree 1, ``h`` and ``grad_h`` with ``grad_h``,
+        ``margin``) gets the float64 numpy array. Outputs may be numpy or torch.
     alpha : float, callable, or sequence of them
         Class-K function(s). A number k means ``α(h) = k·h``. For
         ``relative_degree = r`` a sequence gives α₁ … α_r (one value is used
@@ -293,8 +294,8 @@ class ControlAffineBarrier(GradientBarrier):
         return hv, A, c
 
     def _autograd_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """h (m,), ψ_{r−1} (m,), ∇ψ_{r−1} (m, d), f (d,) and g (d, n) by autograd (every callable
-        gets the state as a float64 tensor)."""
+        """h (m,), ψ_{r−1} (m,), ∇ψ_{r−1} (m, d), f (d,) and g (d, n) by autograd (h, and f when
+        r ≥ 2, get the state as a float64 tensor; g, and f when r = 1, the numpy array)."""
         m, r = self.size, self.relative_degree
         xt = torch.from_numpy(np.array(x, dtype=np.float64)).requires_grad_(True)
         with torch.enable_grad():
@@ -305,12 +306,12 @@ class ControlAffineBarrier(GradientBarrier):
                     "for autograd or give grad_h="
                 )
             psi = h0.reshape(m)
-            fx = self._f(xt) if r > 1 else self._f(xt.detach())
+            fx = self._f(xt) if r > 1 else self._f(x)  # f is differentiated only below the relative degree
             if r > 1 and not isinstance(fx, torch.Tensor):
                 raise BarrierError(
                     f"barrier {self.name!r}: f returned {type(fx).__name__}; a high-order CBF needs f in torch"
                 )
-            gx = _numpy(self._g(xt.detach()))
+            gx = _numpy(self._g(x))
             for i in range(1, r):
                 J = self._jacobian(psi, xt, create_graph=True)
                 self._check_degree(J, fx, gx, x, i - 1)
