@@ -5,6 +5,7 @@ module                 owns
 =====================  ==============================================================
 ``results``            :class:`FilterStatus`, :class:`FilterResult`, :class:`BatchFilterResult`
 ``conflict``           :func:`find_conflict`: why a QP is infeasible (:class:`Conflict`, an IIS)
+``exact``              the exact-row path (barriers affine in u): rows, working set, one QP
 ``policies``           :class:`PolicyContext`, :class:`PolicyOutcome`, the policy registry
 ``rows``               the cut row of a linearized condition (written once)
 ``solving``            the filter's backends and their declared fast paths

@@ -101,7 +101,6 @@ import numpy as np
 
 from safefilter.barriers.base import Barrier, check_gamma
 from safefilter.barriers.checked import (
-    checked_affine_rows,
     checked_begin_linearize_batch,
     checked_begin_linearize_with_now,
     checked_gradient,
@@ -121,6 +120,7 @@ from safefilter.filter.config import (
 )
 from safefilter.filter.conflict import PendingConflict
 from safefilter.filter.engine import BatchEvaluator, EngineRun, EngineSettings, SingleEvaluator, run_cuts
+from safefilter.filter.exact import gather_rows, solve_rows, values_at
 from safefilter.filter.policies import INFEASIBILITY_POLICIES, CheckedOutcome, PolicyContext, pad_cuts
 from safefilter.filter.results import BatchFilterResult, FilterResult, FilterStatus, FilterTimings
 from safefilter.filter.solving import FilterSolver
@@ -485,31 +485,16 @@ class SafetyFilter:
     def _filter_exact(
         self, unom: np.ndarray, ubar: np.ndarray, clipped: bool, obs: Any, t_start: float
     ) -> FilterResult | None:
-        """Every barrier gives exact affine rows ``h_next(u) = A u + c``: PASSED, or one QP whose
-        answer is verified on the same rows (PROJECTED). None hands the call to the general path
-        (the QP failed, the time budget is spent, or the answer does not verify), which then
-        reaches the same rows again and applies the policy."""
+        """Every barrier gives exact affine rows ``h_next(u) = A u + c`` (:mod:`safefilter.filter.exact`):
+        PASSED, or one QP whose answer is verified on the same rows (PROJECTED). None hands the call
+        to the general path (the QP failed, the time budget is spent, or the answer does not verify),
+        which then reaches the same rows again and applies the policy."""
         t = perf_counter()
-        n = self.n
-        if len(self._barriers) == 1:
-            r = self._rows[0]
-            H, A, C = checked_affine_rows(self._barriers[0], obs, 1 if r is None else r, n)
-        else:
-            H, A, C = [], [], []
-            for bar, r in zip(self._barriers, self._rows):
-                h, a, c = checked_affine_rows(bar, obs, 1 if r is None else r, n)
-                H += h
-                A += a
-                C += c
+        H, A, C = gather_rows(self._barriers, self._rows, obs, self.n)
         thr = [f * h for f, h in zip(self._thr_list, H)]
         barrier_s = perf_counter() - t
-        u = ubar.tolist()
         ntol = -self.tol
-        if n == 2:
-            u0, u1 = u
-            value = [a[0] * u0 + a[1] * u1 + c for a, c in zip(A, C)]
-        else:
-            value = [sum(ai * ui for ai, ui in zip(a, u)) + c for a, c in zip(A, C)]
+        value = values_at(A, C, ubar.tolist())
         if all(v - r >= ntol for v, r in zip(value, thr)) and not (clipped and self._weights_kind == "matrix"):
             msg = "clipped into the box" if clipped else ""
             return self._finish(
@@ -530,28 +515,15 @@ class SafetyFilter:
             )
         if self.time_budget is not None and perf_counter() - t_start > self.time_budget:
             return None
-        b = [r - c for r, c in zip(thr, C)]
         t = perf_counter()
-        settings = self._settings
         un = unom.tolist()
         q = [-sum(w * v for w, v in zip(col, un)) for col in self._W_cols]  # −Wᵀ u_nom (W symmetric)
-        work = _working_rows(A, value, thr)
-        while True:
-            if work is None:
-                x, st = self._solver.solve_lists(settings.P, q, A, b, settings.lb, settings.ub)
-            else:
-                Aw, bw = [A[j] for j in work], [b[j] for j in work]
-                x, st = self._solver.solve_lists(settings.P, q, Aw, bw, settings.lb, settings.ub)
-            if x is None:  # not usable (a working set's infeasible QP means the full one is): the general path
-                qp_s = perf_counter() - t
-                return None
-            value = [sum(ai * xi for ai, xi in zip(a, x)) + c for a, c in zip(A, C)]
-            if all(v - r >= ntol for v, r in zip(value, thr)):
-                break
-            if work is None:
-                return None
-            work = None  # a row left out is violated at the answer: solve with every row
+        settings = self._settings
+        solved = solve_rows(self._solver, settings.P, q, A, C, thr, value, settings.lb, settings.ub, self.tol)
         qp_s = perf_counter() - t
+        if solved is None:
+            return None
+        x, value, st, b = solved
         tol = self.tol
         active = {k: v - r <= tol * (1.0 + abs(bb)) for k, v, r, bb in zip(self._names, value, thr, b)}
         msg = "clipped into the box; projected" if clipped else ""
@@ -856,32 +828,3 @@ def _stack_rows(blocks: list, B: int, n: int | None = None) -> np.ndarray:
     if not parts:
         return np.empty((0, B) + tail)
     return np.concatenate(parts)
-
-
-#: The exact-row path solves with at most this many rows first (those nearest to ū, every
-#: violated one included) and checks every row at the answer; see :func:`_working_rows`.
-WORKING_ROWS = 8
-
-
-def _working_rows(A: list, value: list, thr: list) -> list | None:
-    """The rows of a first QP when there are many exact rows, or None for all of them.
-
-    The QP over a subset of the rows is a relaxation of the full one: if its answer satisfies
-    every row, it is the full QP's answer. So the rows violated at ū and those whose boundary
-    lies nearest to ū (distance ``(value − threshold) / ‖a‖``) go first, at most
-    :data:`WORKING_ROWS` of them (a fixed count: iterative backends keep one problem shape and
-    are updated, not set up anew); every row is checked at the answer, and a violated one
-    sends the call to one solve with every row. More violated rows than that: all rows at once.
-    """
-    M = len(A)
-    if M <= WORKING_ROWS:
-        return None
-    dist = []
-    for a, v, r in zip(A, value, thr):
-        norm = math.sqrt(sum(ai * ai for ai in a))
-        slack = v - r
-        dist.append(slack / norm if norm > 0 else (math.inf if slack >= 0 else -math.inf))
-    order = sorted(range(M), key=dist.__getitem__)
-    if dist[order[WORKING_ROWS]] < 0:  # more violated rows than the working set holds
-        return None
-    return order[:WORKING_ROWS]

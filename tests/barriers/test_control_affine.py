@@ -348,7 +348,7 @@ def test_state_dependent_margin():
 def test_many_rows_working_set_gives_the_full_qp_answer(monkeypatch):
     """With more rows than the working set the answer equals the all-rows QP's, also when a row left
     out of the first solve becomes active (the fallback to every row)."""
-    import safefilter.filter.safety_filter as sf
+    import safefilter.filter.exact as exact
 
     # rows a_j·u + d_j ≥ 0 (single integrator at x = 0, α = 1): u₀ ≤ 0.2; u₁ ≤ 0.3 + 0.001 j (8 rows,
     # nearer to ū = (1, 0) than the last); u₀ + u₁ ≥ 0.4 — satisfied at ū, active at the answer (0.2, 0.2)
@@ -384,7 +384,7 @@ def test_many_rows_working_set_gives_the_full_qp_answer(monkeypatch):
         if (((x[None, :2] - centres) ** 2).sum(1) > 0.06).all():
             states.append(x)
     answers = [flt.filter([1.0, 0.3], x) for x in states]
-    monkeypatch.setattr(sf, "WORKING_ROWS", 10**9)
+    monkeypatch.setattr(exact, "WORKING_ROWS", 10**9)
     ref = SafetyFilter([make()], [0.0, -2.0], [1.0, 2.0])
     n_proj = 0
     for x, got in zip(states, answers):
