@@ -45,6 +45,7 @@ import torch
 
 from safefilter import ControlAffineBarrier, SafetyFilter
 from safefilter.barriers import sampled_data_margin
+from safefilter.loop.integrate import rk4_hold
 
 START = (0.0, 0.0, 0.0, 0.0)  # px [m], py [m], vx [m/s], vy [m/s]: at rest
 GOAL = (5.0, 0.0)  # [m]
@@ -129,19 +130,6 @@ class DoubleIntegratorRun:
 def xdot(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """True dynamics ``ẋ = f(x) + g(x) u`` (numpy)."""
     return np.array([x[2], x[3], u[0], u[1]])
-
-
-def rk4_hold(x: np.ndarray, u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
-    """Integrate with ``u`` held for ``dt`` [s]: the ``substeps`` RK4 states after ``x``, shape (substeps, 4)."""
-    out, s = np.empty((substeps, x.shape[0])), dt / substeps
-    for i in range(substeps):
-        k1 = xdot(x, u)
-        k2 = xdot(x + s / 2 * k1, u)
-        k3 = xdot(x + s / 2 * k2, u)
-        k4 = xdot(x + s * k3, u)
-        x = x + s / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        out[i] = x
-    return out
 
 
 def pd_controller(x: np.ndarray) -> np.ndarray:
@@ -234,7 +222,7 @@ def simulate(
             u = res.u
             statuses.append(res.status.value)
             times.append(res.timings.total_s)
-        seg = rk4_hold(x, u, dt, substeps)
+        seg = rk4_hold(xdot, x, u, dt, substeps)
         fine.append(seg)
         commands.append(u)
         nominal.append(u_nom)

@@ -392,22 +392,7 @@ class SafetyFilter:
         barrier_s = perf_counter() - t
 
         if all(h - r >= ntol for h, r in zip(h_bar, thr)) and not (clipped and self._weights_kind == "matrix"):
-            return self._finish(
-                ubar,
-                FilterStatus.PASSED,
-                h_now,
-                h_bar,
-                thr,
-                self._no_active,
-                0.0,
-                0,
-                None,
-                barrier_s,
-                0.0,
-                t_start,
-                "clipped into the box" if clipped else "",
-                clipped,
-            )
+            return self._passed(ubar, h_now, h_bar, thr, barrier_s, t_start, clipped)
 
         # the first linearization: at ū (the lazy gradients) or at the last command
         t = perf_counter()
@@ -496,23 +481,7 @@ class SafetyFilter:
         ntol = -self.tol
         value = values_at(A, C, ubar.tolist())
         if all(v - r >= ntol for v, r in zip(value, thr)) and not (clipped and self._weights_kind == "matrix"):
-            msg = "clipped into the box" if clipped else ""
-            return self._finish(
-                ubar,
-                FilterStatus.PASSED,
-                H,
-                value,
-                thr,
-                self._no_active,
-                0.0,
-                0,
-                None,
-                barrier_s,
-                0.0,
-                t_start,
-                msg,
-                clipped,
-            )
+            return self._passed(ubar, H, value, thr, barrier_s, t_start, clipped)
         if self.time_budget is not None and perf_counter() - t_start > self.time_budget:
             return None
         t = perf_counter()
@@ -551,6 +520,26 @@ class SafetyFilter:
         cuts_A, cuts_b = pad_cuts(run.cuts, m, n)
         names = tuple(self._names[i % m] for i in range(cuts_A.shape[1]))
         return [PendingConflict(cuts_A[j], cuts_b[j], self._lb, self._ub, names) for j in range(cuts_A.shape[0])]
+
+    def _passed(self, ubar, h_now, h_next, thr, barrier_s, t_start, clipped) -> FilterResult:
+        """ū returned as it is: no QP, no gradient."""
+        msg = "clipped into the box" if clipped else ""
+        return self._finish(
+            ubar,
+            FilterStatus.PASSED,
+            h_now,
+            h_next,
+            thr,
+            self._no_active,
+            0.0,
+            0,
+            None,
+            barrier_s,
+            0.0,
+            t_start,
+            msg,
+            clipped,
+        )
 
     def _finish(
         self,

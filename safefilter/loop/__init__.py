@@ -8,6 +8,8 @@
 * :class:`SafetyFilterWrapper` — a gymnasium wrapper filtering any policy's
   actions (:mod:`safefilter.loop.wrappers`; needs gymnasium, imported on first access).
 * :func:`simulate_unicycle` — the unicycle demo's loop (:mod:`safefilter.loop.unicycle`).
+* :func:`rk4_hold` — continuous dynamics under a held command, for sampled-data checks
+  (:mod:`safefilter.loop.integrate`).
 
 Everything here but the wrapper imports without MuJoCo or gymnasium: the env
 is built (and imported) by the caller.
@@ -19,6 +21,7 @@ import importlib
 from typing import Any
 
 from safefilter.loop.episode import PLANNER_MAPS, UNSAFE_EVENTS, EpisodeResult, accepts_obs, run_episode
+from safefilter.loop.integrate import rk4_hold
 from safefilter.loop.observe import MAP_SOURCES, EnvObserver, FootprintPrior, local_map_of, terrain_observation
 from safefilter.loop.unicycle import UnicycleRun, simulate_unicycle
 
@@ -37,6 +40,7 @@ __all__ = [
     "filter_summary",
     "simulate_unicycle",
     "UnicycleRun",
+    "rk4_hold",
 ]
 
 # needs gymnasium: imported on first access
