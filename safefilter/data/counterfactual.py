@@ -32,6 +32,7 @@ import logging
 import math
 import multiprocessing
 import time
+import warnings
 from collections.abc import Iterable
 from dataclasses import asdict
 from datetime import datetime, timezone
@@ -63,7 +64,15 @@ from safefilter.terrain.patches import PatchSpec, extract_patches
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["run_branched_drive", "collect_branches", "load_logs", "build_dataset", "terrain_digest", "CHUNK_PATTERN"]
+__all__ = [
+    "run_branched_drive",
+    "collect_branches",
+    "load_logs",
+    "build_dataset",
+    "terrain_digest",
+    "exact_terrain_digest",
+    "CHUNK_PATTERN",
+]
 
 CHUNK_PATTERN = "chunk_{:06d}.npz"
 """File name of chunk i of a collection folder."""
@@ -167,8 +176,27 @@ def run_branched_drive(
     return arrays, stats
 
 
+DIGEST_QUANTUM = 1e-6
+"""[m] Heights are rounded to this grid before hashing (:func:`terrain_digest`)."""
+
+
 def terrain_digest(difficulty: str, testbed_seed: int) -> str:
-    """A short sha256 of a generated testbed's heights: a log records it, the rebuild checks it."""
+    """A short sha256 of a generated testbed's heights on a 1 µm grid: a log records it, the rebuild checks it.
+
+    The heights are rounded to :data:`DIGEST_QUANTUM` first, so the digest does not
+    depend on the last bits of the floating-point arithmetic (vectorized math differs
+    between CPUs and numpy builds) but does change with any change of the terrain.
+    """
+    heights = np.ascontiguousarray(_testbed(difficulty, int(testbed_seed)).heightmap.heights, dtype=np.float64)
+    return hashlib.sha256(np.round(heights / DIGEST_QUANTUM).astype(np.int64).tobytes()).hexdigest()[:16]
+
+
+def exact_terrain_digest(difficulty: str, testbed_seed: int) -> str:
+    """The digest of the logs written before 2026-12-22 (key ``terrain_sha256``): the raw float bytes.
+
+    It depends on the machine's floating-point arithmetic: on another CPU it differs for
+    the same generator, so a mismatch is only a warning (see :func:`build_dataset`).
+    """
     heights = np.ascontiguousarray(_testbed(difficulty, int(testbed_seed)).heightmap.heights, dtype=np.float64)
     return hashlib.sha256(heights.tobytes()).hexdigest()[:16]
 
@@ -276,7 +304,7 @@ def collect_branches(
                     "chunk": current,
                     "drives": [s.index for s in chunks[current]],
                     "drive_stats": [asdict(r[1]) for r in pending],
-                    "terrain_sha256": {str(r[1].index): r[2] for r in pending},
+                    "terrain_digest_um": {str(r[1].index): r[2] for r in pending},
                     "seconds": time.perf_counter() - t_chunk,
                     "workers": workers,
                     "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -333,15 +361,18 @@ def _configs(meta: dict[str, Any]) -> tuple[LocalMapConfig, PatchSpec, float, st
         raise FileFormatError(f"branch log metadata lacks the collection config: {exc}") from exc
 
 
-def _drive_patches(args: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """patch_t, patch_next of one drive's kept branches (module docstring)."""
+def _drive_patches(args: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray, bool]:
+    """patch_t, patch_next of one drive's kept branches (module docstring), and whether a
+    legacy (exact-byte) terrain digest differed."""
     meta, difficulty, testbed_seed, digest, obs, obs_count, states, b_step, b_next = args
     local_cfg, patch_spec, _, _ = _configs(meta)
-    if digest is not None and terrain_digest(difficulty, testbed_seed) != digest:
+    kind, recorded = digest if digest is not None else (None, None)
+    if kind == "um" and terrain_digest(difficulty, testbed_seed) != recorded:
         raise FileFormatError(
             f"the {difficulty!r} testbed of seed {testbed_seed} is not the terrain this log was collected on "
             "(the generator changed since): collect again"
         )
+    exact_mismatch = kind == "exact" and exact_terrain_digest(difficulty, testbed_seed) != recorded
     hm = _testbed(difficulty, int(testbed_seed)).heightmap
     mapper = LocalMapper(local_cfg, hm)
     n = b_step.shape[0]
@@ -359,7 +390,7 @@ def _drive_patches(args: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
         p_t[rows] = extract_patches(local, s[[0, 1, 5]], patch_spec, z_ref=s[2], nan_unknown=True).heights
         nxt = b_next[rows]
         p_n[rows] = extract_patches(local, nxt[:, [0, 1, 5]], patch_spec, z_ref=nxt[:, 2], nan_unknown=True).heights
-    return p_t, p_n
+    return p_t, p_n, exact_mismatch
 
 
 def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) -> TransitionDataset:
@@ -385,9 +416,11 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
     keep = A["branch_certain"].all(axis=1) & np.isfinite(A["branch_state_next"]).all(axis=1)
     s_off, o_off = log.step_offsets(), log.obs_offsets()
     index_of = {int(d): i for i, d in enumerate(A["drive_id"])}
-    digests: dict[str, str] = {}
+    # ("um", digest) from logs since 2026-12-22; ("exact", digest) from older logs (raw float bytes)
+    digests: dict[str, tuple[str, str]] = {}
     for part in parts or [meta]:
-        digests.update(part.get("terrain_sha256") or {})
+        digests.update({k: ("exact", v) for k, v in (part.get("terrain_sha256") or {}).items()})
+        digests.update({k: ("um", v) for k, v in (part.get("terrain_digest_um") or {}).items()})
     jobs, rows_of = [], []
     for i in range(log.n_drives):
         rows = np.flatnonzero(keep & (A["branch_drive"] == A["drive_id"][i]))
@@ -426,6 +459,15 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
     finally:
         bar.close()
     results = [done[k] for k in range(len(jobs))]
+    legacy = sum(r[2] for r in results)
+    if legacy:
+        warnings.warn(
+            f"{legacy} of {len(results)} drives were logged with an exact-byte terrain digest that differs here: "
+            "such digests depend on the CPU's floating-point arithmetic (the same generator gives other last bits "
+            "on another machine), so the terrain cannot be told apart from a changed generator; logs written "
+            "since 2026-12-22 record a digest on a 1 µm grid that is checked strictly",
+            stacklevel=2,
+        )
     rows = np.concatenate(rows_of) if rows_of else np.zeros(0, dtype=np.int64)
     if results:
         patch_t = np.concatenate([r[0] for r in results])

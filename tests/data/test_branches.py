@@ -8,7 +8,14 @@ import pytest
 from safefilter.data.branch_log import LOG_FIELDS, BranchLog
 from safefilter.data.branches import BRANCH_KINDS, BranchConfig, branch_commands, run_branch
 from safefilter.data.collect import CollectConfig, plan_drives, run_drive, start_drive
-from safefilter.data.counterfactual import build_dataset, collect_branches, load_logs, run_branched_drive
+from safefilter.data.counterfactual import (
+    build_dataset,
+    collect_branches,
+    exact_terrain_digest,
+    load_logs,
+    run_branched_drive,
+    terrain_digest,
+)
 from safefilter.data.dataset import DIFFICULTY_NAMES, REASON_FLAGS
 from safefilter.errors import ConfigError, FileFormatError, InputError
 
@@ -193,11 +200,18 @@ def test_collection_in_chunks_resumes_and_refuses_another_config(tmp_path):
         np.testing.assert_array_equal(after[name], before[name])
     # each chunk names the terrain it drove on; a rebuild on another terrain is refused
     meta = BranchLog.load(paths[0]).metadata
-    assert set(meta["terrain_sha256"]) == {"0", "1"}
+    assert meta["terrain_digest_um"] == {"0": terrain_digest("medium", 0), "1": terrain_digest("medium", 0)}
     bad = BranchLog.load(paths[0])
-    bad.metadata["terrain_sha256"]["0"] = "0" * 16
+    bad.metadata["terrain_digest_um"]["0"] = "0" * 16
     with pytest.raises(FileFormatError, match="generator changed"):
         build_dataset(BranchLog.concat([bad]), progress=False)
+    # a log of before 2026-12-22 carries the exact-byte digest: a mismatch warns (it differs across CPUs)
+    legacy = BranchLog.load(paths[0])
+    legacy.metadata["terrain_sha256"] = {"0": "0" * 16, "1": exact_terrain_digest("medium", 0)}
+    del legacy.metadata["terrain_digest_um"]
+    with pytest.warns(UserWarning, match="1 of 2 drives .* exact-byte terrain digest"):
+        ds = build_dataset(BranchLog.concat([legacy]), progress=False)
+    assert len(ds) == len(build_dataset(BranchLog.load(paths[0]), progress=False))
     with pytest.raises(ConfigError, match="branch_config"):
         collect_branches(
             3, seed=2, out_dir=tmp_path, config=cfg, branch=BranchConfig(every=5), chunk_size=2, progress=False
