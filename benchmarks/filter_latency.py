@@ -44,8 +44,8 @@ import argparse
 import importlib.util
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -468,6 +468,125 @@ def bench_many_rows(n_iter: int, seed: int) -> dict:
     return dict(table=table, solvers=solvers)
 
 
+# ------------------------------------------------------------------------------ 8. T-CBF on an episode
+class _Recorder:
+    """A filter wrapper that keeps every (u_nom, observation pieces) pair it is given."""
+
+    def __init__(self, flt: SafetyFilter) -> None:
+        self.flt, self.rows = flt, []
+
+    def filter(self, u_nom, obs):
+        self.rows.append((np.array(u_nom, dtype=float), obs.state.copy(), obs.heightmap, obs.last_command.copy(), obs.dt))
+        return self.flt.filter(u_nom, obs)
+
+    def reset(self) -> None:
+        self.flt.reset()
+
+    @property
+    def barriers(self):
+        return self.flt.barriers
+
+
+def tcbf_episode_cases(steps: int = 120, testbeds: int = 2, seed: int = 0) -> list[tuple]:
+    """(u_nom, state, local map, last command, dt) along T-CBF-filtered MPPI drives (K = 800, T = 10,
+    slack policy, as benchmarks/closed_loop.py) on medium *training-split* testbeds (seeds from 200 on)."""
+    from safefilter.barriers.tcbf import TCBFBarrier, load_default
+    from safefilter.loop.episode import run_episode
+    from safefilter.nominal import GoalStabilityMPC
+    from safefilter.sim import TerrainEnv
+    from safefilter.terrain.generate import generate, testbed_seeds
+
+    box = ((-0.8, -1.5), (1.0, 1.5))
+    rows: list[tuple] = []
+    for tb_seed in testbed_seeds("medium", testbeds, split="train", offset=200):
+        tb = generate("medium", seed=tb_seed)
+        env = TerrainEnv(heightmap=tb.heightmap, start=tb.start, goal=tb.goal, timeout=30.0)
+        planner = GoalStabilityMPC(samples=800, horizon=10, u_min=box[0], u_max=box[1])
+        rec = _Recorder(SafetyFilter([TCBFBarrier(load_default())], *box, on_infeasible="slack"))
+        run_episode(env, planner, rec, seed=seed, max_steps=steps)
+        rows += rec.rows
+    return rows
+
+
+def bench_tcbf(cases: list[tuple], reps: int) -> dict:
+    """filter() of the shipped T-CBF on fresh observations (the cache emptied before each call), with
+    the verify pass keeping its graph (today) and without (every evaluation anew), interleaved with
+    the network's own forward + backward at batch 1 (gradients w.r.t. the patch and u, as in the
+    filter, where the patch depends on u) on the patches of the same observations."""
+    from safefilter.barriers.observation import TerrainObservation
+    from safefilter.barriers.tcbf import TCBFBarrier, load_default
+    from safefilter.filter.engine import SingleEvaluator
+    from safefilter.terrain.patches import extract_patches_torch
+
+    box = ((-0.8, -1.5), (1.0, 1.5))
+    bar = TCBFBarrier(load_default())
+    flt = SafetyFilter([bar], *box, on_infeasible="slack")
+    obs = [TerrainObservation(state=s, heightmap=hm, last_command=lc, dt=dt) for _, s, hm, lc, dt in cases]
+    inputs = []
+    for o in obs:
+        prep = bar._prepare(o)
+        with torch.no_grad():
+            patch = extract_patches_torch(
+                prep.map_tensor, prep.state[[0, 1, 5]][None], bar.patch_spec, z_ref=prep.state[2:3], nan_unknown=True
+            ).heights
+        inputs.append((patch, torch.tensor(o.last_command, dtype=bar.dtype)[None], prep.state[3:5][None]))
+        o.cache.clear()
+    count = {"h_next": 0, "backward": 0}
+    real_h_next, real_grad = TCBFBarrier.h_next, torch.autograd.grad
+
+    def counted_h_next(self, o, u):
+        count["h_next"] += 1
+        return real_h_next(self, o, u)
+
+    def counted_grad(*a, **k):
+        count["backward"] += 1
+        return real_grad(*a, **k)
+
+    statuses: dict = {}
+
+    def call(reuse: bool) -> Callable[[int], object]:
+        def fn(i: int) -> None:
+            k = i % len(obs)
+            obs[k].cache.clear()
+            SingleEvaluator.reuse_verify = reuse
+            r = flt.filter(cases[k][0], obs[k])
+            statuses.setdefault(reuse, []).append(r.status.value)
+
+        return fn
+
+    def net_fwd_bwd(i: int) -> None:
+        patch, u, att = inputs[i % len(inputs)]
+        p, uu = patch.clone().requires_grad_(True), u.clone().requires_grad_(True)
+        real_grad(bar.model(p, uu, att).sum(), (p, uu))
+
+    def net_fwd(i: int) -> None:
+        patch, u, att = inputs[i % len(inputs)]
+        with torch.no_grad():
+            bar.model(patch, u, att)
+
+    count_of = {}
+    try:
+        TCBFBarrier.h_next = counted_h_next  # type: ignore[method-assign]
+        torch.autograd.grad = counted_grad  # type: ignore[assignment]
+        for reuse in (False, True):  # passes per call over one sweep of the episode
+            count.update(h_next=0, backward=0)
+            for i in range(len(obs)):
+                call(reuse)(i)
+            count_of[reuse] = (count["h_next"] / len(obs), count["backward"] / len(obs))
+    finally:
+        TCBFBarrier.h_next = real_h_next  # type: ignore[method-assign]
+        torch.autograd.grad = real_grad  # type: ignore[assignment]
+    statuses.clear()
+    times = time_interleaved(
+        {"reuse": call(True), "plain": call(False), "net_fwd_bwd": net_fwd_bwd, "net_fwd": net_fwd},
+        count=reps * len(obs),
+        warmup=10,
+    )
+    SingleEvaluator.reuse_verify = True
+    share = {k: {s: v.count(s) / len(v) for s in set(v)} for k, v in statuses.items()}
+    return {k: stats(v) for k, v in times.items()} | {"passes": count_of, "n_obs": len(obs), "statuses": share}
+
+
 # ------------------------------------------------------------------------------ main
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -475,14 +594,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-qp", action="store_true", help="skip the QP backend section")
     parser.add_argument(
-        "--sections", default="1,2,3,4,5,6,7", help="comma-separated section numbers to run (default: all)"
+        "--sections", default="1,2,3,4,5,6,7,8", help="comma-separated section numbers to run (default: all)"
     )
     args = parser.parse_args(argv)
     wanted = {int(k) for k in args.sections.split(",") if k.strip()}
     torch.set_num_threads(1)
     n = args.n_iter
 
-    section_of = dict(qp=1, analytic=2, autograd=3, cnn=4, batch=5, control_affine=6, many_rows=7)
+    section_of = dict(qp=1, analytic=2, autograd=3, cnn=4, batch=5, control_affine=6, many_rows=7, tcbf=8)
     steps = ["cases"] + [k for k, v in section_of.items() if v in wanted]
     bar = tqdm(steps, desc="filter latency", leave=False, file=sys.stderr)
     results: dict = {}
@@ -504,6 +623,8 @@ def main(argv: list[str] | None = None) -> None:
             results["control_affine"] = bench_control_affine(n, args.seed)
         elif step == "many_rows":
             results["many_rows"] = bench_many_rows(n, args.seed)
+        elif step == "tcbf":
+            results["tcbf"] = bench_tcbf(tcbf_episode_cases(seed=args.seed), reps=max(1, n // 2000))
 
     print(f"safefilter filter latency — torch {torch.__version__}, 1 thread; µs (median / p99)")
     print(f"cases: {len(cases)} (state, u_nom) pairs where the unicycle example's filter projects\n")
@@ -584,6 +705,19 @@ def _report(results: dict) -> None:
                          ("vector_50", "one 50-row FunctionBarrier (autograd, osqp)")):
             r = mr["table"][k]
             print(f"   {label:<46} {r['t'][0]:9.1f} / {r['t'][1]:9.1f}   ({r['projected']:.0%} projected)")
+    if "tcbf" in results:
+        t = results["tcbf"]
+        ref = t["net_fwd_bwd"][0]
+        shares = ", ".join(f"{k} {v:.0%}" for k, v in sorted(t["statuses"][True].items()))
+        print(f"\n8. filter(), shipped T-CBF on {t['n_obs']} fresh observations of two MPPI drives (medium training "
+              f"testbeds; slack policy; {shares}), interleaved, µs median / p99")
+        print(f"   network forward, batch 1:            {t['net_fwd'][0]:9.1f} / {t['net_fwd'][1]:9.1f}")
+        print(f"   network forward + backward (patch, u): {ref:7.1f} / {t['net_fwd_bwd'][1]:9.1f}")
+        for key, label in (("plain", "every evaluation anew"), ("reuse", "verify pass keeps its graph")):
+            hn, bw = t["passes"][key == "reuse"]
+            print(f"   filter(), {label:<27} {t[key][0]:9.1f} / {t[key][1]:9.1f}   ({t[key][0] / ref:5.2f}× the network's "
+                  f"fwd+bwd; h_next {hn:.2f}, backward {bw:.2f} per call, h_now besides)")
+        print("   targets: ≤ 2000 µs and ≤ 2.5× the network's fwd+bwd")
 
 
 if __name__ == "__main__":

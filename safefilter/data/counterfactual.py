@@ -444,7 +444,7 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
     bar = tqdm(total=len(jobs), desc="patches", unit="drive", disable=not progress)
     # drives of one testbed one after another: each terrain is generated once per process
     order = sorted(range(len(jobs)), key=lambda k: (jobs[k][1], jobs[k][2]))
-    done: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    done: dict[int, tuple[np.ndarray, np.ndarray, bool]] = {}
     try:
         if workers == 1 or len(jobs) <= 1:
             for k in order:

@@ -11,9 +11,11 @@ an m × k layout for per-barrier values), the engine repeats:
    condition, its cuts start again from there (counts as a linearization);
 4. **verify** the true (nonlinear) condition at each answer (values already
    known at a linearization point are not evaluated again): PROJECTED when it
-   holds within ``tol``;
+   holds within ``tol``. Autograd barriers are checked with their graph kept
+   (a lazy linearization, :meth:`Evaluator.verify`);
 5. **re-linearize** at the answers that failed, at most ``max_relinearizations``
-   times, and go back to 1.
+   times, and go back to 1. At a failed answer the kept graph gives the
+   gradient with one backward pass: no point is evaluated twice.
 
 Commands that leave the loop without a verified answer are handed back with a
 reason, their last rows and all their cuts, for the infeasibility policy.
@@ -33,6 +35,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from safefilter.barriers.checked import (
+    checked_begin_linearize,
+    checked_begin_linearize_batch,
+    checked_gradient,
     checked_linearize,
     checked_linearize_batch,
     checked_next,
@@ -60,15 +65,29 @@ class Evaluator(Protocol):
         """Values (m, k) at the commands U (k, n) of ``rows``."""
         ...
 
+    def verify(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Values (m, k) at the QP's answers U (k, n); may keep what a linearization at the same
+        commands needs (the engine linearizes the failing answers next)."""
+        ...
+
 
 class SingleEvaluator:
     """One command, one observation: the barriers' single-command checked calls.
 
     ``sizes`` holds None per scalar barrier and the row count m per vector barrier;
     values and gradients come out as one row per scalar barrier and m per vector one.
+
+    :meth:`verify` evaluates autograd barriers with their graph kept (a lazy
+    linearization): when the answer fails and the engine linearizes at that same
+    command, the kept graph gives the gradient with one backward pass and the point
+    is not evaluated a second time. Own-gradient barriers are evaluated without
+    gradient there (their linearization is eager, so keeping it would cost more).
     """
 
-    __slots__ = ("barriers", "obs", "sizes", "vector", "seconds")
+    __slots__ = ("barriers", "obs", "sizes", "vector", "seconds", "_kept_u", "_kept", "forwards")
+
+    reuse_verify = True
+    """Class switch of the kept verify graph (tests compare both ways)."""
 
     def __init__(self, barriers: Sequence[Any], obs: Any, sizes: Sequence[int | None] | None = None) -> None:
         self.barriers = barriers
@@ -76,10 +95,29 @@ class SingleEvaluator:
         self.sizes = tuple(sizes) if sizes is not None else (None,) * len(barriers)
         self.vector = any(r is not None for r in self.sizes)
         self.seconds = 0.0
+        self._kept_u: np.ndarray | None = None
+        self._kept: list = []
+        self.forwards = 0  # barrier evaluations at a new command (values, linearizations)
+
+    def _stack(self, vals: list, n: int) -> tuple[np.ndarray, Any]:
+        if self.vector:
+            return (np.concatenate([np.reshape(v, -1) for v in vals]) if vals else np.empty(0))[:, None], None
+        return np.array([[v] for v in vals]), None
 
     def linearize(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = perf_counter()
-        lins = [checked_linearize(bar, self.obs, U[0], r) for bar, r in zip(self.barriers, self.sizes)]
+        u = U[0]
+        kept = self._kept if self._kept_u is not None and np.array_equal(self._kept_u, u) else None
+        lins = []
+        for i, (bar, r) in enumerate(zip(self.barriers, self.sizes)):
+            lz = kept[i] if kept is not None else None
+            if lz is not None:
+                shape = u.shape if r is None else (r, u.shape[0])
+                lins.append((lz.value, checked_gradient(bar, lz, shape)))
+            else:
+                lins.append(checked_linearize(bar, self.obs, u, r))
+                self.forwards += 1
+        self._kept_u, self._kept = None, []  # the graphs are spent
         self.seconds += perf_counter() - t
         if self.vector:
             n = U.shape[1]
@@ -88,13 +126,33 @@ class SingleEvaluator:
             return V[:, None], G[:, None, :]
         return np.array([[v] for v, _ in lins]), np.array([[g] for _, g in lins])
 
+    def verify(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Values (m, 1) at U (1, n), keeping the autograd barriers' graphs for a linearization there."""
+        if not self.reuse_verify:
+            return self.evaluate(rows, U)
+        t = perf_counter()
+        u = U[0]
+        vals: list = []
+        kept: list[Any] = []
+        for bar, r in zip(self.barriers, self.sizes):
+            if getattr(bar, "own_gradient", False):
+                vals.append(checked_next(bar, self.obs, u, r))
+                kept.append(None)
+            else:
+                lz = checked_begin_linearize(bar, self.obs, u, r)
+                vals.append(lz.value)
+                kept.append(lz)
+        self.forwards += len(self.barriers)
+        self._kept_u, self._kept = u.copy(), kept
+        out = self._stack(vals, U.shape[1])[0]
+        self.seconds += perf_counter() - t
+        return out
+
     def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
         t = perf_counter()
-        if self.vector:
-            vals = [checked_next(bar, self.obs, U[0], r) for bar, r in zip(self.barriers, self.sizes)]
-            out = (np.concatenate([np.reshape(v, -1) for v in vals]) if vals else np.empty(0))[:, None]
-        else:
-            out = np.array([[checked_next(bar, self.obs, U[0])] for bar in self.barriers])
+        vals = [checked_next(bar, self.obs, U[0], r) for bar, r in zip(self.barriers, self.sizes)]
+        self.forwards += len(self.barriers)
+        out = self._stack(vals, U.shape[1])[0]
         self.seconds += perf_counter() - t
         return out
 
@@ -104,10 +162,14 @@ class BatchEvaluator:
     batch (rows not asked for sit at ``base``, commands inside the box) and the rows asked
     for are taken out. Row i of the batch pairs with robot i of a B-robot observation.
 
-    The engine's command j is batch row ``index[j]``.
+    The engine's command j is batch row ``index[j]``. :meth:`verify` keeps the autograd
+    barriers' graphs of its batch, as :class:`SingleEvaluator` does.
     """
 
-    __slots__ = ("barriers", "obs", "base", "index", "sizes", "seconds")
+    __slots__ = ("barriers", "obs", "base", "index", "sizes", "seconds", "_kept_full", "_kept", "forwards")
+
+    reuse_verify = True
+    """Class switch of the kept verify graph (tests compare both ways)."""
 
     def __init__(
         self,
@@ -123,6 +185,9 @@ class BatchEvaluator:
         self.index = index
         self.sizes = tuple(sizes) if sizes is not None else (None,) * len(barriers)
         self.seconds = 0.0
+        self._kept_full: np.ndarray | None = None
+        self._kept: list = []
+        self.forwards = 0
 
     def _full(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         full = self.base.copy()
@@ -130,32 +195,73 @@ class BatchEvaluator:
         full[at] = U
         return full, at
 
+    def _rows_of(self, parts: list, B: int, n: int | None) -> np.ndarray:
+        """Per-barrier (B,)/(B, r) values or (B, n)/(B, r, n) gradients as (m, B[, n])."""
+        tail = () if n is None else (n,)
+        m = sum(1 if r is None else r for r in self.sizes)
+        out = np.empty((m, B) + tail)
+        i = 0
+        for a, r in zip(parts, self.sizes):
+            if r is None:
+                out[i] = a
+                i += 1
+            else:
+                out[i : i + r] = np.moveaxis(np.reshape(a, (B, r) + tail), 1, 0)
+                i += r
+        return out
+
     def linearize(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = perf_counter()
         full, at = self._full(rows, U)
-        m, (B, n) = sum(1 if r is None else r for r in self.sizes), full.shape
-        V, G = np.empty((m, B)), np.empty((m, B, n))
-        i = 0
-        for bar, r in zip(self.barriers, self.sizes):
-            v, g = checked_linearize_batch(bar, self.obs, full, r)
-            if r is None:
-                V[i], G[i] = v, g
-                i += 1
-            else:  # (B, r), (B, r, n)
-                V[i : i + r], G[i : i + r] = v.T, g.transpose(1, 0, 2)
-                i += r
+        B, n = full.shape
+        kept = self._kept if self._kept_full is not None and np.array_equal(self._kept_full[at], U) else None
+        vals, grads = [], []
+        for i, (bar, r) in enumerate(zip(self.barriers, self.sizes)):
+            lz = kept[i] if kept is not None else None
+            if lz is not None:  # the verify pass at these commands kept its graph
+                v, g = lz.value, checked_gradient(bar, lz, (B, n) if r is None else (B, r, n))
+            else:
+                v, g = checked_linearize_batch(bar, self.obs, full, r)
+                self.forwards += 1
+            vals.append(v)
+            grads.append(g)
+        if kept is not None:
+            self._kept_full, self._kept = None, []
+        V, G = self._rows_of(vals, B, None), self._rows_of(grads, B, n)
         self.seconds += perf_counter() - t
         return V[:, at], G[:, at]
+
+    def verify(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Values (m, k) at the answers U (k, n), keeping the autograd barriers' graphs of the batch."""
+        if not self.reuse_verify:
+            return self.evaluate(rows, U)
+        t = perf_counter()
+        full, at = self._full(rows, U)
+        B = full.shape[0]
+        vals: list = []
+        kept: list[Any] = []
+        for bar, r in zip(self.barriers, self.sizes):
+            if getattr(bar, "own_gradient", False):
+                vals.append(checked_next_batch(bar, self.obs, full, r))
+                kept.append(None)
+            else:
+                lz = checked_begin_linearize_batch(bar, self.obs, full, r)
+                vals.append(lz.value)
+                kept.append(lz)
+        self.forwards += len(self.barriers)
+        self._kept_full, self._kept = full, kept
+        V = self._rows_of(vals, B, None)
+        self.seconds += perf_counter() - t
+        return V[:, at]
 
     def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
         t = perf_counter()
         full, at = self._full(rows, U)
         B = full.shape[0]
-        parts = [
-            np.reshape(checked_next_batch(bar, self.obs, full, r), (B, -1)).T
-            for bar, r in zip(self.barriers, self.sizes)
-        ]
-        V = np.concatenate(parts) if parts else np.empty((0, B))
+        V = self._rows_of(
+            [checked_next_batch(bar, self.obs, full, r) for bar, r in zip(self.barriers, self.sizes)], B, None
+        )
+        self.forwards += len(self.barriers)
         self.seconds += perf_counter() - t
         return V[:, at]
 
@@ -329,9 +435,9 @@ def run_cuts(
             if at_lin is not None and at_lin.any():
                 Hx = lin_V[:, rsel].copy()
                 if not at_lin.all():
-                    Hx[:, ~at_lin] = ev.evaluate(rows[~at_lin], X[~at_lin])
+                    Hx[:, ~at_lin] = ev.verify(rows[~at_lin], X[~at_lin])
             else:
-                Hx = ev.evaluate(rows, X)
+                Hx = ev.verify(rows, X)
             run.h_next[:, rsel] = Hx
             margins = Hx - thr[:, rsel]
             if margins.min(initial=np.inf) >= ntol:  # every answer verified

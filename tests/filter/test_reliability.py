@@ -160,10 +160,11 @@ class _RaisingBackward(torch.autograd.Function):
         # the value is fine at u_nom but the gradient pass raises
         (FunctionBarrier(h_now=lambda o: 0.0, h_next=lambda o, u: 0.5 - _RaisingBackward.apply(u)[..., 0],
                          gamma=0.5, name="bwd"), "raised in the gradient of h_next: RuntimeError: backward exploded"),
-        # NaN only at the QP's answer (u0 < 0.6), not at u_nom: caught at the check
+        # NaN only at the QP's answer (u0 < 0.6), not at u_nom: caught at the check (a pass that
+        # keeps its graph for the next cut)
         (FunctionBarrier(h_now=lambda o: 0.0,
                          h_next=lambda o, u: torch.where(u[..., 0] < 0.6, torch.nan, 0.5 - u[..., 0]),
-                         gamma=0.5, name="nan_at_answer"), "evaluate_next returned a non-finite"),
+                         gamma=0.5, name="nan_at_answer"), "'nan_at_answer': h_next returned a non-finite"),
         (FunctionBarrier(h_now=lambda o: "high", h_next=lambda o, u: 0.5 - u[..., 0], gamma=0.5, name="str"),
          "h_now returned str, not a number"),
         (FunctionBarrier(h_now=lambda o: 0.0, h_next=lambda o, u: [0.5], gamma=0.5, name="list"),
