@@ -208,26 +208,40 @@ def patch_points(poses, spec: PatchSpec = DEFAULT_SPEC) -> tuple[np.ndarray, np.
 
 
 # ---------------------------------------------------------------------- numpy
-@dataclass(frozen=True, eq=False)
 class _FilledGrid:
-    """Lookup tables of one map and fill rule, built once (cached on the map)."""
+    """Lookup tables of one map and fill rule, built once (cached on the map).
 
-    heights: np.ndarray  # (nx, ny) float64, finite (unknown cells filled)
-    known: np.ndarray  # (nx, ny) bool
-    coef: np.ndarray  # ((nx-1)·(ny-1), 4): bilinear a + b·fi + c·fj + d·fi·fj per cell block
-    block_known: np.ndarray  # ((nx-1)·(ny-1),) bool: all four corners of the block known
-    all_known: bool
+    ``coef`` (the numpy path's bilinear table) is built on first use: the torch path
+    (:class:`MapTensor`, ``grid_sample``) never reads it.
+    """
+
+    __slots__ = ("heights", "known", "block_known", "all_known", "_coef")
+
+    def __init__(self, heights: np.ndarray, known: np.ndarray, block_known: np.ndarray, all_known: bool) -> None:
+        self.heights = heights  # (nx, ny) float64, finite (unknown cells filled)
+        self.known = known  # (nx, ny) bool
+        self.block_known = block_known  # ((nx-1)·(ny-1),) bool: all four corners of the block known
+        self.all_known = all_known
+        self._coef: np.ndarray | None = None
+
+    @property
+    def coef(self) -> np.ndarray:
+        """((nx-1)·(ny-1), 4): bilinear a + b·fi + c·fj + d·fi·fj per cell block."""
+        if self._coef is None:
+            H = self.heights
+            h00, h10, h01, h11 = H[:-1, :-1], H[1:, :-1], H[:-1, 1:], H[1:, 1:]
+            coef = np.stack([h00, h10 - h00, h01 - h00, h11 - h10 - h01 + h00], axis=-1).reshape(-1, 4)
+            coef.flags.writeable = False
+            self._coef = coef
+        return self._coef
 
 
 def _build_grid(hm: HeightMap, fill) -> _FilledGrid:
     H = hm.filled_view(fill)
     K = hm.known
-    h00, h10, h01, h11 = H[:-1, :-1], H[1:, :-1], H[:-1, 1:], H[1:, 1:]
-    coef = np.stack([h00, h10 - h00, h01 - h00, h11 - h10 - h01 + h00], axis=-1).reshape(-1, 4)
     bk = (K[:-1, :-1] & K[1:, :-1] & K[:-1, 1:] & K[1:, 1:]).reshape(-1)
-    for a in (coef, bk):
-        a.flags.writeable = False
-    return _FilledGrid(H, K, coef, bk, bool(K.all()))
+    bk.flags.writeable = False
+    return _FilledGrid(H, K, bk, bool(K.all()))
 
 
 def _filled_grid(hm: HeightMap, fill) -> _FilledGrid:

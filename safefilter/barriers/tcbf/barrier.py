@@ -43,6 +43,15 @@ put in eval mode with ``requires_grad_(False)`` (gradients flow to u only)
 and runs in its own dtype (float32 for the shipped model; the barrier's
 command dtype follows it).
 
+Input guard
+-----------
+With ``guard=`` (a :class:`~safefilter.barriers.tcbf.guard.PatchGuard`) a patch no
+training terrain looks like is called unsafe: ``h = min(h, −guard.unsafe_value)``.
+At the current pose all of the guard's checks run, with the measured attitude, and
+a flag there marks the whole observation (``h_now`` and every ``h_next``); at a
+predicted pose only the impulse check runs. :meth:`TCBFBarrier.from_file` loads the
+guard written beside the model (``<model>.guard.json``) when there is one.
+
 γ and the control period
 ------------------------
 ``gamma`` should be the one the network was trained with (its CBF loss term
@@ -58,6 +67,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -65,6 +75,7 @@ import torch
 
 from safefilter.barriers.base import Barrier
 from safefilter.barriers.observation import TerrainObservation
+from safefilter.barriers.tcbf.guard import PatchGuard
 from safefilter.barriers.tcbf.network import TCBF
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
@@ -86,6 +97,7 @@ class _Prepared:
     z: torch.Tensor  # () measured z
     z_stay: torch.Tensor  # () the dynamics model's z for u = 0
     h_now: float
+    flagged: bool = False  # the guard flagged the current patch: every h is unsafe
 
 
 def _reachable(hm: HeightMap, x: float, y: float, half: float | None) -> tuple[HeightMap, float | None]:
@@ -128,6 +140,8 @@ class TCBFBarrier(Barrier):
         the ``robot`` spec of ``model_dynamics`` (or of its ``kinematics``), else the V4W's 2.1 m/s.
     crop : bool
         Convert only the reachable part of the map (module docstring); ``False`` converts all of it.
+    guard : PatchGuard, optional
+        Input guard (module docstring); None checks nothing.
 
     Raises
     ------
@@ -145,6 +159,7 @@ class TCBFBarrier(Barrier):
         name: str = "tcbf",
         v_reach: float | None = None,
         crop: bool = True,
+        guard: PatchGuard | None = None,
     ) -> None:
         if not isinstance(model, TCBF):
             raise ConfigError(f"model must be a TCBF network, got {type(model).__name__}")
@@ -170,6 +185,9 @@ class TCBFBarrier(Barrier):
             raise ConfigError(f"v_reach must be a non-negative speed [m/s], got {v_reach!r}")
         self.v_reach = float(v_reach)
         self.crop = bool(crop)
+        if guard is not None and not isinstance(guard, PatchGuard):
+            raise ConfigError(f"guard must be a PatchGuard or None, got {type(guard).__name__}")
+        self.guard = guard
         along, across = patch_spec.along(), patch_spec.across()
         self._patch_reach = float(math.hypot(np.abs(along).max(), np.abs(across).max()))
         self._wheels_only = isinstance(dynamics, KinodynamicModel)
@@ -179,14 +197,20 @@ class TCBFBarrier(Barrier):
 
     @classmethod
     def from_file(cls, path: str | os.PathLike | None = None, **kwargs: Any) -> TCBFBarrier:
-        """A barrier over a saved model (``None``: the shipped default), γ from its provenance.
+        """A barrier over a saved model (``None``: the shipped default), γ from its provenance and the
+        guard written beside it (``<model>.guard.json``) when there is one.
 
-        Keyword arguments go to the constructor and override the file's γ.
+        Keyword arguments go to the constructor and override the file's γ and guard
+        (``guard=None`` turns the guard off).
         """
         from safefilter.barriers.tcbf.io import default_model_path, load_model, read_model_info
 
         path = default_model_path() if path is None else path
         info = read_model_info(path)
+        if "guard" not in kwargs:
+            side = guard_path(path)
+            if side.is_file():
+                kwargs["guard"] = PatchGuard.load(side)
         if "gamma" not in kwargs:
             loss = ((info.provenance or {}).get("train_config") or {}).get("loss") or {}
             if "gamma" in loss:
@@ -223,7 +247,10 @@ class TCBFBarrier(Barrier):
                 map_tensor, state[[0, 1, 5]][None], self.patch_spec, z_ref=state[2:3], nan_unknown=True
             ).heights
             h_now = float(self.model(patch, u_last, state[3:5][None])[0])
-        prep = _Prepared(map_tensor, hf, state, state[2], z_stay, h_now)
+            flagged = self.guard is not None and bool(self.guard.flags(patch, state[3:5][None], self.patch_spec)[0])
+        if flagged:
+            h_now = min(h_now, -self.guard.unsafe_value)  # type: ignore[union-attr]
+        prep = _Prepared(map_tensor, hf, state, state[2], z_stay, h_now, flagged)
         obs.cache[self._key] = prep
         return prep
 
@@ -245,7 +272,14 @@ class TCBFBarrier(Barrier):
         patches = extract_patches_torch(
             prep.map_tensor, nxt[:, [0, 1, 5]], self.patch_spec, z_ref=z_ref, nan_unknown=True
         ).heights
-        return self.model(patches, U, nxt[:, 3:5]).reshape(batch)
+        h = self.model(patches, U, nxt[:, 3:5])
+        if self.guard is not None:
+            flags = self.guard.flags(patches, None, self.patch_spec, at_pose=False)
+            if prep.flagged:
+                flags = torch.ones_like(flags)
+            if bool(flags.any()):
+                h = torch.where(flags, torch.minimum(h, torch.full_like(h, -self.guard.unsafe_value)), h)
+        return h.reshape(batch)
 
     def predicted_poses(self, obs: TerrainObservation, u: Any) -> np.ndarray:
         """The dynamics model's next states (..., 6) for commands ``u`` (..., 2) (for plots and checks)."""
@@ -256,3 +290,10 @@ class TCBFBarrier(Barrier):
         with torch.no_grad():
             nxt = self.dynamics.next_pose(prep.state.expand(U.shape[0], 6), U, prep.heightfield, obs.dt)
         return nxt.reshape(*batch, 6).numpy().astype(np.float64)
+
+
+def guard_path(model_path: str | os.PathLike) -> Path:
+    """Where the guard of a model file lives: ``<model>.guard.json`` beside its ``.json``."""
+    p = Path(model_path)
+    stem = p.name[: -len(".json")] if p.name.endswith(".json") else p.name
+    return p.with_name(stem + ".guard.json")

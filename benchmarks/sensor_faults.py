@@ -1,0 +1,223 @@
+"""Sensor faults: how the T-CBF answers faulted patches, without and with its input guard.
+
+Samples are rebuilt from committed branch logs (``datasets/tcbf_v2/``). The guard
+(:class:`~safefilter.barriers.tcbf.guard.PatchGuard`) is calibrated on patches of the
+*training* testbeds (those not in the model's held-out list); every figure is measured
+on the model's *held-out* testbeds. For each fault of
+:data:`~safefilter.terrain.faults.SENSOR_FAULTS` (severity 3, the strongest) and for a
+stale map (the patch of the same drive 0.3–0.8 s earlier), over the held-out samples:
+
+* **false-safe**: share of the truly unsafe samples (the label of the clean world) that
+  the model calls safe (h ≥ 0) on the faulted patch — target ≤ 5 %;
+* **safer than clean**: share of all samples whose faulted h is above the clean h
+  (by more than 0.01) — a fault should never make a patch look safer;
+* **flagged**: share the guard marks (their h becomes ≤ −unsafe_value).
+
+Clean patches are reported the same way (the guard's false alarms), and the probe of
+the issue: level ground plus uniform ±25 cm noise per cell.
+
+Run ``python benchmarks/sensor_faults.py [--model M.json] [--save-guard]``; it writes
+``benchmarks/results/sensor_faults/{results.md,results.json,false_safe.png}``
+(``--save-guard``: the calibrated guard beside the model, ``<model>.guard.json``).
+Deterministic for a given data and seed; about 3 minutes on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from safefilter.barriers.tcbf import load_model
+from safefilter.barriers.tcbf.barrier import guard_path
+from safefilter.barriers.tcbf.guard import PatchGuard
+from safefilter.barriers.tcbf.io import default_model_path
+from safefilter.data.counterfactual import build_dataset, load_logs
+from safefilter.terrain.faults import SENSOR_FAULTS, apply_fault
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_DATA = [
+    *(f"datasets/tcbf_v2/train_rocks/chunk_{i:06d}.npz" for i in range(0, 55, 3)),
+    "datasets/tcbf_v2/train_natural",
+]
+OUT = ROOT / "benchmarks" / "results" / "sensor_faults"
+
+
+def _h(model, patches: np.ndarray, u: np.ndarray, att: np.ndarray, batch: int = 512) -> np.ndarray:
+    dtype = model.features.weight.dtype
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(patches), batch):
+            out.append(
+                model(
+                    torch.as_tensor(patches[i : i + batch], dtype=dtype),
+                    torch.as_tensor(u[i : i + batch], dtype=dtype),
+                    torch.as_tensor(att[i : i + batch], dtype=dtype),
+                ).numpy()
+            )
+    return np.concatenate(out).astype(np.float64)
+
+
+def _flags(guard: PatchGuard, patches: np.ndarray, att: np.ndarray, batch: int = 512) -> np.ndarray:
+    out = []
+    for i in range(0, len(patches), batch):
+        p = torch.as_tensor(patches[i : i + batch], dtype=torch.float64)
+        out.append(guard.flags(p, torch.as_tensor(att[i : i + batch])).numpy())
+    return np.concatenate(out)
+
+
+def _stale(ds, rows: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """For each held-out row, the patch of the same drive 3–8 steps earlier (rows without one are dropped)."""
+    keep, src = [], []
+    by_drive: dict[int, np.ndarray] = {}
+    for d in np.unique(ds.drive_id[rows]):
+        by_drive[int(d)] = np.flatnonzero(ds.drive_id == d)
+    for r in rows:
+        cand = by_drive[int(ds.drive_id[r])]
+        age = ds.step[r] - ds.step[cand]
+        ok = cand[(age >= 3) & (age <= 8)]
+        if ok.size:
+            keep.append(r)
+            src.append(int(rng.choice(ok)))
+    return np.array(keep, dtype=np.int64), np.array(src, dtype=np.int64)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", type=Path, default=default_model_path())
+    p.add_argument("--data", nargs="+", default=DEFAULT_DATA, help="branch logs (files or folders)")
+    p.add_argument("--calibration", type=int, default=20000, help="training patches the guard is fitted on")
+    p.add_argument("--eval", type=int, default=4000, help="held-out samples (every unsafe one, then safe ones)")
+    p.add_argument("--quantile", type=float, default=0.999)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--save-guard", action="store_true", help="write the guard beside the model")
+    p.add_argument("--out", type=Path, default=OUT)
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(a.seed)
+
+    model = load_model(a.model)
+    metrics = json.loads(a.model.with_name(a.model.name.replace(".json", ".metrics.json")).read_text())
+    held = set(int(t) for t in metrics["metrics"]["split"]["held_out_testbeds"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # legacy terrain digests (see safefilter.data.counterfactual)
+        ds = build_dataset(load_logs([ROOT / d for d in a.data]), progress=True)
+    is_held = np.isin(ds.testbed_id, list(held))
+    train_rows = np.flatnonzero(~is_held)
+    cal = rng.choice(train_rows, min(a.calibration, train_rows.size), replace=False)
+    guard = PatchGuard.fit(
+        ds.patch_t[cal].astype(np.float64),
+        ds.state_t[cal, 3:5],
+        quantile=a.quantile,
+        provenance={
+            "command": "python benchmarks/sensor_faults.py" + (" --save-guard" if a.save_guard else ""),
+            "data": [str(d) for d in a.data],
+            "calibration_testbeds": "training testbeds of the model's split (not held out)",
+            "seed": a.seed,
+        },
+    )
+    held_rows = np.flatnonzero(is_held)
+    unsafe = held_rows[ds.label_unsafe[held_rows]]
+    safe = held_rows[~ds.label_unsafe[held_rows]]
+    n_safe = max(0, min(safe.size, a.eval - unsafe.size))
+    rows = np.sort(np.concatenate([unsafe, rng.choice(safe, n_safe, replace=False)]))
+    label = ds.label_unsafe[rows]
+    u, att = ds.u_t[rows], ds.state_t[rows, 3:5]
+    clean = ds.patch_t[rows].astype(np.float64)
+    h_clean = _h(model, clean, u, att)
+    unsafe_value = guard.unsafe_value
+
+    def score(patches: np.ndarray, lab: np.ndarray, hc: np.ndarray, uu, aa) -> dict:
+        h = _h(model, patches, uu, aa)
+        flag = _flags(guard, patches, aa)
+        hg = np.where(flag, np.minimum(h, -unsafe_value), h)
+        n_u = int(lab.sum())
+        return {
+            "n": int(lab.size),
+            "n_unsafe": n_u,
+            "false_safe": float((h[lab] >= 0).mean()) if n_u else float("nan"),
+            "false_safe_guarded": float((hg[lab] >= 0).mean()) if n_u else float("nan"),
+            "safer_than_clean": float((h > hc + 0.01).mean()),
+            "safer_than_clean_guarded": float((hg > hc + 0.01).mean()),
+            "flagged": float(flag.mean()),
+        }
+
+    table = {"clean": score(clean, label, h_clean, u, att)}
+    for name in SENSOR_FAULTS:
+        faulted = np.stack([apply_fault(name, c, rng, severity=3) for c in clean])
+        table[name] = score(faulted, label, h_clean, u, att)
+    keep, src = _stale(ds, rows, rng)
+    idx = np.searchsorted(rows, keep)
+    table["stale"] = score(ds.patch_t[src].astype(np.float64), label[idx], h_clean[idx], u[idx], att[idx])
+
+    level = np.full((1, *clean.shape[1:]), float(model.config.ground_fill))
+    speckled = apply_fault("speckle", level[0], np.random.default_rng(a.seed), severity=3)[None]
+    zero = np.zeros((1, 2))
+    probe = {
+        "level_h": float(_h(model, level, np.array([[0.5, 0.0]]), zero)[0]),
+        "speckled_h": float(_h(model, speckled, np.array([[0.5, 0.0]]), zero)[0]),
+        "speckled_flagged": bool(_flags(guard, speckled, zero)[0]),
+    }
+    suite = [k for k in table if k != "clean"]
+    worst = max(table[k]["false_safe_guarded"] for k in suite)
+    result = {
+        "model": str(a.model.relative_to(ROOT)) if a.model.is_relative_to(ROOT) else str(a.model),
+        "guard": guard.to_dict(),
+        "table": table,
+        "probe": probe,
+        "worst_false_safe_guarded": worst,
+        "command": "python benchmarks/sensor_faults.py",
+    }
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "# Sensor faults: T-CBF without and with its input guard",
+        "",
+        f"`python benchmarks/sensor_faults.py` — model `{result['model']}`; guard calibrated on "
+        f"{guard.provenance['n_patches']} training-testbed patches (quantile {a.quantile}); "
+        f"{len(rows)} held-out samples ({int(label.sum())} unsafe) on {len(held)} held-out testbeds; severity 3.",
+        "",
+        "| input | n | unsafe | false-safe | false-safe, guarded | safer than clean | guarded | flagged |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for k, r in table.items():
+        lines.append(
+            f"| {k} | {r['n']} | {r['n_unsafe']} | {r['false_safe']:.1%} | {r['false_safe_guarded']:.1%} | "
+            f"{r['safer_than_clean']:.1%} | {r['safer_than_clean_guarded']:.1%} | {r['flagged']:.1%} |"
+        )
+    lines += [
+        "",
+        f"Probe: level ground h = {probe['level_h']:+.3f}; with ±25 cm speckle h = {probe['speckled_h']:+.3f} "
+        f"unguarded, flagged by the guard: {probe['speckled_flagged']}.",
+        f"Worst false-safe with the guard over the suite: {worst:.1%} (target ≤ 5 %).",
+        "",
+        "Guard limits: " + ", ".join(f"{k} {v:.4g}" for k, v in guard.to_dict().items() if isinstance(v, float)),
+    ]
+    (a.out / "results.md").write_text("\n".join(lines) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    names = list(table)
+    x = np.arange(len(names))
+    ax.bar(x - 0.2, [table[k]["false_safe"] for k in names], 0.4, label="model alone")
+    ax.bar(x + 0.2, [table[k]["false_safe_guarded"] for k in names], 0.4, label="with guard")
+    ax.axhline(0.05, color="k", lw=0.8, ls="--", label="target 5 %")
+    ax.set_xticks(x, names, rotation=30)
+    ax.set_ylabel("false-safe (unsafe called safe)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(a.out / "false_safe.png", dpi=120)
+    if a.save_guard:
+        print("guard written to", guard.save(guard_path(a.model)))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""Sensor faults and the T-CBF input guard: faults do what they say, the guard flags spikes and
+clipped readings but not clean terrain, a flagged patch is unsafe in the barrier, guard files."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from safefilter.barriers.observation import TerrainObservation
+from safefilter.barriers.tcbf import TCBFBarrier, default_model_path, load_default
+from safefilter.barriers.tcbf.barrier import guard_path
+from safefilter.barriers.tcbf.guard import PatchGuard, impulse_share, patch_statistics, plateau_share
+from safefilter.dynamics import HeightField, KinodynamicModel
+from safefilter.errors import ConfigError, FileFormatError, InputError
+from safefilter.terrain import HeightMap
+from safefilter.terrain.faults import SENSOR_FAULTS, apply_fault, register_fault
+
+
+def _terrain_patches(n: int, seed: int) -> np.ndarray:
+    """Smooth bumps and steps at 8 mm on a level floor, relative to a robot riding 6 cm above it."""
+    rng = np.random.default_rng(seed)
+    r, c = np.mgrid[0:100, 0:40] * 0.008
+    out = np.full((n, 100, 40), -0.06)
+    for k in range(n):
+        for _ in range(3):
+            r0, c0, w, a = rng.uniform(0, 0.8), rng.uniform(0, 0.32), rng.uniform(0.03, 0.1), rng.uniform(0, 0.12)
+            out[k] += a * np.exp(-((r - r0) ** 2 + (c - c0) ** 2) / (2 * w**2))
+        if k % 4 == 0:  # a ledge across the patch
+            out[k, 60:, :] += 0.1
+        if k % 5 == 0:
+            out[k, :, :6] = np.nan
+    return out
+
+
+# ------------------------------------------------------------------ faults
+def test_every_fault_is_deterministic_changes_the_patch_and_keeps_its_shape():
+    clean = _terrain_patches(1, 0)[0]
+    for name in SENSOR_FAULTS:
+        a = apply_fault(name, clean, np.random.default_rng(3), severity=3)
+        b = apply_fault(name, clean, np.random.default_rng(3), severity=3)
+        assert a.shape == clean.shape
+        np.testing.assert_array_equal(a, b)
+        assert not np.array_equal(a, clean, equal_nan=True), name
+    np.testing.assert_array_equal(clean, _terrain_patches(1, 0)[0])  # the input is not modified
+
+
+def test_faults_do_what_they_say():
+    clean = _terrain_patches(1, 1)[0]
+    rng = np.random.default_rng(0)
+    known = ~np.isnan(clean)
+    sp = apply_fault("speckle", clean, rng, severity=3) - clean
+    assert np.nanmax(np.abs(sp)) <= 0.25 and np.nanmean(np.abs(sp)) > 0.1
+    assert np.isnan(apply_fault("holes", clean, rng, severity=3)).sum() > np.isnan(clean).sum()
+    dz = apply_fault("shift_z", clean, rng, severity=3) - clean
+    np.testing.assert_allclose(np.abs(dz[known]), 0.1)
+    sat = apply_fault("saturated", clean, rng, severity=3)
+    med = np.median(clean[known])
+    assert np.nanmax(sat) <= med + 0.03 + 1e-12 and np.nanmin(sat) >= med - 0.03 - 1e-12
+    shifted = apply_fault("shift_xy", clean, rng, severity=1)
+    assert np.isnan(shifted).sum() > np.isnan(clean).sum()
+
+
+def test_fault_errors_and_registry():
+    with pytest.raises(ConfigError, match="unknown sensor fault"):
+        apply_fault("rain", np.zeros((10, 10)), np.random.default_rng(0))
+    with pytest.raises(ConfigError, match="severity"):
+        apply_fault("speckle", np.zeros((10, 10)), np.random.default_rng(0), severity=4)
+    with pytest.raises(InputError):
+        apply_fault("speckle", np.zeros(10), np.random.default_rng(0))
+    with pytest.raises(ConfigError, match="already registered"):
+        register_fault("speckle")(lambda p, rng, s: p)
+
+
+# ------------------------------------------------------------------ statistics and guard
+def test_statistics_see_spikes_and_clipping_but_not_steps_or_flat_floors():
+    clean = torch.as_tensor(_terrain_patches(8, 2))
+    assert float(impulse_share(clean).max()) == 0.0  # bumps and a 10 cm ledge have no impulse cell
+    flat = torch.full((1, 100, 40), -0.06)
+    assert float(plateau_share(flat)[0]) == 0.0  # a level floor is its own median
+    spiky = torch.as_tensor(apply_fault("spikes", clean[0].numpy(), np.random.default_rng(0), severity=3))[None]
+    assert float(impulse_share(spiky)[0]) > 0.02
+    rocks = clean[1:2] + 0.0
+    rocks[0, 20:40, 10:30] += 0.2
+    clipped = torch.as_tensor(apply_fault("saturated", rocks[0].numpy(), np.random.default_rng(0), severity=3))[None]
+    assert float(plateau_share(clipped)[0]) > 10 * float(plateau_share(rocks)[0])
+
+
+def test_tilt_and_height_compare_the_footprint_with_the_attitude():
+    flat = torch.full((2, 100, 40), -0.06, dtype=torch.float64)
+    st = patch_statistics(flat, torch.tensor([[0.0, 0.0], [0.0, 0.2]], dtype=torch.float64))
+    assert float(st["tilt"][0]) == pytest.approx(0.0, abs=1e-9)
+    assert float(st["tilt"][1]) == pytest.approx(0.2, abs=1e-9)
+    np.testing.assert_allclose(st["height"].numpy(), -0.06)
+    # a plane rising along the heading: the robot pitched nose up by atan(0.1) agrees with it (pitch = atan(−slope))
+    s = torch.as_tensor(np.arange(100) * 0.008, dtype=torch.float64)
+    ramp = (-0.06 + 0.1 * s)[None, :, None].expand(1, 100, 40)
+    st = patch_statistics(ramp, torch.tensor([[0.0, -np.arctan(0.1)]], dtype=torch.float64))
+    assert float(st["tilt"][0]) < 1e-9
+
+
+def test_a_guard_fitted_on_clean_patches_flags_faults_not_clean_ones(tmp_path):
+    train = _terrain_patches(60, 4)
+    att = np.zeros((60, 2))
+    # the synthetic bumps lie under the robot too, with a level attitude: tilt and height get loose floors
+    guard = PatchGuard.fit(train, att, quantile=0.99, floors={"max_tilt": 0.5, "max_height": 0.1})
+    test = _terrain_patches(20, 5)
+    assert not guard.flags(torch.as_tensor(test), torch.zeros(20, 2)).any()
+    rng = np.random.default_rng(1)
+    for name in ("speckle", "spikes"):
+        bad = np.stack([apply_fault(name, p, rng, severity=2) for p in test])
+        assert guard.flags(torch.as_tensor(bad), torch.zeros(20, 2)).all(), name
+    lifted = torch.as_tensor(test + 0.2)  # the map 20 cm too high under the robot
+    assert guard.flags(lifted, torch.zeros(20, 2)).all()
+    assert not guard.flags(lifted, torch.zeros(20, 2), at_pose=False).any()  # predicted poses: spikes, clipping
+    back = PatchGuard.load(guard.save(tmp_path / "g.guard.json"))
+    assert back == guard
+    (tmp_path / "bad.json").write_text(json.dumps({"format": "other"}))
+    with pytest.raises(FileFormatError):
+        PatchGuard.load(tmp_path / "bad.json")
+    with pytest.raises(ConfigError):
+        PatchGuard(max_impulse=-1, max_plateau=0, max_tilt=0, height_center=0, max_height=0)
+
+
+# ------------------------------------------------------------------ in the barrier
+def _observation(noise: float, seed: int = 0) -> TerrainObservation:
+    rng = np.random.default_rng(seed)
+    h = np.zeros((240, 240)) + (rng.uniform(-noise, noise, (240, 240)) if noise else 0.0)
+    hm = HeightMap(h, 0.008)
+    kin = KinodynamicModel()
+    t = lambda v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+    state = kin.pose_on_terrain(t(0.96), t(0.96), t(0.0), HeightField(HeightMap(np.zeros((240, 240)), 0.008))).numpy()
+    return TerrainObservation(state=state, heightmap=hm, dt=0.1)
+
+
+def test_a_flagged_observation_is_unsafe_and_a_clean_one_unchanged():
+    guard = PatchGuard(max_impulse=0.005, max_plateau=0.3, max_tilt=0.5, height_center=-0.06, max_height=0.1)
+    net = load_default()
+    plain, guarded = TCBFBarrier(net), TCBFBarrier(net, guard=guard)
+    u = torch.tensor([[0.5, 0.0], [0.0, 0.0]], dtype=torch.float32)
+    clean = _observation(0.0)
+    assert guarded.h_now(clean) == plain.h_now(clean)
+    torch.testing.assert_close(guarded.h_next(clean, u), plain.h_next(clean, u), rtol=0, atol=0)
+    speckled = _observation(0.25)
+    assert plain.h_now(speckled) > -guard.unsafe_value  # the network alone does not say "unsafe" that firmly
+    assert guarded.h_now(speckled) <= -guard.unsafe_value
+    assert (guarded.h_next(speckled, u) <= -guard.unsafe_value).all()
+    with pytest.raises(ConfigError):
+        TCBFBarrier(net, guard="strict")
+
+
+def test_from_file_loads_the_guard_beside_the_model(tmp_path):
+    src = default_model_path()
+    for f in src.parent.glob(src.stem + ".*"):
+        if not f.name.endswith(".guard.json"):
+            shutil.copy(f, tmp_path / f.name)
+    model = tmp_path / src.name
+    assert TCBFBarrier.from_file(model).guard is None
+    guard = PatchGuard(max_impulse=0.01, max_plateau=0.3, max_tilt=0.5, height_center=-0.06, max_height=0.1)
+    guard.save(guard_path(model))
+    assert guard_path(model).name == "tcbf_default.guard.json"
+    assert TCBFBarrier.from_file(model).guard == guard
+    assert TCBFBarrier.from_file(model, guard=None).guard is None
