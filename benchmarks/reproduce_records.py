@@ -70,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     for rec in records:
         if wanted and rec["planner"] not in wanted:
             continue
+        if rec.get("event") == "error":  # an episode that raised: nothing was measured to compare
+            print(f"{rec['planner']:>22} {rec['testbed']:<14} skipped (recorded as an error: {rec.get('error')})")
+            continue
         if args.limit and counts.get(rec["planner"], 0) >= args.limit:
             continue
         counts[rec["planner"]] = counts.get(rec["planner"], 0) + 1

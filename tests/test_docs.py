@@ -92,8 +92,6 @@ def test_extending_example_runs(line, code, skipped, restore_registries):
     if "TerrainEnv" in code:
         pytest.importorskip("mujoco")
         pytest.importorskip("gymnasium")
-    if "scipy" in code:
-        pytest.importorskip("scipy")
     namespace: dict = {"__name__": f"docs_extending_{line}"}
     exec(compile(code, f"{EXTENDING}:{line}", "exec"), namespace)
 

@@ -76,34 +76,15 @@ def test_compare_qp_backends(capsys):
     ex = load("compare_qp_backends")
     rows = ex.main([], steps=30)
     assert set(rows) == set(available_solvers()) | {"closed_form"}
+    assert "osqp" in rows  # a required dependency (pyproject.toml), so always compared
     assert rows["closed_form"]["max_abs_diff"] == 0.0
     for name, row in rows.items():
-        if name == "osqp":
-            continue  # a known disagreement, pinned by the test below
-        # every backend solves the same problems: the same commands up to solver accuracy
+        # every backend solves the same problems: the same commands up to solver accuracy (OSQP
+        # included: the near-degenerate cut that once stopped it at its iteration limit, an
+        # xfail of 2026-12-17, no longer occurs in this episode)
         assert row["max_abs_diff"] < 1e-3, (name, row)
         assert row["qp_steps"] == rows["closed_form"]["qp_steps"], name
     assert "max |du| vs closed_form" in capsys.readouterr().out
-    _ROWS.update(rows)
-
-
-_ROWS: dict = {}
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="with the v2 T-CBF, step 10 of this episode gives a nearly degenerate first cut (a sliver of "
-    "feasible commands at the box corner: 0.386 v - 0.003 w >= 0.387, v <= 1); OSQP (eps 1e-9, warm-started) "
-    "stops at its iteration limit, so the filter hands the step to the slack policy, while the closed form, "
-    "Clarabel and cvxpy solve it and re-linearize (reliability issue; found 2026-12-17)",
-)
-def test_compare_qp_backends_osqp_agrees():
-    if not _ROWS:
-        ex = load("compare_qp_backends")
-        _ROWS.update(ex.main([], steps=30))
-    if "osqp" not in _ROWS:
-        pytest.skip("OSQP is not installed")
-    assert _ROWS["osqp"]["max_abs_diff"] < 1e-3, _ROWS["osqp"]
 
 
 def _run_main(module, argv: list[str], monkeypatch):
@@ -115,7 +96,6 @@ def _run_main(module, argv: list[str], monkeypatch):
     return module.main()
 
 
-@pytest.mark.skipif(not (EXAMPLES / "train_tcbf.py").exists(), reason="examples/train_tcbf.py not written yet")
 def test_train_tcbf_example_runs(tmp_path, monkeypatch, capsys):
     from safefilter.barriers.tcbf import load_model
 

@@ -169,7 +169,7 @@ def test_fuzzed_dem_npz_gives_file_format_error_or_the_same_map(tmp_path):
         assert out.resolution == hm.resolution and out.origin == hm.origin
 
     errors, leaks = _fuzz(blob, tmp_path / "fuzz.npz", load_dem, same, n=200, seed=1)
-    assert not leaks, leaks  # the rarer leaks this seed does not hit are the xfail tests below
+    assert not leaks, leaks  # rarer corruptions this seed does not hit: the two tests below
     assert errors > 150
 
 
@@ -198,17 +198,20 @@ def test_dem_npz_with_an_unsupported_zip_version(tmp_path):
         load_dem(path)
 
 
-tifffile = pytest.importorskip("tifffile")
+def _tifffile():
+    """tifffile (the optional ``geo`` extra), or skip the GeoTIFF test that needs it (a module-level
+    importorskip here would skip every test of the module, the pickle and npz ones too)."""
+    return pytest.importorskip("tifffile")
 
 
 def _tif(path: pathlib.Path, h: np.ndarray) -> bytes:
-    tifffile.imwrite(path, h.astype(np.float32), extratags=[(33550, "d", 3, (0.05, 0.05, 0.0), True)])
+    _tifffile().imwrite(path, h.astype(np.float32), extratags=[(33550, "d", 3, (0.05, 0.05, 0.0), True)])
     return path.read_bytes()
 
 
 def test_geotiff_claiming_huge_dimensions(tmp_path):
     blob = bytearray(_tif(tmp_path / "t.tif", np.zeros((4, 4))))
-    with tifffile.TiffFile(io.BytesIO(bytes(blob))) as tf:
+    with _tifffile().TiffFile(io.BytesIO(bytes(blob))) as tf:
         tags = tf.pages[0].tags
         offsets = [tags["ImageWidth"].valueoffset, tags["ImageLength"].valueoffset]
     for off in offsets:  # both LONG values stored in the tag entries

@@ -195,7 +195,9 @@ def _run(args: argparse.Namespace) -> int:
     )
     run = run_benchmark(specs, out / "episodes.jsonl", workers=args.workers, progress=not args.no_progress)
     for label, err in run.errors.items():
-        notes.append(f"episode {label} raised (not recorded; a rerun retries it): {err}")
+        notes.append(
+            f"episode {label} raised (recorded as event 'error', counted as a failure; a rerun retries it): {err}"
+        )
 
     by_id = {t.id: t for t in testbeds}
 

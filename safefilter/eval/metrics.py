@@ -6,11 +6,16 @@ one :class:`GroupStats` per (planner, difficulty) and per (planner, ``"overall"`
 
 Definitions
 -----------
+* episodes: every record of the group, episodes that raised included.
 * success rate: episodes that ended with the ``"goal"`` event / episodes.
 * traversal time: ``time_s`` of the successful episodes only, mean ± std.
 * mean roll, mean pitch: over episodes of the per-episode mean |roll| and mean
-  |pitch| [rad] (``mean_roll``, ``mean_pitch`` of each record), mean ± std.
+  |pitch| [rad] (``mean_roll``, ``mean_pitch`` of each record), mean ± std;
+  episodes that raised measured nothing and are left out of these two.
 * rollovers, immobilizations, timeouts, off-map: counts of episodes that ended so.
+* errors: episodes that raised (event :data:`~safefilter.eval.records.ERROR_EVENT`,
+  ``"error"``, recorded by :func:`safefilter.eval.runner.error_record`): counted in the
+  episodes and as failures, never dropped.
 * intervention rate: Σ interventions / Σ steps over the episodes that ran a
   safety filter (``None`` for a planner without one).
 * latency: the median over all control steps of the group of the per-step
@@ -31,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from safefilter.errors import InputError
+from safefilter.eval.records import ERROR_EVENT
 
 __all__ = [
     "RECORD_KEYS",
@@ -75,16 +81,19 @@ class GroupStats:
     ----------
     planner, difficulty : str
     n : int
-        Episodes.
+        Episodes (those that raised included).
     successes : int
     success_rate : float
         successes / n, in [0, 1].
     time_mean, time_std : float or None
         Traversal time of the successful episodes [s]; None without successes.
     roll_mean, roll_std, pitch_mean, pitch_std : float or None
-        Over episodes of the per-episode mean |roll|, |pitch| [rad].
+        Over episodes of the per-episode mean |roll|, |pitch| [rad] (those that raised left out);
+        None when there is no such episode.
     rollovers, immobilized, timeouts, off_map : int
         Episodes that ended with that event.
+    errors : int
+        Episodes that raised (event ``"error"``): failures, counted in ``n``.
     interventions, filtered_steps : int
         Σ interventions and Σ steps over the episodes that ran a safety filter.
     intervention_rate : float or None
@@ -108,6 +117,7 @@ class GroupStats:
     immobilized: int
     timeouts: int
     off_map: int
+    errors: int
     interventions: int
     filtered_steps: int
     intervention_rate: float | None
@@ -164,9 +174,10 @@ def group_stats(planner: str, difficulty: str, records: Sequence[Mapping[str, An
         _check(r, i)
     n = len(records)
     wins = [r for r in records if bool(r["success"])]
+    measured = [r for r in records if r.get("event") != ERROR_EVENT]
     t_mean, t_std = mean_std(float(r["time_s"]) for r in wins)
-    r_mean, r_std = mean_std(float(r["mean_roll"]) for r in records)
-    p_mean, p_std = mean_std(float(r["mean_pitch"]) for r in records)
+    r_mean, r_std = mean_std(float(r["mean_roll"]) for r in measured)
+    p_mean, p_std = mean_std(float(r["mean_pitch"]) for r in measured)
     filtered = [r for r in records if _has_filter(r)]
     n_int = sum(int(r["interventions"]) for r in filtered)
     n_steps = sum(int(r["steps"]) for r in filtered)
@@ -187,6 +198,7 @@ def group_stats(planner: str, difficulty: str, records: Sequence[Mapping[str, An
         immobilized=sum(bool(r["immobilized"]) for r in records),
         timeouts=sum(bool(r["timeout"]) for r in records),
         off_map=sum(bool(r["off_map"]) for r in records),
+        errors=n - len(measured),
         interventions=n_int,
         filtered_steps=n_steps,
         intervention_rate=rate,

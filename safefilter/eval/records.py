@@ -3,7 +3,9 @@
 :func:`append_record` writes a record as soon as its episode finishes (flushed
 and synced), so an interrupted run loses nothing it finished;
 :func:`load_records` reads them back, skipping a truncated last line. What a
-record holds: :mod:`safefilter.eval.runner`.
+record holds: :mod:`safefilter.eval.runner`; an episode that raised has a record
+too, with the event :data:`ERROR_EVENT`. A key can appear more than once (an
+errored episode re-run on resume): the last record of a key is the one that counts.
 """
 
 from __future__ import annotations
@@ -16,12 +18,16 @@ from typing import Any
 
 from safefilter.errors import FileFormatError
 
-__all__ = ["TIMING_KEYS", "load_records", "append_record", "deterministic_view"]
+__all__ = ["TIMING_KEYS", "ERROR_EVENT", "load_records", "append_record", "deterministic_view"]
 
 logger = logging.getLogger(__name__)
 
 TIMING_KEYS: tuple[str, ...] = ("wall_s", "step_ms")
 """Record keys holding wall-clock times: the only ones that differ between reruns of a spec."""
+
+ERROR_EVENT = "error"
+"""The ``event`` of the record of an episode that raised (:func:`safefilter.eval.runner.error_record`):
+counted in the tables' episodes and as a failure, re-run when a benchmark resumes."""
 
 
 def deterministic_view(record: dict[str, Any]) -> dict[str, Any]:

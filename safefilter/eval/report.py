@@ -3,6 +3,7 @@
 * :func:`markdown_table` — one row per (difficulty, planner): the T-CBF paper's
   Table I columns (success rate, traversal time of successes, mean roll, mean
   pitch, mean ± std) plus rollovers, immobilizations, timeouts, off-map,
+  episodes that raised (``error``: counted in the episodes and as failures),
   the filter's intervention rate and the median per-step filter and planner
   times.
 * :func:`plot_success` — success rate per difficulty, one bar per planner.
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from safefilter.eval.metrics import DIFFICULTY_ORDER, OVERALL, GroupStats, aggregate
+from safefilter.eval.records import ERROR_EVENT
 
 __all__ = ["TABLE_COLUMNS", "markdown_table", "plot_success", "plot_trajectories", "write_report"]
 
@@ -49,6 +51,7 @@ TABLE_COLUMNS: dict[str, Callable[[GroupStats], str]] = {
     "immobilized": lambda g: str(g.immobilized),
     "timeout": lambda g: str(g.timeouts),
     "off-map": lambda g: str(g.off_map),
+    "error": lambda g: str(g.errors),
     "interventions": lambda g: "—" if g.intervention_rate is None else f"{100.0 * g.intervention_rate:.1f} %",
     "filter [ms]": lambda g: _opt(g.filter_ms, ".2f"),
     "planner [ms]": lambda g: _opt(g.planner_ms, ".1f"),
@@ -129,7 +132,8 @@ def plot_trajectories(
     Parameters
     ----------
     records : iterable of dict
-        Episode records with ``testbed``, ``planner``, ``trajectory``, ``start``, ``goal``, ``event``.
+        Episode records with ``testbed``, ``planner``, ``trajectory``, ``start``, ``goal``, ``event``;
+        those of episodes that raised (event ``"error"``: no trajectory) are left out.
     load_map : callable ``testbed id -> (HeightMap, hazards)``
     out_dir : path
         PNGs are written as ``<out_dir>/<testbed>.png``.
@@ -138,7 +142,8 @@ def plot_trajectories(
 
     by_tb: dict[str, list[Mapping[str, Any]]] = {}
     for r in records:
-        by_tb.setdefault(r["testbed"], []).append(r)
+        if r.get("event") != ERROR_EVENT:
+            by_tb.setdefault(r["testbed"], []).append(r)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []

@@ -31,16 +31,27 @@ rejected every sample), ``path_length``, ``final_distance``, ``trajectory``
 ``pitch`` [rad], ``nominal`` and ``command`` [[v, ω]], filter ``status``,
 ``h_now`` and ``margin`` per barrier, the planner's own ``plan_margin`` and
 ``plan_rejected``; what :mod:`safefilter.eval.diagnose` reads); timing: ``wall_s`` and ``step_ms``
-(``{"planner": [...], "filter": [...]}`` per step [ms]).
+(``{"planner": [...], "filter": [...]}`` per step [ms]). An episode that raised has these keys but ``trace``
+and measured nothing (:func:`error_record`: event ``"error"``, its message in ``error``).
 
 Running many: :func:`run_benchmark`
 -----------------------------------
-Skips the specs whose ``key`` is already in the results file (:mod:`safefilter.eval.records`), runs
+Skips the specs whose ``key`` is already in the results file (:mod:`safefilter.eval.records`;
+an error record there does not count, see below), runs
 the rest in-process (``workers=1``) or over a spawn-context
 ``ProcessPoolExecutor`` (torch set to one thread per worker), and appends each
 record to the file as soon as it finishes, so an interrupted run resumes where
-it stopped. An episode that raises is not recorded (a rerun retries it); the
-errors come back in :class:`BenchmarkRun`.
+it stopped.
+
+An episode that raises a library error (:class:`~safefilter.errors.SafeFilterError`:
+a barrier that fails, a model file that cannot be read, ...) is never dropped:
+it is logged, its message comes back in :attr:`BenchmarkRun.errors`, and it is
+recorded by :func:`error_record` with the event :data:`~safefilter.eval.records.ERROR_EVENT`
+(``"error"``, ``success`` false, the message in ``error``), so the tables count it
+in the episodes ``n`` and as a failure (their ``error`` column). Resuming re-runs
+an episode whose latest record is an error (the cause may have been fixed since);
+its new record is appended and, when several share a key, the last one counts.
+Any other exception (a bug, an interrupt) stops the whole run.
 """
 
 from __future__ import annotations
@@ -63,7 +74,7 @@ import numpy as np
 
 from safefilter.errors import ConfigError, InputError, SafeFilterError
 from safefilter.eval.planners import FILTER_POLICY, PLANNERS, TCBF_PLANNERS, PlannerContext, build_planner
-from safefilter.eval.records import append_record, load_records
+from safefilter.eval.records import ERROR_EVENT, append_record, load_records
 from safefilter.eval.testbeds import TestbedSpec, load_testbed
 
 __all__ = [
@@ -73,6 +84,7 @@ __all__ = [
     "episode_specs",
     "run_episode_spec",
     "trace_episode_spec",
+    "error_record",
     "BenchmarkRun",
     "run_benchmark",
 ]
@@ -308,6 +320,54 @@ def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
     )
 
 
+def error_record(spec: EpisodeSpec, error: BaseException, *, wall_s: float | None = None) -> dict[str, Any]:
+    """The record of an episode that raised ``error``: event ``"error"``, not a success, no measurements.
+
+    It has every key of a finished episode's record, so resuming, the metrics and
+    the tables read it like any other: ``success``, ``rollover``, ``immobilized``,
+    ``timeout`` and ``off_map`` are false, ``steps`` and ``interventions`` 0,
+    ``trajectory`` empty and there is no ``trace``; what was not measured
+    (``time_s``, the roll and pitch, ``path_length``, ``final_distance``,
+    ``filtered``) is None. ``error`` holds ``"<ExceptionType>: <message>"``; ``wall_s``
+    the time until it raised where known (in-process runs), else None.
+    """
+    tb = spec.testbed
+    return {
+        "planner": spec.planner,
+        "testbed": tb.id,
+        "difficulty": tb.difficulty,
+        "seed": int(tb.seed),
+        "episode_seed": int(spec.seed),
+        "key": spec.key,
+        "timeout_s": float(spec.timeout_s),
+        "map": spec.map,
+        "tcbf_model": spec.tcbf_model,
+        "start": None if tb.start is None else [float(v) for v in tb.start],
+        "goal": None if tb.goal is None else [float(v) for v in tb.goal],
+        "event": ERROR_EVENT,
+        "error": f"{type(error).__name__}: {error}",
+        "success": False,
+        "time_s": None,
+        "steps": 0,
+        "mean_roll": None,
+        "mean_pitch": None,
+        "max_roll": None,
+        "max_pitch": None,
+        "rollover": False,
+        "immobilized": False,
+        "timeout": False,
+        "off_map": False,
+        "filtered": None,
+        "interventions": 0,
+        "plan_rejected_steps": 0,
+        "path_length": None,
+        "final_distance": None,
+        "trajectory": [],
+        "wall_s": None if wall_s is None else float(wall_s),
+        "step_ms": {"planner": [], "filter": []},
+    }
+
+
 @dataclass
 class BenchmarkRun:
     """What :func:`run_benchmark` did.
@@ -315,11 +375,14 @@ class BenchmarkRun:
     Attributes
     ----------
     records : list[dict]
-        Every record of the requested specs (resumed and new), in spec order.
+        Every record of the requested specs (resumed and new), in spec order; an episode
+        that raised is there as its :func:`error_record`.
     ran, skipped : int
-        Episodes run now, and found in the results file.
+        Episodes run now (those that raised included), and found in the results file
+        (an error record found there is not skipped: the episode runs again).
     errors : dict[str, str]
-        ``"<planner> on <testbed>"`` → error message, for episodes that raised (not recorded).
+        ``"<planner> on <testbed>"`` → error message, for the episodes of this run that raised
+        (recorded with the event ``"error"``).
     wall_s : float
     """
 
@@ -350,6 +413,10 @@ def run_benchmark(
 ) -> BenchmarkRun:
     """Run the specs not yet in ``results_path``, appending each record as it finishes.
 
+    A spec whose latest record there is an error record (event ``"error"``) runs again;
+    an episode that raises a :class:`~safefilter.errors.SafeFilterError` is recorded as
+    an :func:`error_record` (see the module docstring).
+
     Parameters
     ----------
     specs : sequence of EpisodeSpec
@@ -369,8 +436,8 @@ def run_benchmark(
         raise InputError("the episode specs contain duplicates")
     t0 = time.perf_counter()
     path = Path(results_path)
-    done = {r["key"]: r for r in load_records(path)}
-    todo = [s for s in specs if s.key not in done]
+    done = {r["key"]: r for r in load_records(path)}  # the last record of a key counts
+    todo = [s for s in specs if s.key not in done or done[s.key].get("event") == ERROR_EVENT]
     skipped = len(specs) - len(todo)
     errors: dict[str, str] = {}
     bar = None
@@ -379,26 +446,31 @@ def run_benchmark(
 
         bar = tqdm(total=len(todo), desc="episodes", unit="ep")
 
-    def finish(spec: EpisodeSpec, record: dict | None, error: BaseException | None) -> None:
+    def finish(
+        spec: EpisodeSpec, record: dict | None, error: BaseException | None, wall_s: float | None = None
+    ) -> None:
         label = f"{spec.planner} on {spec.testbed.id}"
         if error is not None:
-            errors[label] = f"{type(error).__name__}: {error}"
-            logger.error("episode %s raised %s", label, errors[label])
-        else:
-            assert record is not None
-            append_record(path, record)
-            done[spec.key] = record
+            record = error_record(spec, error, wall_s=wall_s)
+            errors[label] = record["error"]
+            logger.error("episode %s raised %s (recorded as event %r)", label, errors[label], ERROR_EVENT)
+        assert record is not None
+        append_record(path, record)
+        done[spec.key] = record
         if bar is not None:
             bar.update(1)
-            bar.set_postfix_str(f"{label}: {record['event'] if record else 'error'}", refresh=False)
+            bar.set_postfix_str(f"{label}: {record['event']}", refresh=False)
 
     try:
         if workers == 1 or len(todo) <= 1:
             for spec in todo:
+                t_ep = time.perf_counter()
                 try:
-                    finish(spec, runner(spec.to_dict()), None)
+                    record = runner(spec.to_dict())
                 except SafeFilterError as exc:
-                    finish(spec, None, exc)
+                    finish(spec, None, exc, time.perf_counter() - t_ep)
+                else:
+                    finish(spec, record, None)
         else:
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init) as pool:
@@ -417,4 +489,4 @@ def run_benchmark(
         if bar is not None:
             bar.close()
     records = [done[k] for k in keys if k in done]
-    return BenchmarkRun(records, len(todo) - len(errors), skipped, errors, time.perf_counter() - t0)
+    return BenchmarkRun(records, len(todo), skipped, errors, time.perf_counter() - t0)

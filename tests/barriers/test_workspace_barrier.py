@@ -132,13 +132,19 @@ def test_slack_never_breaks_the_hard_fence_near_a_corner():
         assert "hard barrier 'workspace'" in res.message or "braking" in res.message
 
 
-@pytest.mark.parametrize("policy", ["brake", "slack", "hold"])
+@pytest.mark.parametrize("policy", ["brake", "slack", "hold", "raise"])
+@pytest.mark.parametrize("soft", [False, True], ids=["fence", "fence+speed"])
 @pytest.mark.parametrize("batch", [False, True])
-def test_no_policy_leaves_the_fence_when_standing_still_would_not(policy, batch):
-    """Hundreds of random poses near the fence's corners and edges, a soft barrier that demands
-    speed (so the QP is infeasible and the policy decides), and nominal commands anywhere in the
-    box: the returned command never takes the robot out of the fence when standing still keeps it in."""
-    rng = np.random.default_rng(12 if batch else 11)
+def test_no_policy_leaves_the_fence_when_standing_still_would_not(policy, soft, batch):
+    """Hundreds of random poses within ~10 cm of the fence's corners and edges, any heading,
+    nominal commands anywhere in the box, every infeasibility policy; the fence alone, and with a
+    soft barrier that demands more speed than the box allows (so every QP is infeasible and the
+    policy decides). The returned command never takes the robot out of the fence — the predicted
+    position per the barrier's own model (one Euler step of dt along the heading) — where standing
+    still (the backup command) keeps it in; "raise" may raise InfeasibleError instead of answering."""
+    from safefilter.errors import InfeasibleError
+
+    rng = np.random.default_rng(100 + 10 * soft + batch)
     fence = WorkspaceBarrier(BOUNDS, gamma=0.5)
     lo, hi = np.array([-0.8, -1.5]), np.array([1.0, 1.5])
     corners = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 3.0], [5.0, 3.0]])
@@ -148,25 +154,44 @@ def test_no_policy_leaves_the_fence_when_standing_still_would_not(policy, batch)
         corners[rng.integers(0, 4, n)] + rng.uniform(-0.12, 0.12, (n, 2)),  # corners
         np.column_stack([rng.uniform(0, 5, n), rng.choice([0.0, 3.0], n)]) + rng.uniform(-0.1, 0.1, (n, 2)),
     )
+    near[: n // 6] = np.column_stack([rng.choice([0.0, 5.0], n // 6), rng.uniform(0, 3, n // 6)])  # the x edges
+    near[: n // 6, 0] += rng.uniform(-0.1, 0.1, n // 6)
     pts = np.clip(near, [0.001, 0.001], [4.999, 2.999])  # inside: standing still keeps the robot in
     yaws = rng.uniform(-math.pi, math.pi, n)
     u_noms = rng.uniform(lo, hi, (n, 2))
-    flt = SafetyFilter([fence, _corner_soft_barrier()], lo, hi, on_infeasible=policy)
-    checked = 0
+    barriers = [fence, _corner_soft_barrier()] if soft else [fence]
+    flt = SafetyFilter(barriers, lo, hi, on_infeasible=policy)
+    assert np.all(flt.backup == 0.0)  # the backup command is standing still
+    answered = raised = 0
     for i in range(n):
         obs = _flat_obs(pts[i, 0], pts[i, 1], yaws[i])
-        if batch:
-            res = flt.filter_batch(u_noms[i : i + 1], obs)
-            u, margin = res.u[0], float(res.margin["workspace"][0])
-        else:
-            # "hold" gets a last command from the map centre (one the fence may not allow here)
-            warm = flt.filter(rng.uniform(lo, hi), _flat_obs(2.5, 1.5, 0.0))
-            assert warm.status.value == "passed"
-            res = flt.filter(u_noms[i], obs)
-            u, margin = res.u, res.margin["workspace"]
+        assert float(fence.h_next(obs, torch.zeros(2, dtype=torch.float64))) > 0  # standing still stays in
+        try:
+            if batch:
+                res = flt.filter_batch(u_noms[i : i + 1], obs)
+                u, margin = res.u[0], float(res.margin["workspace"][0])
+            else:
+                # "hold" gets a last command from the map centre (one the fence may not allow here)
+                warm = flt.filter(rng.uniform(lo, hi), _flat_obs(2.5, 1.5, 0.0))
+                assert warm.status.value == "passed"
+                res = flt.filter(u_noms[i], obs)
+                u, margin = res.u, res.margin["workspace"]
+        except InfeasibleError:
+            assert policy == "raise"
+            raised += 1
+            continue
+        answered += 1
+        assert np.all(u >= lo - 1e-9) and np.all(u <= hi + 1e-9)
+        # the barrier's own prediction of the next position, and the same by hand
+        h_next = float(fence.h_next(obs, torch.as_tensor(u, dtype=torch.float64)))
         px = pts[i, 0] + 0.1 * u[0] * math.cos(yaws[i])
         py = pts[i, 1] + 0.1 * u[0] * math.sin(yaws[i])
-        assert margin >= -1e-6, (i, u, getattr(res, "message", ""))
+        assert margin >= -1e-6 and h_next >= -1e-6, (i, pts[i], yaws[i], u, getattr(res, "message", ""))
         assert 0 <= px + 1e-6 and px <= 5 + 1e-6 and 0 <= py + 1e-6 and py <= 3 + 1e-6
-        checked += 1
-    assert checked == n
+    assert answered + raised == n
+    if policy != "raise":
+        assert raised == 0
+    elif soft:
+        assert raised == n  # the speed row can never be met in the box: every call raises
+    else:
+        assert answered == n  # the fence alone: standing still is always feasible

@@ -32,7 +32,8 @@ def test_demo_runs_both_drives_and_writes_the_png(tmp_path, capsys):
     assert rows["end event"] == ["max_steps", "max_steps"]
     assert rows["filter interventions"][0] == "-"  # unfiltered
     k, slash, n = rows["filter interventions"][1:]
-    assert slash == "/" and n == "12" and 0 <= int(k) <= 12
+    # the start faces the testbed's hazard: the filter changes commands within the first 1.2 s
+    assert slash == "/" and n == "12" and 1 <= int(k) <= 12
     png = tmp_path / "demo.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     record = json.loads((tmp_path / "demo.json").read_text())
@@ -41,6 +42,23 @@ def test_demo_runs_both_drives_and_writes_the_png(tmp_path, capsys):
     assert record["with T-CBF filter"]["summary"]["filtered"] is True
     assert record["with T-CBF filter"]["summary"]["n_interventions"] == int(k)
     assert record["without filter"]["meta"]["testbed_seed"] == record["with T-CBF filter"]["meta"]["testbed_seed"]
+
+
+@pytest.mark.slow
+def test_full_demo_shows_the_filter_keeping_the_robot_safe(tmp_path, capsys):
+    """The whole demo as shipped (K = 800, until each drive ends; ≈ 10 s): the testbed was chosen
+    because it shows the difference, so check that it does. Without the filter the planner drives
+    into the hazard and the episode ends with an unsafe event; with the T-CBF filter the robot
+    reaches the goal with no unsafe event, tilting less, and the filter did intervene."""
+    assert main(["demo", "--out", str(tmp_path), "--no-progress"]) == 0
+    record = json.loads((tmp_path / "demo.json").read_text())
+    raw, safe = record["without filter"]["summary"], record["with T-CBF filter"]["summary"]
+    assert raw["unsafe"] and raw["event"] in ("rollover", "immobilized") and not raw["success"], raw
+    assert safe["success"] and safe["event"] == "goal" and not safe["unsafe"], safe
+    assert safe["max_abs_roll"] < raw["max_abs_roll"] and safe["max_abs_pitch"] < raw["max_abs_pitch"]
+    assert 1 <= safe["n_interventions"] <= safe["n_steps"] and safe["filtered"] and not raw["filtered"]
+    rows = _table(capsys.readouterr().out)
+    assert rows["reached the goal"] == ["no", "yes"] and rows["unsafe event"][1] == "none"
 
 
 def test_demo_rejects_bad_options(tmp_path, capsys):

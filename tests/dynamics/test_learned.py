@@ -147,14 +147,38 @@ def test_training_learns_what_the_geometry_misses(tmp_path):
         load_learned_dynamics(tmp_path / "missing.json")
 
 
-@pytest.mark.skipif(not default_dynamics_path().is_file(), reason="no shipped dynamics model")
-def test_the_shipped_model_loads_and_beats_the_geometry_on_held_out_testbeds():
+@pytest.mark.slow
+def test_the_shipped_model_beats_the_geometry_on_regenerated_test_drives():
+    """Recompute the shipped model's one-step errors on a few freshly simulated drives.
+
+    The drives are the first 6 of the model's test collection (MODEL_CARD.md: ``safefilter collect
+    --drives 300 --seed 2 --testbeds 12 --testbed-offset 36 --difficulties low,medium,high``, on
+    training-split testbeds no training run saw; drive i is a pure function of the seed, i and the
+    config), re-driven in the MuJoCo world now: ≈ 360 transitions, ≈ 5 s. On them the learned
+    model must beat the analytic one it corrects by a clear margin (on the full test set: position
+    11.8 vs 27.8 mm, roll 0.047 vs 0.116 rad, pitch 0.033 vs 0.091 rad, z 4.8 vs 22.4 mm), and its
+    errors must be of the size its metrics file claims for that set (within a factor 2: a small
+    sample, and MuJoCo and torch differ a little between machines).
+    """
+    pytest.importorskip("mujoco")
+    pytest.importorskip("gymnasium")
+    from safefilter.data.collect import CollectConfig, collect
+    from safefilter.dynamics.learned.train import evaluate_dynamics
+
     model = load_default_dynamics()
-    doc = json.loads(default_dynamics_path().read_text())
-    held = doc["metrics"]["held_out"]
-    assert held["n"] > 500
-    assert held["position_rmse"] < held["analytic_position_rmse"]
-    assert held["pitch_rmse"] < held["analytic_pitch_rmse"] and held["roll_rmse"] < held["analytic_roll_rmse"]
+    stored = json.loads(default_dynamics_path().read_text())["metrics"]["test"]
+    config = CollectConfig(testbeds_per_difficulty=12, testbed_offset=36, difficulties=("low", "medium", "high"))
+    data = collect(6, seed=2, config=config, workers=1, progress=False).dataset
+    m = evaluate_dynamics(model, data)
+    assert m.n > 200
+    for name in ("position", "roll", "pitch", "z"):
+        learned, analytic = getattr(m, f"{name}_rmse"), getattr(m, f"analytic_{name}_rmse")
+        assert learned < 0.75 * analytic, (name, learned, analytic)
+        assert stored[f"{name}_rmse"] / 2 < learned < 2 * stored[f"{name}_rmse"], (name, learned, stored)
+    assert m.yaw_rmse < m.analytic_yaw_rmse
+    # the closed loop's entry point gives the same one-step prediction as the batch one
     hm = hills()
-    out = model.next_pose(standing(hm, 1.2, 1.1, 0.7).numpy(), U3.numpy(), hm, 0.1)
+    st = standing(hm, 1.2, 1.1, 0.7)
+    out = model.next_pose(st.numpy(), U3.numpy(), hm, 0.1)
     assert out.shape == (3, 6) and bool(torch.isfinite(out).all())
+    assert float((out[:, :2] - st[:2].to(out.dtype)).norm(dim=1).max()) < 0.2  # 0.1 s at ≤ 1.5 m/s

@@ -12,8 +12,8 @@ import pytest
 
 from safefilter.errors import ConfigError, FileFormatError, InputError
 from safefilter.eval import benchmark as bm
-from safefilter.eval.diagnose import CAUSES, diagnose_record
 from safefilter.eval.custom_terrain import choose_pairs, dem_testbeds, load_terrain
+from safefilter.eval.diagnose import CAUSES, diagnose_record
 from safefilter.eval.metrics import aggregate, mean_std
 from safefilter.eval.report import TABLE_COLUMNS, markdown_table
 from safefilter.terrain import HeightMap, analyze
@@ -312,6 +312,138 @@ def test_results_file_truncated_last_line_is_skipped(tmp_path, caplog):
     path.write_text(path.read_text() + '{"key": "d"}\n')
     with pytest.raises(FileFormatError, match="line 2"):
         bm.load_records(path)
+
+
+# ---------------------------------------------------------------------- episodes that raise
+def _failed(planner="A", difficulty="low"):
+    """The error record of an episode that raised, as the runner writes it."""
+    tb = bm.TestbedSpec("t", "custom", 0, {"kind": "dem", "path": "nowhere.npz"})
+    rec = bm.error_record(bm.EpisodeSpec("mppi", tb), InputError("the planner broke"), wall_s=0.1)
+    return {**rec, "planner": planner, "difficulty": difficulty}
+
+
+def test_an_episode_that_raised_counts_in_n_as_a_failure():
+    rec = _failed()
+    assert rec["event"] == bm.ERROR_EVENT == "error" and rec["error"] == "InputError: the planner broke"
+    assert not rec["success"] and rec["steps"] == 0 and rec["trajectory"] == [] and "trace" not in rec
+    json.dumps(rec, allow_nan=False)
+    stats = aggregate([*HAND_MADE, rec], planners=["A", "B"])
+    g, before = stats[("A", "low")], aggregate(HAND_MADE)[("A", "low")]
+    assert (g.n, g.successes, g.errors, before.errors) == (4, 2, 1, 0)
+    assert g.success_rate == 0.5  # 2 of 4: the episode that raised is a failure
+    # it measured nothing: the roll, pitch and time means are those of the other episodes
+    assert (g.roll_mean, g.pitch_mean, g.time_mean) == (before.roll_mean, before.pitch_mean, before.time_mean)
+    assert (g.interventions, g.filtered_steps) == (before.interventions, before.filtered_steps)
+    assert stats[("A", "overall")].errors == 1 and stats[("B", "overall")].errors == 0
+    lines = markdown_table(stats).strip().splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert "error" in header
+    low_a = dict(zip(header, (c.strip() for c in lines[2].strip("|").split("|"))))
+    assert (low_a["episodes"], low_a["success"], low_a["error"]) == ("4", "50.0 % (2/4)", "1")
+
+
+@pytest.fixture
+def raising_planner():
+    """A planner ``test_raising``: mppi filtered by a barrier that raises from its third step on,
+    until ``state["broken"]`` is set False (the cause fixed)."""
+    from safefilter.barriers import FunctionBarrier
+    from safefilter.filter import SafetyFilter
+    from safefilter.nominal.registry import COMMAND_BOX, PLANNERS, mppi_controller, register_planner
+
+    state = {"broken": True, "calls": 0}
+
+    def h_now(obs):
+        state["calls"] += 1
+        if state["broken"] and state["calls"] > 2:
+            raise RuntimeError("the barrier's map lookup failed")
+        return 1.0
+
+    def factory(ctx):
+        state["calls"] = 0
+        barrier = FunctionBarrier(h_now, lambda obs, u: 1.0 + 0.0 * u[..., 0], gamma=0.5, name="fragile")
+        return mppi_controller(ctx), SafetyFilter([barrier], *COMMAND_BOX)
+
+    register_planner("test_raising", factory, "raises on its third step")
+    try:
+        yield state
+    finally:
+        PLANNERS.pop("test_raising", None)
+
+
+def test_an_episode_that_raises_is_recorded_shown_and_rerun_on_resume(tiny_testbeds, tmp_path, raising_planner,
+                                                                      caplog):
+    from safefilter.eval.report import write_report
+
+    specs = bm.episode_specs(tiny_testbeds[:1], ["mppi", "test_raising"], timeout_s=0.5)
+    calls = []
+
+    def runner(d):
+        calls.append(d["planner"])
+        return bm.run_episode_spec(d)
+
+    path = tmp_path / "episodes.jsonl"
+    with caplog.at_level(logging.ERROR):
+        first = bm.run_benchmark(specs, path, runner=runner, progress=False)
+    assert (first.ran, first.skipped, calls) == (2, 0, ["mppi", "test_raising"])
+    assert list(first.errors) == ["test_raising on tiny-0"]
+    assert "map lookup failed" in first.errors["test_raising on tiny-0"]
+    assert "test_raising on tiny-0 raised" in caplog.text
+    ok, failed = first.records
+    assert ok["event"] == "timeout" and failed["event"] == "error" and failed["key"] == specs[1].key
+    assert failed["error"].startswith("BarrierError") and "map lookup failed" in failed["error"]
+    assert not failed["success"] and failed["wall_s"] > 0
+    assert [r["event"] for r in bm.load_records(path)] == ["timeout", "error"]  # on disk, not only in memory
+
+    # the tables: n counts it, as a failure, in the error column; the trajectory plot leaves it out
+    stats = aggregate(first.records)
+    g = stats[("test_raising", "custom")]
+    assert (g.n, g.successes, g.errors, g.roll_mean) == (1, 0, 1, None)
+    assert stats[("mppi", "custom")].errors == 0
+    drawn = []
+
+    def load_map(tb_id):
+        drawn.append(tb_id)
+        hm, _, _, hazards = bm.load_testbed(tiny_testbeds[0])
+        return hm, hazards
+
+    paths = write_report(first.records, tmp_path / "report", load_map=load_map)
+    table = paths["markdown"].read_text()
+    header = [c.strip() for c in table.splitlines()[0].strip("|").split("|")]
+    row = next(line for line in table.splitlines() if line.startswith("| custom | test_raising |"))
+    cells = dict(zip(header, (c.strip() for c in row.strip("|").split("|"))))
+    assert (cells["episodes"], cells["success"], cells["error"]) == ("1", "0.0 % (0/1)", "1")
+    summary = json.loads(paths["summary"].read_text())
+    assert {(d["planner"], d["difficulty"]): d["errors"] for d in summary}[("test_raising", "overall")] == 1
+    assert drawn == ["tiny-0"] and (paths["trajectories"] / "tiny-0.png").stat().st_size > 0
+
+    # resuming re-runs the episode that raised (and only it); still broken: a second error record
+    second = bm.run_benchmark(specs, path, runner=runner, progress=False)
+    assert (second.ran, second.skipped, calls[2:]) == (1, 1, ["test_raising"])
+    assert second.errors and second.records[1]["event"] == "error"
+    assert len(bm.load_records(path)) == 3
+    # the cause fixed: the rerun's record replaces the error (the last record of a key counts)
+    raising_planner["broken"] = False
+    third = bm.run_benchmark(specs, path, runner=runner, progress=False)
+    assert (third.ran, third.skipped, third.errors, calls[3:]) == (1, 1, {}, ["test_raising"])
+    assert third.records[1]["event"] == "timeout" and isinstance(third.records[1]["trace"], dict)
+    assert third.records[0] == first.records[0]
+    assert aggregate(third.records)[("test_raising", "custom")].errors == 0
+    fourth = bm.run_benchmark(specs, path, runner=runner, progress=False)
+    assert (fourth.ran, fourth.skipped, len(calls)) == (0, 2, 4)
+    assert [r["event"] for r in bm.load_records(path)] == ["timeout", "error", "error", "timeout"]
+
+
+def test_an_episode_that_raises_in_a_worker_process_is_recorded(tiny_testbeds, tmp_path):
+    """The process pool's path: a T-CBF planner whose model file does not exist raises in the worker."""
+    missing = tmp_path / "no_such_model.json"
+    specs = bm.episode_specs(tiny_testbeds[:1], ["mppi", "tcbf"], timeout_s=0.3, tcbf_model=missing)
+    run = bm.run_benchmark(specs, tmp_path / "episodes.jsonl", workers=2, progress=False)
+    assert (run.ran, run.skipped, list(run.errors)) == (2, 0, ["tcbf on tiny-0"])
+    ok, failed = run.records
+    assert ok["event"] == "timeout" and failed["event"] == "error" and failed["key"] == specs[1].key
+    assert "FileFormatError" in failed["error"] and failed["tcbf_model"] == str(missing.resolve())
+    assert failed["wall_s"] is None  # not measured in the pool
+    assert aggregate(run.records)[("tcbf", "overall")].errors == 1
 
 
 # ---------------------------------------------------------------------- custom terrain

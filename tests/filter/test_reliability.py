@@ -32,6 +32,7 @@ from safefilter import (
 from safefilter.barriers import GradientBarrier, LazyLinearization, Linearization
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.barriers.tcbf import TCBF, load_default
+from safefilter.barriers.tcbf.probes import GROUND
 from safefilter.barriers.terrain import RollPitchBarrier
 from safefilter.dynamics import HeightField, KinodynamicModel
 from safefilter.errors import FileFormatError, SafeFilterError, TerrainError
@@ -355,14 +356,21 @@ def test_roll_pitch_barrier_never_judges_unknown_terrain_safer_than_known_flat()
     assert (unknown[ahead] < known[ahead] - 0.05).all()
 
 
-def test_trained_tcbf_does_not_judge_unknown_cells_ahead_safer_than_flat():
-    """The shipped model, once it exists. An untrained network gives no such guarantee."""
-    try:
-        net = load_default()
-    except FileFormatError as exc:
-        pytest.skip(f"no shipped T-CBF model: {exc}")
+@pytest.mark.parametrize("level", [-0.08, GROUND, -0.05])
+def test_trained_tcbf_does_not_judge_unknown_cells_ahead_safer_than_flat(level):
+    """The shipped model, on level ground at heights other than its ``ground_fill``.
+
+    The conservative pass compares the patch with its unknown cells known at ``ground_fill``;
+    a reference patch *at* ``ground_fill`` would make the check true by construction (the pass
+    computes exactly that h and takes the minimum). Level ground that reads a few millimetres
+    higher or lower (wheel sinkage: the probes' ground is −0.065 m) leaves the answer to the
+    trained weights: the raw network must see "unknown ahead" as no safer than known ground.
+    (An untrained network fails this for some seeds.)
+    """
+    net = load_default()
     rows, cols = net.config.rows, net.config.cols
-    flat = torch.full((1, rows, cols), net.config.ground_fill)  # known level ground under the wheels
+    assert abs(level - net.config.ground_fill) >= 0.005  # not the fill value: the test can fail
+    flat = torch.full((1, rows, cols), level)  # known level ground under and ahead of the wheels
     unknown = flat.clone()
     unknown[:, rows // 2:, :] = torch.nan  # every cell ahead of the robot's centre
     U = torch.tensor([[v, w] for v in np.linspace(0.1, 1.5, 8) for w in np.linspace(-1.0, 1.0, 5)],
@@ -370,7 +378,7 @@ def test_trained_tcbf_does_not_judge_unknown_cells_ahead_safer_than_flat():
     with torch.no_grad():
         h_flat = net(flat.expand(len(U), rows, cols), U)
         h_unknown = net(unknown.expand(len(U), rows, cols), U)
-    assert (h_unknown <= h_flat + 1e-6).all()
+    assert (h_unknown <= h_flat).all(), (h_unknown - h_flat).max()
 
 
 # ============================================================================ solver faults

@@ -379,9 +379,6 @@ def test_control_rate():
 
 
 def test_generated_testbed_when_no_map_is_given():
-    terrain = pytest.importorskip("safefilter.terrain")
-    if not hasattr(terrain, "generate"):
-        pytest.skip("safefilter.terrain.generate is not available yet")
     env = TerrainEnv("low", local_map=LocalMapConfig(size=1.0, resolution=0.02))
     obs, info = env.reset(seed=11)
     hm = env.heightmap
