@@ -19,7 +19,8 @@ the issue: level ground plus uniform ±25 cm noise per cell.
 Run ``python benchmarks/sensor_faults.py [--model M.json] [--save-guard]``; it writes
 ``benchmarks/results/sensor_faults/{results.md,results.json,false_safe.png}``
 (``--save-guard``: the calibrated guard beside the model, ``<model>.guard.json``).
-Deterministic for a given data and seed; about 3 minutes on one core.
+Deterministic for a given data and seed (the patches do not depend on ``--workers``); a few
+minutes on one core, most of it rebuilding patches.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from safefilter.terrain.faults import SENSOR_FAULTS, apply_fault
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = [
-    *(f"datasets/tcbf_v2/train_rocks/chunk_{i:06d}.npz" for i in range(0, 55, 3)),
+    *(f"datasets/tcbf_v2/train_rocks/chunk_{i:06d}.npz" for i in range(0, 55, 6)),
     "datasets/tcbf_v2/train_natural",
 ]
 OUT = ROOT / "benchmarks" / "results" / "sensor_faults"
@@ -94,6 +95,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval", type=int, default=4000, help="held-out samples (every unsafe one, then safe ones)")
     p.add_argument("--quantile", type=float, default=0.999)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="processes rebuilding the patches")
     p.add_argument("--save-guard", action="store_true", help="write the guard beside the model")
     p.add_argument("--out", type=Path, default=OUT)
     a = p.parse_args(argv)
@@ -105,7 +107,7 @@ def main(argv: list[str] | None = None) -> None:
     held = set(int(t) for t in metrics["metrics"]["split"]["held_out_testbeds"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # legacy terrain digests (see safefilter.data.counterfactual)
-        ds = build_dataset(load_logs([ROOT / d for d in a.data]), progress=True)
+        ds = build_dataset(load_logs([ROOT / d for d in a.data]), workers=a.workers, progress=True)
     is_held = np.isin(ds.testbed_id, list(held))
     train_rows = np.flatnonzero(~is_held)
     cal = rng.choice(train_rows, min(a.calibration, train_rows.size), replace=False)

@@ -131,6 +131,36 @@ class BranchLog:
         """Row of each drive's first observation, shape (D + 1,)."""
         return np.concatenate([[0], np.cumsum(self.arrays["drive_obs"])]).astype(np.int64)
 
+    def branch_owner(self) -> np.ndarray:
+        """Row (in the ``drive_*`` arrays) of the drive each branch belongs to, shape (N,).
+
+        A branch names its drive by ``branch_drive`` (the drive's id), and ids repeat when
+        logs of different collections (seeds) are joined; but every log keeps a drive's
+        branches together and in the drives' order, so the owner is the drive whose id
+        the run of branches carries, found walking both in order.
+
+        Raises
+        ------
+        InputError
+            If the branches are not grouped in the drives' order.
+        """
+        bd = self.arrays["branch_drive"]
+        ids = self.arrays["drive_id"]
+        owner = np.empty(bd.shape[0], dtype=np.int64)
+        if bd.size == 0:
+            return owner
+        starts = np.r_[0, np.flatnonzero(np.diff(bd) != 0) + 1]
+        ends = np.r_[starts[1:], bd.size]
+        j = 0
+        for a, b in zip(starts.tolist(), ends.tolist()):
+            while j < ids.shape[0] and ids[j] != bd[a]:
+                j += 1
+            if j == ids.shape[0]:
+                raise InputError(f"branch {a} names drive {int(bd[a])}, which is not among the following drives")
+            owner[a:b] = j
+            j += 1
+        return owner
+
     # ---------------------------------------------------------------- building
     @classmethod
     def from_drives(cls, drives: list[dict[str, np.ndarray]], metadata: dict[str, Any]) -> BranchLog:

@@ -176,6 +176,10 @@ def run_branched_drive(
     return arrays, stats
 
 
+DRIVE_KEY_STRIDE = 100_000
+"""A dataset built from collections of different seeds whose drive ids repeat numbers its drives
+``seed · DRIVE_KEY_STRIDE + id`` (:func:`build_dataset`), so no two drives share an id."""
+
 DIGEST_QUANTUM = 1e-6
 """[m] Heights are rounded to this grid before hashing (:func:`terrain_digest`)."""
 
@@ -415,15 +419,30 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
     A = log.arrays
     keep = A["branch_certain"].all(axis=1) & np.isfinite(A["branch_state_next"]).all(axis=1)
     s_off, o_off = log.step_offsets(), log.obs_offsets()
-    index_of = {int(d): i for i, d in enumerate(A["drive_id"])}
-    # ("um", digest) from logs since 2026-12-22; ("exact", digest) from older logs (raw float bytes)
-    digests: dict[str, tuple[str, str]] = {}
+    owner = log.branch_owner()  # drive row of each branch (ids repeat across joined collections)
+    # per drive row: its collection's seed and terrain digest — ("um", digest) from logs since
+    # 2026-12-22, ("exact", digest) from older logs (raw float bytes)
+    seed_of = np.full(log.n_drives, int(meta.get("seed", -1)), dtype=np.int64)
+    digest_of: list[tuple[str, str] | None] = [None] * log.n_drives
+    row = 0
     for part in parts or [meta]:
-        digests.update({k: ("exact", v) for k, v in (part.get("terrain_sha256") or {}).items()})
-        digests.update({k: ("um", v) for k, v in (part.get("terrain_digest_um") or {}).items()})
+        ids = part.get("drives")
+        n = log.n_drives if not parts else len(ids or ())
+        if parts and (ids is None or row + n > log.n_drives):
+            raise FileFormatError("a joined branch log part does not list its drives ('drives' in its metadata)")
+        found = {k: ("exact", v) for k, v in (part.get("terrain_sha256") or {}).items()}
+        found.update({k: ("um", v) for k, v in (part.get("terrain_digest_um") or {}).items()})
+        for r in range(row, row + n):
+            seed_of[r] = int(part.get("seed", -1))
+            digest_of[r] = found.get(str(int(A["drive_id"][r])))
+        row += n
+    # the dataset's drive ids: the plan index, made unique across collections when ids repeat
+    drive_key = A["drive_id"].astype(np.int64)
+    if np.unique(drive_key).size != drive_key.size:
+        drive_key = seed_of * DRIVE_KEY_STRIDE + drive_key
     jobs, rows_of = [], []
     for i in range(log.n_drives):
-        rows = np.flatnonzero(keep & (A["branch_drive"] == A["drive_id"][i]))
+        rows = np.flatnonzero(keep & (owner == i))
         if rows.size == 0:
             continue
         s0, s1 = s_off[i], s_off[i + 1]
@@ -432,7 +451,7 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
                 meta,
                 names[int(A["drive_difficulty"][i])],
                 int(A["drive_testbed"][i]),
-                digests.get(str(int(A["drive_id"][i]))),
+                digest_of[i],
                 A["observations"][o_off[i] : o_off[i + 1]],
                 A["step_obs_count"][s0:s1],
                 A["step_state"][s0:s1],
@@ -475,7 +494,7 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
     else:
         patch_t = np.zeros((0, *patch_spec.shape), dtype=np.float32)
         patch_next = np.zeros((0, *patch_spec.shape), dtype=np.float32)
-    drive_of = np.array([index_of[int(d)] for d in A["branch_drive"][rows]], dtype=np.int64)
+    drive_of = owner[rows]
     state_t = A["step_state"][s_off[drive_of] + A["branch_step"][rows]][:, :6]
     difficulty = A["drive_difficulty"][drive_of]
     testbed_id = difficulty.astype(np.int64) * 10_000 + A["drive_testbed"][drive_of]
@@ -516,7 +535,7 @@ def build_dataset(log: BranchLog, *, workers: int = 1, progress: bool = True) ->
         next_unsafe=A["branch_unsafe"][rows, 1],
         unsafe_reason=A["branch_reason"][rows, 0],
         testbed_id=testbed_id,
-        drive_id=A["branch_drive"][rows],
+        drive_id=drive_key[drive_of],
         step=A["branch_step"][rows],
         difficulty=difficulty,
         metadata=metadata,

@@ -130,6 +130,22 @@ def test_patches_rebuilt_from_the_log_equal_the_drive_s_own(drives):
                 )
 
 
+def test_collections_whose_drive_ids_repeat_are_joined_drive_by_drive(drives):
+    """Two collections (seeds 4 and 5) number their drives alike: each branch keeps its own drive's patches
+    and the dataset's drive ids stay apart (a state's group never mixes the two)."""
+    one = _log(drives)
+    one.metadata["drives"] = [int(d) for d in one.arrays["drive_id"]]
+    other = BranchLog(dict(one.arrays), {**one.metadata, "seed": 5})
+    single = build_dataset(one, progress=False)
+    joined = build_dataset(BranchLog.concat([one, other]), progress=False)
+    assert len(joined) == 2 * len(single)
+    for name in ("patch_t", "patch_next", "label_unsafe", "u_t", "state_t"):
+        np.testing.assert_array_equal(getattr(joined, name), np.concatenate([getattr(single, name)] * 2))
+    first, second = joined.drive_id[: len(single)], joined.drive_id[len(single) :]
+    assert not set(first.tolist()) & set(second.tolist())
+    np.testing.assert_array_equal(first % 100_000, single.drive_id)
+
+
 def test_samples_are_branches_with_both_labels_certain(drives):
     log = _log(drives)
     ds = build_dataset(log, progress=False)
