@@ -13,6 +13,9 @@ stale map (the patch of the same drive 0.3–0.8 s earlier), over the held-out s
   (by more than 0.01) — a fault should never make a patch look safer;
 * **flagged**: share the guard marks (their h becomes ≤ −unsafe_value).
 
+The stale map is scored twice: as a patch alone, and with the observation carrying the map's
+true age (0.3–0.8 s), which the guard's ``max_map_age`` (``--max-map-age``, 0.25 s) checks.
+
 Clean patches are reported the same way (the guard's false alarms), and the probe of
 the issue: level ground plus uniform ±25 cm noise per cell.
 
@@ -94,6 +97,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--calibration", type=int, default=20000, help="training patches the guard is fitted on")
     p.add_argument("--eval", type=int, default=4000, help="held-out samples (every unsafe one, then safe ones)")
     p.add_argument("--quantile", type=float, default=0.999)
+    p.add_argument("--max-map-age", type=float, default=0.25, help="[s] the guard's map-age limit (2.5 control periods)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="processes rebuilding the patches")
     p.add_argument("--save-guard", action="store_true", help="write the guard beside the model")
@@ -115,6 +119,7 @@ def main(argv: list[str] | None = None) -> None:
         ds.patch_t[cal].astype(np.float64),
         ds.state_t[cal, 3:5],
         quantile=a.quantile,
+        max_map_age=a.max_map_age,
         provenance={
             "command": "python benchmarks/sensor_faults.py" + (" --save-guard" if a.save_guard else ""),
             "data": [str(d) for d in a.data],
@@ -133,9 +138,11 @@ def main(argv: list[str] | None = None) -> None:
     h_clean = _h(model, clean, u, att)
     unsafe_value = guard.unsafe_value
 
-    def score(patches: np.ndarray, lab: np.ndarray, hc: np.ndarray, uu, aa) -> dict:
+    def score(patches: np.ndarray, lab: np.ndarray, hc: np.ndarray, uu, aa, map_age=None) -> dict:
         h = _h(model, patches, uu, aa)
         flag = _flags(guard, patches, aa)
+        if map_age is not None:  # the observation carries the map's age: the guard's fifth check
+            flag = flag | np.array([guard.stale(t) for t in map_age])
         hg = np.where(flag, np.minimum(h, -unsafe_value), h)
         n_u = int(lab.sum())
         return {
@@ -154,7 +161,10 @@ def main(argv: list[str] | None = None) -> None:
         table[name] = score(faulted, label, h_clean, u, att)
     keep, src = _stale(ds, rows, rng)
     idx = np.searchsorted(rows, keep)
-    table["stale"] = score(ds.patch_t[src].astype(np.float64), label[idx], h_clean[idx], u[idx], att[idx])
+    age = (ds.step[keep] - ds.step[src]) * ds.metadata.control_dt
+    stale_patches = ds.patch_t[src].astype(np.float64)
+    table["stale"] = score(stale_patches, label[idx], h_clean[idx], u[idx], att[idx])
+    table["stale, age known"] = score(stale_patches, label[idx], h_clean[idx], u[idx], att[idx], map_age=age)
 
     level = np.full((1, *clean.shape[1:]), float(model.config.ground_fill))
     speckled = apply_fault("speckle", level[0], np.random.default_rng(a.seed), severity=3)[None]

@@ -125,6 +125,10 @@ class TerrainObservation:
         The command (v [m/s], ω [rad/s]) applied over the previous step (default zeros).
     dt : float
         Control period [s].
+    map_age : float
+        [s] How old the map is: the time since it was last updated (0 for a map of this
+        instant, the default). An input guard (:class:`~safefilter.barriers.tcbf.guard.PatchGuard`
+        ``max_map_age``) calls every command unsafe on a map older than it allows.
     cache : dict
         Scratch space for barriers to memoize per-observation work; never read by the filter.
 
@@ -139,6 +143,7 @@ class TerrainObservation:
     heightmap: HeightMap
     last_command: np.ndarray = field(default_factory=lambda: np.zeros(2))
     dt: float = 0.1
+    map_age: float = 0.0
     cache: dict[Hashable, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -152,9 +157,16 @@ class TerrainObservation:
             raise InputError(f"dt must be a positive number of seconds, got {self.dt!r}") from None
         if isinstance(self.dt, bool) or not (math.isfinite(dt) and dt > 0):
             raise InputError(f"dt must be a positive number of seconds, got {self.dt!r}")
+        try:
+            age = float(self.map_age)
+        except (TypeError, ValueError):
+            raise InputError(f"map_age must be a number of seconds ≥ 0, got {self.map_age!r}") from None
+        if isinstance(self.map_age, bool) or not (math.isfinite(age) and age >= 0):
+            raise InputError(f"map_age must be a number of seconds ≥ 0, got {self.map_age!r}")
         object.__setattr__(self, "state", state)
         object.__setattr__(self, "last_command", cmd)
         object.__setattr__(self, "dt", dt)
+        object.__setattr__(self, "map_age", age)
 
     @classmethod
     def from_env(

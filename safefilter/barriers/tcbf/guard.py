@@ -26,11 +26,16 @@ returns ``min(h, −unsafe_value)`` for a flagged patch:
 ``height``   [m] |mean height of the footprint cells − its usual value|: the map is
              higher or lower than the robot stands (also at the current pose only).
 
+A fifth check needs no patch: ``max_map_age`` [s] (optional) — an observation whose map
+is older than that (:attr:`TerrainObservation.map_age`) is flagged whole. A stale map
+looks like real terrain, so its age is the only way to tell.
+
 Limits are quantiles of the statistics over training patches (:meth:`PatchGuard.fit`),
 so about 1 − quantile of clean training patches are flagged per statistic; report the
 false-alarm rate on held-out clean patches beside any result (the benchmark
 ``benchmarks/sensor_faults.py`` does). A stale map (one that stopped updating) looks
-like real terrain and is not detected: that needs the map's time stamp.
+like real terrain and is not detected from its content: ``max_map_age`` catches it when the
+observation carries the map's age.
 """
 
 from __future__ import annotations
@@ -178,6 +183,8 @@ class PatchGuard:
         distance from it.
     impulse_tol : float
         [m] See :func:`patch_statistics`.
+    max_map_age : float or None
+        [s] Largest map age accepted (:attr:`TerrainObservation.map_age`); None: not checked.
     unsafe_value : float
         A flagged patch's h is at most ``−unsafe_value`` (default 1, below the shipped
         networks' outputs: a flagged patch is never judged safer than its clean self).
@@ -192,6 +199,7 @@ class PatchGuard:
     max_height: float
     impulse_tol: float = 0.03
     unsafe_value: float = 1.0
+    max_map_age: float | None = None
     provenance: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
@@ -199,10 +207,23 @@ class PatchGuard:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"PatchGuard.{name} must be a finite number ≥ 0, got {v!r}")
+        if self.max_map_age is not None and not (
+            isinstance(self.max_map_age, (int, float))
+            and not isinstance(self.max_map_age, bool)
+            and math.isfinite(self.max_map_age)
+            and self.max_map_age >= 0
+        ):
+            raise ConfigError(
+                f"PatchGuard.max_map_age must be None or a number of seconds ≥ 0, got {self.max_map_age!r}"
+            )
         if not math.isfinite(self.height_center):
             raise ConfigError(f"PatchGuard.height_center must be finite, got {self.height_center!r}")
 
     # ------------------------------------------------------------------ use
+    def stale(self, map_age: float) -> bool:
+        """Whether a map of ``map_age`` [s] is older than :attr:`max_map_age` allows."""
+        return self.max_map_age is not None and float(map_age) > self.max_map_age
+
     def violations(
         self, patches: Any, attitude: Any = None, spec: PatchSpec = PatchSpec(), *, at_pose: bool = True
     ) -> dict[str, torch.Tensor]:
@@ -238,6 +259,7 @@ class PatchGuard:
         quantile: float = 0.999,
         impulse_tol: float = 0.03,
         unsafe_value: float = 1.0,
+        max_map_age: float | None = None,
         floors: dict[str, float] | None = None,
         provenance: dict | None = None,
     ) -> PatchGuard:
@@ -261,6 +283,7 @@ class PatchGuard:
             max_height=max(spread, base["max_height"]),
             impulse_tol=float(impulse_tol),
             unsafe_value=float(unsafe_value),
+            max_map_age=None if max_map_age is None else float(max_map_age),
             provenance={"quantile": quantile, "n_patches": int(st["impulse"].shape[0]), **(provenance or {})},
         )
 

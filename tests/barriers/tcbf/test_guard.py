@@ -164,3 +164,23 @@ def test_from_file_loads_the_guard_beside_the_model(tmp_path):
     assert guard_path(model).name == "tcbf_default.guard.json"
     assert TCBFBarrier.from_file(model).guard == guard
     assert TCBFBarrier.from_file(model, guard=None).guard is None
+
+
+def test_a_stale_map_is_flagged_by_its_age():
+    guard = PatchGuard(
+        max_impulse=0.005, max_plateau=0.3, max_tilt=0.5, height_center=-0.06, max_height=0.1, max_map_age=0.25
+    )
+    assert not guard.stale(0.2) and guard.stale(0.3)
+    assert not PatchGuard(max_impulse=0, max_plateau=0, max_tilt=0, height_center=0, max_height=0).stale(100.0)
+    with pytest.raises(ConfigError, match="max_map_age"):
+        PatchGuard(max_impulse=0, max_plateau=0, max_tilt=0, height_center=0, max_height=0, max_map_age=-1.0)
+    clean = _observation(0.0)
+    old = TerrainObservation(state=clean.state, heightmap=clean.heightmap, dt=0.1, map_age=0.5)
+    net = load_default()
+    plain, guarded = TCBFBarrier(net), TCBFBarrier(net, guard=guard)
+    u = torch.tensor([[0.5, 0.0]], dtype=torch.float32)
+    assert plain.h_now(old) == plain.h_now(clean) > 0  # the network cannot see the age
+    assert guarded.h_now(old) <= -guard.unsafe_value and bool((guarded.h_next(old, u) <= -1.0).all())
+    assert guarded.h_now(clean) == plain.h_now(clean)
+    with pytest.raises(InputError, match="map_age"):
+        TerrainObservation(state=clean.state, heightmap=clean.heightmap, map_age=-0.1)
