@@ -81,3 +81,31 @@ def test_the_polish_notice_is_dropped(capfd):
     sol = make_solver("osqp").solve(QP(P, q, A, b, lb, ub))
     np.testing.assert_allclose(sol.x, [0.1, -0.1], atol=1e-7)
     assert "Polishing not needed" not in capfd.readouterr().out
+
+
+def test_every_backend_at_once_in_threads_matches_its_lone_run():
+    """One thread per backend, all solving at the same time: each answers as it does alone."""
+    solvers = [s for s in available_solvers() if s != "cvxpy"]
+    assert {"closed_form", "osqp", "clarabel"} <= set(solvers)
+    before = sys.stdout
+    lone = {s: _run(s, _problems(7)) for s in solvers}
+    out: dict[str, list] = {}
+    errors: list[BaseException] = []
+    start = threading.Barrier(len(solvers))
+
+    def work(solver: str) -> None:
+        try:
+            start.wait()
+            out[solver] = _run(solver, _problems(7))
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in solvers]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert sys.stdout is before
+    for s in solvers:
+        np.testing.assert_array_equal(np.array(out[s]), np.array(lone[s]), err_msg=s)
