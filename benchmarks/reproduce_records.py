@@ -11,6 +11,17 @@ and exits 1 if any differs. ``--save`` writes the reruns' records, so two
 versions of the code can be compared on one machine (rerun the file one version
 saved with the other).
 
+Renamed planners (Table I v2): ``tcbf`` now means ``tal`` filtered by T-CBF on
+the learned forward model; what it meant before is ``tcbf_analytic``. A
+record's planner version is its ``planner_version`` field, and a record
+without one predates the change (every record committed before Table I v2:
+none has the field), so such a ``tcbf`` record is rerun as ``tcbf_analytic``
+— under its recorded name, so its episode seed (a hash of the name) and key
+stay the record's (:func:`safefilter.eval.planners.planner_as_recorded`;
+the mapping is :data:`~safefilter.eval.planners.RENAMED_PLANNERS`). The line
+printed for it says ``(as tcbf_analytic)``, and ``--planners tcbf_analytic``
+selects it as well as ``--planners tcbf`` does. Records are never edited.
+
 Machine dependence: MuJoCo's and torch's floating point differ between machines
 and library builds, and a closed loop amplifies the last bit, so the committed
 records of ``benchmarks/results/`` reproduce only on a machine like the one that
@@ -20,6 +31,7 @@ made them; compare two versions of the code on the same machine instead.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -33,6 +45,34 @@ from safefilter.eval.benchmark import (  # the names every version of the packag
 )
 
 _SKIP = {"trace"}
+
+
+def _as_recorded(record: dict):
+    """Context in which the record's planner name builds the configuration it was recorded with.
+
+    Package versions without planner versions (before Table I v2) have nothing to map.
+    """
+    try:
+        from safefilter.eval.planners import planner_as_recorded
+    except ImportError:
+        return contextlib.nullcontext(record["planner"])
+    return planner_as_recorded(record)
+
+
+def current_planner(record: dict) -> str:
+    """The planner that builds a record's configuration today (``tcbf`` made before Table I v2: ``tcbf_analytic``)."""
+    try:
+        from safefilter.eval.planners import current_planner as current
+    except ImportError:
+        return str(record["planner"])
+    return current(record)
+
+
+def _version_view(record: dict) -> dict:
+    """:func:`deterministic_view` with ``planner_version`` made explicit (absent: 1), so a record and its rerun compare."""
+    view = {k: v for k, v in deterministic_view(record).items() if k not in _SKIP}
+    view["planner_version"] = record.get("planner_version", 1)
+    return view
 
 
 def spec_of(record: dict, tcbf_model: str | None = None) -> EpisodeSpec | None:
@@ -68,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     counts: dict[str, int] = {}
     differs = 0
     for rec in records:
-        if wanted and rec["planner"] not in wanted:
+        now = current_planner(rec)
+        if wanted and rec["planner"] not in wanted and now not in wanted:
             continue
         if rec.get("event") == "error":  # an episode that raised: nothing was measured to compare
             print(f"{rec['planner']:>22} {rec['testbed']:<14} skipped (recorded as an error: {rec.get('error')})")
@@ -76,22 +117,23 @@ def main(argv: list[str] | None = None) -> int:
         if args.limit and counts.get(rec["planner"], 0) >= args.limit:
             continue
         counts[rec["planner"]] = counts.get(rec["planner"], 0) + 1
-        spec = spec_of(rec, tcbf_model)
-        if spec is None:
-            print(f"{rec['planner']:>22} {rec['testbed']:<14} skipped (not a generated testbed)")
-            continue
-        if spec.key != rec["key"] and args.tcbf_model is None:  # with --tcbf-model the model is the caller's word
-            print(f"{rec['planner']:>22} {rec['testbed']:<14} skipped (the spec's key differs: model or policy changed)")
-            continue
-        new = run_episode_spec(spec)
+        label = rec["planner"] if now == rec["planner"] else f"{rec['planner']} (as {now})"
+        with _as_recorded(rec):  # an old `tcbf` record: its name builds tcbf_analytic, seed and key unchanged
+            spec = spec_of(rec, tcbf_model)
+            if spec is None:
+                print(f"{label:>22} {rec['testbed']:<14} skipped (not a generated testbed)")
+                continue
+            if spec.key != rec["key"] and args.tcbf_model is None:  # with --tcbf-model the model is the caller's word
+                print(f"{label:>22} {rec['testbed']:<14} skipped (the spec's key differs: model or policy changed)")
+                continue
+            new = run_episode_spec(spec)
         if args.save is not None:
             append_record(args.save, new)
-        a = {k: v for k, v in deterministic_view(rec).items() if k not in _SKIP}
-        b = {k: v for k, v in deterministic_view(new).items() if k not in _SKIP}
+        a, b = _version_view(rec), _version_view(new)
         diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
         differs += bool(diff)
         what = "same" if not diff else "DIFFERS in " + ", ".join(diff[:6])
-        print(f"{rec['planner']:>22} {rec['testbed']:<14} {rec['event']:>12} → {new['event']:<12} {what}", flush=True)
+        print(f"{label:>22} {rec['testbed']:<14} {rec['event']:>12} → {new['event']:<12} {what}", flush=True)
     return 1 if differs else 0
 
 

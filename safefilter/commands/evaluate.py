@@ -32,7 +32,7 @@ _QUICK = _QuickPreset(testbeds=1, timeout=30.0)
 def _arguments(p: argparse.ArgumentParser) -> None:
     # one option per line: they read as a table
     # fmt: off
-    p.add_argument("--planners", default=None, help="comma-separated planners (wmvct, mppi, tcbf, tcbf_planner, rollpitch; default all, " "or mppi,tcbf,rollpitch with --quick)")
+    p.add_argument("--planners", default=None, help="comma-separated planners (wmvct, tal, tcbf, tcbf_planner, mppi, rollpitch, and the ablations tcbf_analytic, tcbf_learned_dynamics, tcbf_brake, tcbf_geofence; default the first six, " "or mppi,tcbf,rollpitch with --quick)")
     p.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output folder (default out/evaluate)")
     p.add_argument("--testbeds", type=int, default=None, help="testbeds per difficulty (default 10; 1 with --quick)")
     p.add_argument("--testbed-offset", type=int, default=0, help="skip the eval split's first seeds of each difficulty, e.g. 10 for a second, fresh set " "(default 0: seeds 10000-10009)")

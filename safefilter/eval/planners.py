@@ -1,32 +1,68 @@
 """The benchmark's planners table: nominal controllers paired with safety filters.
 
 Importing this module registers, into the planner registry
-(:data:`safefilter.nominal.registry.PLANNERS`, where ``wmvct`` and ``mppi``
-already stand), the planners that build a
-:class:`~safefilter.filter.SafetyFilter` or a barrier:
+(:data:`safefilter.nominal.registry.PLANNERS`, where ``wmvct``, ``mppi`` and
+``tal`` already stand), the planners that build a
+:class:`~safefilter.filter.SafetyFilter` or a barrier. Table I
+(:data:`PLANNER_ORDER`):
 
-===============  ===============================================================================
-``wmvct``        :class:`~safefilter.nominal.WMVCTPlanner`: tree search over 11 steering angles,
-                 depth 5, roll/pitch cost above 10°, 0.4 m/s; no filter
-``mppi``         :class:`~safefilter.nominal.GoalStabilityMPC` (goal + stability cost, no
-                 barrier — the role TAL plays in the paper); no filter
-``tcbf``         ``mppi`` filtered by ``SafetyFilter([TCBFBarrier(model)])``
-``tcbf_planner`` ``GoalStabilityMPC(barrier=TCBFBarrier(model), barrier_mode="reject")``:
-                 the T-CBF condition inside the planner (the paper's own form), checked on
-                 the best :data:`TCBF_PLANNER_SAMPLES` samples by cost; no filter
-``rollpitch``    ``mppi`` filtered by analytic roll/pitch barriers on the kinodynamic model
-                 (:class:`~safefilter.barriers.terrain.RollPitchBarrier`) at the T-CBF label
-                 thresholds (:data:`safefilter.data.labels.LABEL_CRITERIA`: 30° roll, 34° pitch)
-===============  ===============================================================================
+================  ===============================================================================
+``wmvct``         :class:`~safefilter.nominal.WMVCTPlanner`: tree search over 11 steering angles,
+                  depth 5, roll/pitch cost above 10°, 0.4 m/s; no filter
+``tal``           the paper's TAL: :class:`~safefilter.nominal.GoalStabilityMPC` (goal +
+                  stability cost, no barrier) rolling out the shipped *learned* forward model
+                  (:func:`~safefilter.dynamics.load_default_dynamics`), one batched ``step``
+                  per horizon step for all K samples, K = :data:`TAL_SAMPLES`,
+                  T = :data:`TAL_HORIZON` (see "TAL's size" below); no filter
+``tcbf``          the paper's T-CBF on TAL: ``tal`` filtered by
+                  ``SafetyFilter([TCBFBarrier(model, model_dynamics=<the learned model>)])`` —
+                  the learned forward model (the planner's own instance) predicts the pose
+                  at which ``h_next`` reads its patch
+``tcbf_planner``  ``GoalStabilityMPC(barrier=TCBFBarrier(model), barrier_mode="reject")``
+                  on the analytic model: the T-CBF condition inside the planner (the paper's
+                  own form), checked on the best :data:`TCBF_PLANNER_SAMPLES` samples by
+                  cost; no filter
+``mppi``          :class:`~safefilter.nominal.GoalStabilityMPC` on the *analytic*
+                  kinodynamic model, K = 800, T = 10; no filter
+``rollpitch``     ``mppi`` filtered by analytic roll/pitch barriers on the kinodynamic model
+                  (:class:`~safefilter.barriers.terrain.RollPitchBarrier`) at the T-CBF label
+                  thresholds (:data:`safefilter.data.labels.LABEL_CRITERIA`: 30° roll, 34° pitch)
+================  ===============================================================================
 
-Three more planners are registered for ablations and are not in the default
-table (:data:`PLANNER_ORDER`): ``tcbf_learned_dynamics``, ``tcbf`` with the
-learned forward model (:func:`~safefilter.dynamics.load_default_dynamics`)
-predicting the pose at which ``h_next`` reads its patch (the analytic
-:class:`~safefilter.dynamics.KinodynamicModel` does it in ``tcbf``), and
-``tcbf_brake``, ``tcbf`` answering infeasible steps by braking, and
-``tcbf_geofence``, ``tcbf`` plus a :class:`~safefilter.barriers.WorkspaceBarrier`
-keeping the robot's centre :data:`GEOFENCE_MARGIN` inside the map.
+Ablations, registered but not in the default table:
+
+==========================  =====================================================================
+``tcbf_analytic``           ``mppi`` filtered by ``SafetyFilter([TCBFBarrier(model)])``, the
+                            analytic :class:`~safefilter.dynamics.KinodynamicModel` predicting
+                            the next pose — what ``tcbf`` meant before Table I v2 (records made
+                            before it name it ``tcbf``: :data:`RENAMED_PLANNERS`)
+``tcbf_learned_dynamics``   ``tcbf_analytic`` with the learned forward model predicting the next
+                            pose (``mppi`` + the learned model in the barrier only)
+``tcbf_brake``              ``tcbf_analytic`` answering infeasible steps by braking
+``tcbf_geofence``           ``tcbf_analytic`` plus a :class:`~safefilter.barriers.WorkspaceBarrier`
+                            keeping the robot's centre :data:`GEOFENCE_MARGIN` inside the map
+==========================  =====================================================================
+
+TAL's size
+----------
+The learned model costs a terrain patch (100 × 40 bilinear lookups) and a CNN
+pass per sample and step: ≈ 2.5 ms per ``step`` call even for one sample,
+plus ≈ 0.2–0.6 ms per sample (one CPU thread; the upper end on a map with
+unknown cells, as the closed loop's local map is, where every lookup also
+checks validity). K = 800, T = 10 would take ≈ 2 s a planner step, so
+``tal`` runs K = :data:`TAL_SAMPLES` = 12, T = :data:`TAL_HORIZON` = 4
+(0.4 s) and does not roll the returned plan out again
+(``predict_plan=False``). Measured with ``python benchmarks/planner_speed.py
+--model learned`` (medium training-split testbeds 0, 1, 2, the map's outer
+ring of cells unknown, 60 closed-loop calls each, one thread, on the
+project's 2-core dev machine while it was busy): ``tal`` median 20.2–22.8 ms
+(p99 30–45 ms) against ``mppi``'s 11.5–12.4 ms (K = 800, T = 10) in the same
+run, ratio 1.75–1.84; on the whole map (``--no-unknown-ring``) 15.0 ms
+against 11.8 ms. In MuJoCo episodes on 8 training-split testbeds the
+recorded planner step was 22.2 ms median (``mppi`` 13.7 ms). Rejected on the
+same machine: K = 16, T = 4 (31–33 ms), K = 16, T = 5 (37–42 ms); K = 8,
+T = 5 fits (17–25 ms) but reached fewer goals on those 8 testbeds (3 vs 4).
+Machine-dependent: rerun the command on the machine that runs the benchmark.
 
 The T-CBF ``model`` is the shipped one (:func:`~safefilter.barriers.tcbf.load_default`)
 unless :attr:`PlannerContext.tcbf_model` names a saved model; either way the
@@ -39,22 +75,45 @@ infeasibility policy (``"slack"``: the command that violates the barrier rows
 least). The paper pauses the robot (``"brake"``); in our closed loop braking
 left the robot standing where the barrier was already negative, so it never
 recovered and timed out (the demo found the same, see the README).
+
+Records made before Table I v2
+------------------------------
+A planner whose configuration changed under its name has a version in
+:data:`PLANNER_VERSIONS` (``tcbf``: 2, the filter over ``tal``); a record's
+version is its ``planner_version`` field, and a record without one predates
+the versions (version 1: every record committed before Table I v2 — none
+has the field). :data:`RENAMED_PLANNERS` names the planner that builds an old
+version today (``tcbf`` version 1 → ``tcbf_analytic``);
+:func:`current_planner` answers it for a record and
+:func:`planner_as_recorded` rebuilds the record's configuration under its
+recorded name (same episode seed and key), which
+``benchmarks/reproduce_records.py`` uses to rerun old ``tcbf`` records.
+This tells a new ``tcbf`` record from an old one only where the record writer
+(:func:`~safefilter.eval.runner.run_episode_spec`, ``error_record``) stores
+``planner_version`` (:func:`planner_version` of the planner) and
+:attr:`~safefilter.eval.runner.EpisodeSpec.key` hashes it for planners above
+version 1 — read at call time, which :func:`planner_as_recorded` relies on.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 from safefilter.errors import ConfigError
 from safefilter.nominal.registry import (
     COMMAND_BOX,
     PLANNERS,
+    TAL_HORIZON,
+    TAL_SAMPLES,
     PlannerContext,
     PlannerSpec,
     build_planner,
     mppi_controller,
     planner_available,
     register_planner,
+    tal_controller,
 )
 
 __all__ = [
@@ -65,6 +124,14 @@ __all__ = [
     "QUICK_PLANNERS",
     "TCBF_PLANNERS",
     "TCBF_PLANNER_SAMPLES",
+    "TAL_SAMPLES",
+    "TAL_HORIZON",
+    "PLANNER_VERSIONS",
+    "RENAMED_PLANNERS",
+    "planner_version",
+    "record_planner_version",
+    "current_planner",
+    "planner_as_recorded",
     "GEOFENCE_MARGIN",
     "COMMAND_BOX",
     "FILTER_POLICY",
@@ -107,11 +174,22 @@ def _tcbf_barrier(ctx: PlannerContext, **kwargs: Any) -> Any:
     return TCBFBarrier.from_file(ctx.tcbf_model, **kwargs)
 
 
-def _tcbf_learned_dynamics(ctx: PlannerContext) -> Any:
-    """The T-CBF barrier predicting the next pose with the shipped learned dynamics model."""
+def _learned_dynamics() -> Any:
+    """The shipped learned forward model (FileFormatError when it is missing)."""
     from safefilter.dynamics.learned import load_default_dynamics
 
-    return _tcbf_barrier(ctx, model_dynamics=load_default_dynamics())
+    return load_default_dynamics()
+
+
+def _tcbf_learned_dynamics(ctx: PlannerContext, dynamics: Any = None) -> Any:
+    """The T-CBF barrier predicting the next pose with ``dynamics`` (default: the shipped learned model)."""
+    return _tcbf_barrier(ctx, model_dynamics=_learned_dynamics() if dynamics is None else dynamics)
+
+
+def _make_tcbf(ctx: PlannerContext) -> tuple[Any, Any]:
+    """``tcbf``: ``tal`` filtered by the T-CBF barrier, both on one instance of the learned forward model."""
+    dynamics = _learned_dynamics()
+    return tal_controller(ctx, dynamics), _filter([_tcbf_learned_dynamics(ctx, dynamics)])
 
 
 def _geofence(ctx: PlannerContext) -> Any:
@@ -132,7 +210,14 @@ def _rollpitch_barrier() -> Any:
 
 
 register_planner(
-    "tcbf", lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx)])), "MPPI filtered by the T-CBF QP"
+    "tcbf",
+    _make_tcbf,
+    "T-CBF on TAL: tal filtered by the T-CBF QP, the learned forward model predicting the next pose",
+)
+register_planner(
+    "tcbf_analytic",
+    lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx)])),
+    "ablation: MPPI (analytic model) filtered by the T-CBF QP on the analytic model (tcbf before Table I v2)",
 )
 register_planner(
     "tcbf_planner",
@@ -145,17 +230,17 @@ register_planner(
 register_planner(
     "tcbf_learned_dynamics",
     lambda ctx: (mppi_controller(ctx), _filter([_tcbf_learned_dynamics(ctx)])),
-    "ablation: tcbf with the learned forward model predicting the next pose (not in the default table)",
+    "ablation: tcbf_analytic with the learned forward model predicting the next pose (not in the default table)",
 )
 register_planner(
     "tcbf_brake",
     lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx)], policy="brake")),
-    "ablation: tcbf answering infeasible steps with the brake policy (the paper pauses the robot)",
+    "ablation: tcbf_analytic answering infeasible steps with the brake policy (the paper pauses the robot)",
 )
 register_planner(
     "tcbf_geofence",
     lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx), _geofence(ctx)])),
-    "ablation: tcbf plus a geofence barrier keeping the robot 0.1 m inside the map",
+    "ablation: tcbf_analytic plus a geofence barrier keeping the robot 0.1 m inside the map",
 )
 register_planner(
     "rollpitch",
@@ -163,13 +248,82 @@ register_planner(
     "MPPI filtered by analytic roll/pitch barriers on the kinodynamic model",
 )
 
-PLANNER_ORDER: tuple[str, ...] = ("wmvct", "mppi", "tcbf", "tcbf_planner", "rollpitch")
-"""The paper's planners in table order."""
+PLANNER_ORDER: tuple[str, ...] = ("wmvct", "tal", "tcbf", "tcbf_planner", "mppi", "rollpitch")
+"""The paper's planners in table order (Table I v2: ``tal`` and ``tcbf`` on the learned model)."""
 
 QUICK_PLANNERS: tuple[str, ...] = ("mppi", "tcbf", "rollpitch")
 """Planners of a ``--quick`` run."""
 
 TCBF_PLANNERS: frozenset[str] = frozenset(
-    {"tcbf", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_brake", "tcbf_geofence"}
+    {"tcbf", "tcbf_analytic", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_brake", "tcbf_geofence"}
 )
 """Planners that read :attr:`PlannerContext.tcbf_model`."""
+
+# ---------------------------------------------------------------------- planner versions (old records)
+PLANNER_VERSIONS: dict[str, int] = {"tcbf": 2}
+"""Planners whose configuration changed under the same name → the current version (absent: 1).
+
+``tcbf`` 2 (Table I v2): ``tal`` filtered by T-CBF on the learned model; 1: ``tcbf_analytic``."""
+
+RENAMED_PLANNERS: dict[tuple[str, int], str] = {("tcbf", 1): "tcbf_analytic"}
+"""(recorded planner name, recorded version) → the planner that builds that configuration today."""
+
+
+def planner_version(name: str) -> int:
+    """The current version of planner ``name`` (:data:`PLANNER_VERSIONS`; 1 when it never changed)."""
+    return int(PLANNER_VERSIONS.get(name, 1))
+
+
+def record_planner_version(record: Mapping[str, Any]) -> int:
+    """The planner version a record was made with: its ``planner_version``, 1 for a record without one.
+
+    No record made before Table I v2 has the field (they all predate the versions).
+    """
+    v = record.get("planner_version", 1)
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ConfigError(f"record {record.get('planner')}/{record.get('testbed')}: bad planner_version {v!r}")
+    return v
+
+
+def current_planner(record: Mapping[str, Any]) -> str:
+    """The registered planner that builds the configuration a record was made with.
+
+    ``record["planner"]`` unless that planner has changed since (:data:`RENAMED_PLANNERS`):
+    a ``tcbf`` record without ``planner_version`` is ``tcbf_analytic``.
+    """
+    name = str(record["planner"])
+    return RENAMED_PLANNERS.get((name, record_planner_version(record)), name)
+
+
+@contextmanager
+def planner_as_recorded(record: Mapping[str, Any]) -> Iterator[str]:
+    """Within the block, the record's planner name builds the configuration it was recorded with.
+
+    For a renamed configuration (:func:`current_planner` differs from the record's name)
+    the name is registered with the current planner's factory and its version set to
+    the record's, so an :class:`~safefilter.eval.runner.EpisodeSpec` of the recorded name
+    keeps the record's episode seed (a hash of the name) and key while building the old
+    configuration; both are restored on exit. Yields the current planner's name. Not
+    thread-safe: in-process reruns only (``benchmarks/reproduce_records.py``).
+    """
+    name = str(record["planner"])
+    target = current_planner(record)
+    if target == name:
+        yield name
+        return
+    if target not in PLANNERS:
+        raise ConfigError(f"record planner {name!r} maps to {target!r}, which is not registered")
+    saved_spec = PLANNERS[name]
+    had_version = name in PLANNER_VERSIONS
+    saved_version = PLANNER_VERSIONS.get(name)
+    PLANNERS[name] = PlannerSpec(name, f"{PLANNERS[target].description} (as recorded)", PLANNERS[target].factory)
+    PLANNER_VERSIONS[name] = record_planner_version(record)
+    try:
+        yield target
+    finally:
+        PLANNERS[name] = saved_spec
+        if had_version:
+            assert saved_version is not None
+            PLANNER_VERSIONS[name] = saved_version
+        else:
+            PLANNER_VERSIONS.pop(name, None)

@@ -73,7 +73,14 @@ from typing import Any
 import numpy as np
 
 from safefilter.errors import ConfigError, InputError, SafeFilterError
-from safefilter.eval.planners import FILTER_POLICY, PLANNERS, TCBF_PLANNERS, PlannerContext, build_planner
+from safefilter.eval.planners import (
+    FILTER_POLICY,
+    PLANNERS,
+    TCBF_PLANNERS,
+    PlannerContext,
+    build_planner,
+    planner_version,
+)
 from safefilter.eval.records import ERROR_EVENT, append_record, load_records
 from safefilter.eval.testbeds import TestbedSpec, load_testbed
 
@@ -157,12 +164,16 @@ class EpisodeSpec:
     def key(self) -> str:
         """Hash of everything that determines the episode (what resuming matches on).
 
-        Besides the spec's fields: the filters' :data:`FILTER_POLICY` and, for
-        the T-CBF planners, the sha256 of the model's weights, so replacing the
-        shipped model (or the file a path names) never reuses stale records.
+        Besides the spec's fields: the filters' :data:`FILTER_POLICY`, the planner's
+        version where its configuration changed under the same name
+        (:func:`~safefilter.eval.planners.planner_version` > 1; other keys stay as they
+        were) and, for the T-CBF planners, the sha256 of the model's weights, so
+        replacing the shipped model (or the file a path names) never reuses stale records.
         """
         d = self.to_dict()
         d["filter_policy"] = FILTER_POLICY
+        if planner_version(self.planner) > 1:  # a changed configuration under the same name: a new key
+            d["planner_version"] = planner_version(self.planner)
         if self.planner in TCBF_PLANNERS:
             d["tcbf_weights_sha256"] = _model_weights_sha256(self.tcbf_model)
         blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
@@ -281,6 +292,7 @@ def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
     return (
         {
             "planner": spec.planner,
+            "planner_version": planner_version(spec.planner),
             "testbed": spec.testbed.id,
             "difficulty": spec.testbed.difficulty,
             "seed": int(spec.testbed.seed),
@@ -334,6 +346,7 @@ def error_record(spec: EpisodeSpec, error: BaseException, *, wall_s: float | Non
     tb = spec.testbed
     return {
         "planner": spec.planner,
+        "planner_version": planner_version(spec.planner),
         "testbed": tb.id,
         "difficulty": tb.difficulty,
         "seed": int(tb.seed),

@@ -17,7 +17,8 @@ One call of :meth:`GoalStabilityMPC.plan`
    Two rows are not random: row 0 is the nominal itself
    and row 1 the brake sequence (all zeros), so the previous plan and stopping
    are always candidates (both count in K).
-4. Roll all K out through :func:`safefilter.dynamics.rollout` (no grad) and
+4. Roll all K out through :func:`safefilter.dynamics.rollout` (no grad) —
+   the analytic model, or a learned one (see "Prediction model") — and
    score them with :func:`safefilter.nominal.costs.total_cost`
    (λ1‖u‖ + λ2 C_goal + λ3 C_stab + off-map penalty, summed over the horizon).
 5. Barrier (optional; eq. 6c of the paper): each sample's *first* command is
@@ -67,6 +68,22 @@ cheapest plan (1 of 9 generated testbeds with the default weights).
 :class:`~safefilter.nominal.GoToGoalController` handles those geometric cases
 with explicit rules.
 
+Prediction model
+----------------
+``model`` is the analytic :class:`~safefilter.dynamics.KinodynamicModel`
+(default) or any model with its batched ``step(state, u, terrain, dt)``
+interface — the learned
+:class:`~safefilter.dynamics.LearnedKinodynamicModel` (the benchmark's
+``tal`` planner, TAL's role in the paper). The rollout then calls
+``model.step`` once per horizon step for all K samples (the first with the one
+start state, so a learned model reads one terrain patch there). A learned
+model predicts one control period: its ``config.dt`` must equal the planner's
+``dt`` (:class:`~safefilter.errors.ConfigError` naming both otherwise). It is
+much slower per sample than the analytic model (a terrain patch and a CNN
+pass per sample and step), so a learned planner runs far fewer samples
+and steps (see :mod:`safefilter.eval.planners`), and ``predict_plan=False``
+skips the extra rollout of the returned plan (``PlanInfo.mean_states`` None).
+
 Command bounds
 --------------
 Default box v ∈ [−0.8, 1.0] m/s, ω ∈ [−1.5, 1.5] rad/s: the V4W reverses at up
@@ -91,7 +108,7 @@ from safefilter.barriers.base import check_gamma
 from safefilter.barriers.checked import checked_h_now
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
-from safefilter.dynamics.rollout import rollout
+from safefilter.dynamics.rollout import StepModel, check_model_period, rollout
 from safefilter.errors import BarrierError, ConfigError
 from safefilter.nominal.base import PlanInfo, as_goal, as_state, goal_distance, terrain_fields
 from safefilter.nominal.costs import COST_TERMS, CostContext, CostTerm, CostWeights, total_cost
@@ -112,8 +129,11 @@ class GoalStabilityMPC:
 
     Parameters
     ----------
-    model : KinodynamicModel, optional
-        Prediction model (default ``KinodynamicModel()``, the V4W).
+    model : KinodynamicModel or StepModel, optional
+        Prediction model (default ``KinodynamicModel()``, the V4W), or any model with the
+        batched ``step(state, u, terrain, dt)`` interface, e.g. a
+        :class:`~safefilter.dynamics.LearnedKinodynamicModel` (its ``config.dt`` must equal
+        ``dt``; see "Prediction model").
     horizon : int
         T, steps per sequence (paper: 10).
     dt : float
@@ -154,13 +174,16 @@ class GoalStabilityMPC:
         Name → cost term (default :data:`safefilter.nominal.costs.COST_TERMS`).
     dtype : torch.dtype
         Rollout dtype (float32 default: the planner only ranks samples).
+    predict_plan : bool
+        Roll the returned plan out once more for ``PlanInfo.mean_states`` (default True;
+        False leaves it None — one learned-model step costs ≈ 2.5 ms even for one sample).
     seed : int, optional
         Seed of the sampling generator; ``None`` draws one from the OS.
     """
 
     def __init__(
         self,
-        model: KinodynamicModel | None = None,
+        model: KinodynamicModel | StepModel | None = None,
         *,
         horizon: int = 10,
         dt: float = 0.1,
@@ -180,14 +203,22 @@ class GoalStabilityMPC:
         barrier_samples: int | None = None,
         cost_terms: dict[str, CostTerm] | None = None,
         dtype: torch.dtype = torch.float32,
+        predict_plan: bool = True,
         seed: int | None = None,
     ) -> None:
-        self.model = KinodynamicModel() if model is None else model
-        if not isinstance(self.model, KinodynamicModel):
-            raise ConfigError(f"model must be a KinodynamicModel, got {type(self.model).__name__}")
+        self.model: KinodynamicModel | StepModel = KinodynamicModel() if model is None else model
+        if not isinstance(self.model, KinodynamicModel) and not callable(getattr(self.model, "step", None)):
+            raise ConfigError(
+                "model must be a KinodynamicModel or have a batched step(state, u, terrain, dt) "
+                f"(e.g. a LearnedKinodynamicModel), got {type(self.model).__name__}"
+            )
         self.horizon = check_int(horizon, "horizon", 1)
         self.samples = check_int(samples, "samples", 3)
         self.dt = check_positive(dt, "dt")
+        check_model_period(self.model, self.dt, "the planner")
+        if not isinstance(predict_plan, bool):
+            raise ConfigError(f"predict_plan must be a bool, got {predict_plan!r}")
+        self.predict_plan = predict_plan
         self.temperature = check_positive(temperature, "temperature")
         self.goal_tolerance = check_positive(goal_tolerance, "goal_tolerance")
         self.barrier_penalty = check_positive(barrier_penalty, "barrier_penalty")
@@ -359,7 +390,9 @@ class GoalStabilityMPC:
 
         self._plan = new_plan
         command = new_plan[0].to(torch.float64).numpy().copy()
-        mean_states = rollout(self.model, s0, new_plan.unsqueeze(0), hf, self.dt, grad=False)[0]
+        mean_states = None
+        if self.predict_plan:
+            mean_states = rollout(self.model, s0, new_plan.unsqueeze(0), hf, self.dt, grad=False)[0]
         info = PlanInfo(
             command=command,
             done=False,
@@ -368,7 +401,7 @@ class GoalStabilityMPC:
             plan=new_plan.to(torch.float64).numpy().copy(),
             nominal=nominal.to(torch.float64).numpy().copy(),
             best_states=states[best].to(torch.float64).numpy().copy(),
-            mean_states=mean_states.to(torch.float64).numpy().copy(),
+            mean_states=None if mean_states is None else mean_states.to(torch.float64).numpy().copy(),
             best_cost=float(cost[best]) if math.isfinite(float(cost[best])) else None,
             mean_cost=mean_cost,
             cost_terms={name: float(p[best]) for name, p in parts.items()},

@@ -8,7 +8,13 @@ The plain nominal planners register themselves here, without a filter:
 ``wmvct``        :class:`~safefilter.nominal.WMVCTPlanner`: tree search over 11 steering angles,
                  depth 5, roll/pitch cost above 10°, 0.4 m/s; no filter
 ``mppi``         :class:`~safefilter.nominal.GoalStabilityMPC` (goal + stability cost, no
-                 barrier — the role TAL plays in the paper) in :data:`COMMAND_BOX`; no filter
+                 barrier) on the analytic kinodynamic model in :data:`COMMAND_BOX`,
+                 K = 800, T = 10; no filter
+``tal``          the same MPPI rolling out the shipped *learned* forward model
+                 (:func:`~safefilter.dynamics.load_default_dynamics`): the paper's TAL
+                 (terrain-aware MPPI on a learned kinodynamic model), with
+                 K = :data:`TAL_SAMPLES`, T = :data:`TAL_HORIZON` to fit the 30 ms step on
+                 one CPU thread (see :mod:`safefilter.eval.planners`); no filter
 ===============  ===============================================================================
 
 The benchmark's planners that pair a nominal controller with a safety filter
@@ -36,6 +42,9 @@ __all__ = [
     "build_planner",
     "planner_available",
     "mppi_controller",
+    "tal_controller",
+    "TAL_SAMPLES",
+    "TAL_HORIZON",
 ]
 
 COMMAND_BOX: tuple[tuple[float, float], tuple[float, float]] = ((-0.8, -1.5), (1.0, 1.5))
@@ -118,6 +127,32 @@ def mppi_controller(ctx: PlannerContext, **kwargs: Any) -> Any:
     return GoalStabilityMPC(dt=ctx.dt, u_min=lo, u_max=hi, seed=ctx.seed, **kwargs)
 
 
+TAL_SAMPLES = 12
+"""K of ``tal``: a learned-model step costs ≈ 2.5 ms + 0.2–0.6 ms per sample on one core (see
+:mod:`safefilter.eval.planners`, "TAL's size"), so K = 800 would take seconds."""
+
+TAL_HORIZON = 4
+"""T of ``tal`` (0.4 s at dt = 0.1 s); K × T = 48 learned steps fit the 30 ms planner step."""
+
+
+def tal_controller(ctx: PlannerContext, dynamics: Any = None, **kwargs: Any) -> Any:
+    """``tal``: :func:`mppi_controller` rolling out the learned forward model (K, T = :data:`TAL_SAMPLES`, :data:`TAL_HORIZON`).
+
+    ``dynamics`` is a :class:`~safefilter.dynamics.LearnedKinodynamicModel` (default: the
+    shipped one, :func:`~safefilter.dynamics.load_default_dynamics`, a FileFormatError when
+    missing); its period must be ``ctx.dt`` (ConfigError otherwise). ``kwargs`` override the
+    planner's (``samples``, ``horizon``, ``barrier``, ...). The returned plan is not rolled out
+    again (``predict_plan=False``: ``PlanInfo.mean_states`` is None).
+    """
+    if dynamics is None:
+        from safefilter.dynamics.learned.io import load_default_dynamics
+
+        dynamics = load_default_dynamics()
+    opts: dict[str, Any] = {"samples": TAL_SAMPLES, "horizon": TAL_HORIZON, "predict_plan": False}
+    opts.update(kwargs)
+    return mppi_controller(ctx, model=dynamics, **opts)
+
+
 def _make_wmvct(ctx: PlannerContext) -> tuple[Any, Any]:
     from safefilter.nominal.wmvct import WMVCTPlanner
 
@@ -126,5 +161,10 @@ def _make_wmvct(ctx: PlannerContext) -> tuple[Any, Any]:
 
 register_planner("wmvct", _make_wmvct, "WM-VCT-style tree search: 11 steering angles, depth 5, tilt cost above 10°")
 register_planner(
-    "mppi", lambda ctx: (mppi_controller(ctx), None), "MPPI, goal + stability cost, no barrier (TAL's role)"
+    "mppi", lambda ctx: (mppi_controller(ctx), None), "MPPI on the analytic model, goal + stability cost, no barrier"
+)
+register_planner(
+    "tal",
+    lambda ctx: (tal_controller(ctx), None),
+    "TAL: MPPI on the shipped learned forward model, goal + stability cost, no barrier",
 )
