@@ -39,6 +39,8 @@ Ablations, registered but not in the default table:
 ``tcbf_learned_dynamics``   ``tcbf_analytic`` with the learned forward model predicting the next
                             pose (``mppi`` + the learned model in the barrier only)
 ``tcbf_brake``              ``tcbf_analytic`` answering infeasible steps by braking
+``tcbf_slow``               ``tcbf_analytic`` answering infeasible steps by slowing down (``"slow"``:
+                            the slack QP inside a quarter of the box around standing still)
 ``tcbf_geofence``           ``tcbf_analytic`` plus a :class:`~safefilter.barriers.WorkspaceBarrier`
                             keeping the robot's centre :data:`GEOFENCE_MARGIN` inside the map
 ==========================  =====================================================================
@@ -238,6 +240,12 @@ register_planner(
     "ablation: tcbf_analytic answering infeasible steps with the brake policy (the paper pauses the robot)",
 )
 register_planner(
+    "tcbf_slow",
+    lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx)], policy="slow")),
+    "ablation: tcbf_analytic answering infeasible steps by slowing down (the slow policy: the slack QP "
+    "inside a quarter of the box around standing still)",
+)
+register_planner(
     "tcbf_geofence",
     lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx), _geofence(ctx)])),
     "ablation: tcbf_analytic plus a geofence barrier keeping the robot 0.1 m inside the map",
@@ -255,7 +263,7 @@ QUICK_PLANNERS: tuple[str, ...] = ("mppi", "tcbf", "rollpitch")
 """Planners of a ``--quick`` run."""
 
 TCBF_PLANNERS: frozenset[str] = frozenset(
-    {"tcbf", "tcbf_analytic", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_brake", "tcbf_geofence"}
+    {"tcbf", "tcbf_analytic", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_brake", "tcbf_slow", "tcbf_geofence"}
 )
 """Planners that read :attr:`PlannerContext.tcbf_model`."""
 

@@ -16,7 +16,7 @@ status ``FALLBACK_BRAKE``, and the message says so.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from time import perf_counter
 
 import numpy as np
@@ -222,12 +222,46 @@ def _slack(ctx: PolicyContext) -> PolicyOutcome:
     )
 
 
+SLOW_FRACTION = 0.25
+"""Share of the box, measured from the backup command, that the ``"slow"`` policy keeps."""
+
+
+def slow_policy(fraction: float = SLOW_FRACTION) -> Policy:
+    """A policy that answers an infeasible step by slowing down: the minimum-violation QP of
+    ``"slack"`` inside the box shrunk towards the backup command,
+    ``backup + fraction · (box − backup)`` (with the backup at rest and a box of
+    v ∈ [−0.8, 1] m/s, fraction 0.25 allows v ∈ [−0.2, 0.25] m/s). The violation of a
+    linearization that is flat in u is smallest near ``u_nom``; the shrunk box keeps the
+    answer no more aggressive than a quarter of the way from stopping to the box's edge.
+    Status RELAXED, message "slowed: ..."; the backup command when the QP fails.
+
+    Parameters
+    ----------
+    fraction : float
+        In (0, 1]; 1 is the ``"slack"`` policy.
+    """
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction <= 1:
+        raise ConfigError(f"fraction must lie in (0, 1], got {fraction!r}")
+
+    def _slow(ctx: PolicyContext) -> PolicyOutcome:
+        lo = ctx.backup + fraction * (ctx.u_min - ctx.backup)
+        hi = ctx.backup + fraction * (ctx.u_max - ctx.backup)
+        shrunk = replace(ctx, u_min=np.minimum(lo, hi), u_max=np.maximum(lo, hi))
+        out = _slack(shrunk)
+        out.message = f"slowed: {out.message} inside {fraction:g} of the box around the backup command"
+        return out
+
+    _slow.__doc__ = f"Slow down: the slack QP inside {fraction:g} of the box around the backup command."
+    return _slow
+
+
 #: Registry of infeasibility policies: name → ``policy(PolicyContext) -> PolicyOutcome``.
 INFEASIBILITY_POLICIES: dict[str, Policy] = {
     "brake": _brake,
     "slack": _slack,
     "hold": _hold,
     "raise": _raise,
+    "slow": slow_policy(),
 }
 
 

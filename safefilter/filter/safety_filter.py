@@ -131,6 +131,7 @@ __all__ = ["SafetyFilter"]
 
 _LINEARIZE_AT = ("nominal", "last")
 _ON_BARRIER_ERROR = ("raise", "brake")
+_SLACK_POLICIES = ("slack", "slow")
 
 
 class SafetyFilter:
@@ -150,7 +151,9 @@ class SafetyFilter:
         positive weights (diagonal) or an (n, n) symmetric positive definite matrix.
     on_infeasible : str
         Key of :data:`~safefilter.filter.INFEASIBILITY_POLICIES`: ``"brake"``,
-        ``"slack"``, ``"hold"``, ``"raise"``, or one added by ``register_policy``.
+        ``"slack"``, ``"slow"`` (the slack QP inside a quarter of the box around the backup
+        command: :func:`~safefilter.filter.policies.slow_policy`), ``"hold"``, ``"raise"``, or one
+        added by ``register_policy``.
     backup : array_like, shape (n,), optional
         Command of the ``"brake"`` policy (default zeros clipped into the box); must lie in the box.
     linearize_at : {"nominal", "last"}
@@ -256,7 +259,7 @@ class SafetyFilter:
         self.on_barrier_error = on_barrier_error
 
         self.solver_name = solver
-        slack = on_infeasible == "slack"
+        slack = on_infeasible in _SLACK_POLICIES  # they solve a QP with one more variable
         self._solver = FilterSolver(solver, solver_options or {}, n + 1 if slack else n, slack=slack)
         self._settings = EngineSettings(
             P=np.ascontiguousarray(self._W),
