@@ -41,6 +41,10 @@ Ablations, registered but not in the default table:
 ``tcbf_brake``              ``tcbf_analytic`` answering infeasible steps by braking
 ``tcbf_slow``               ``tcbf_analytic`` answering infeasible steps by slowing down (``"slow"``:
                             the slack QP inside a quarter of the box around standing still)
+``tcbf_horizon``            ``tcbf_analytic`` with the T-CBF condition checked over
+                            :data:`HORIZON_STEPS` periods of the command held
+                            (``TCBFBarrier(horizon=3)``) and the one-step filter behind it
+                            (:class:`~safefilter.filter.FilterCascade`)
 ``tcbf_geofence``           ``tcbf_analytic`` plus a :class:`~safefilter.barriers.WorkspaceBarrier`
                             keeping the robot's centre :data:`GEOFENCE_MARGIN` inside the map
 ==========================  =====================================================================
@@ -245,6 +249,23 @@ register_planner(
     "ablation: tcbf_analytic answering infeasible steps by slowing down (the slow policy: the slack QP "
     "inside a quarter of the box around standing still)",
 )
+HORIZON_STEPS = 3
+"""Control periods the ``tcbf_horizon`` ablation holds each command for (``TCBFBarrier(horizon=...)``)."""
+
+
+def _horizon_cascade(ctx: PlannerContext) -> Any:
+    """The T-CBF condition over :data:`HORIZON_STEPS` periods, the one-step filter behind it."""
+    from safefilter.filter import FilterCascade
+
+    return FilterCascade([_filter([_tcbf_barrier(ctx, horizon=HORIZON_STEPS)]), _filter([_tcbf_barrier(ctx)])])
+
+
+register_planner(
+    "tcbf_horizon",
+    lambda ctx: (mppi_controller(ctx), _horizon_cascade(ctx)),
+    "ablation: tcbf_analytic with the T-CBF condition over 3 periods (the command held), "
+    "the one-step filter where no command meets it",
+)
 register_planner(
     "tcbf_geofence",
     lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx), _geofence(ctx)])),
@@ -263,7 +284,16 @@ QUICK_PLANNERS: tuple[str, ...] = ("mppi", "tcbf", "rollpitch")
 """Planners of a ``--quick`` run."""
 
 TCBF_PLANNERS: frozenset[str] = frozenset(
-    {"tcbf", "tcbf_analytic", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_brake", "tcbf_slow", "tcbf_geofence"}
+    {
+        "tcbf",
+        "tcbf_analytic",
+        "tcbf_planner",
+        "tcbf_learned_dynamics",
+        "tcbf_brake",
+        "tcbf_slow",
+        "tcbf_horizon",
+        "tcbf_geofence",
+    }
 )
 """Planners that read :attr:`PlannerContext.tcbf_model`."""
 

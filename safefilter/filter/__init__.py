@@ -12,9 +12,11 @@ module                 owns
 ``engine``             the one cutting-plane loop for ``filter`` and ``filter_batch``
 ``config``             construction checks
 ``safety_filter``      :class:`SafetyFilter` (see its module notes for the semantics)
+``cascade``            :class:`FilterCascade`: filters tried in order, the first verified answer
 =====================  ==============================================================
 """
 
+from safefilter.filter.cascade import FilterCascade
 from safefilter.filter.conflict import Conflict, find_conflict
 from safefilter.filter.policies import (
     INFEASIBILITY_POLICIES,
@@ -28,6 +30,7 @@ from safefilter.filter.safety_filter import SafetyFilter
 
 __all__ = [
     "SafetyFilter",
+    "FilterCascade",
     "FilterResult",
     "BatchFilterResult",
     "FilterStatus",

@@ -43,6 +43,15 @@ put in eval mode with ``requires_grad_(False)`` (gradients flow to u only)
 and runs in its own dtype (float32 for the shipped model; the barrier's
 command dtype follows it).
 
+Horizon
+-------
+With ``horizon=N > 1``, ``h_next(obs, u) = min_k TCBF(patch at pose_k(u), u)`` over the poses
+the dynamics model reaches holding u for k = 1 … N periods: the condition then asks the
+command to stay safe for N steps, not one. It is never above the one-step value (k = 1 is
+among them), so a command it accepts meets the one-step condition too; where it accepts
+none, :class:`~safefilter.filter.FilterCascade` can fall back to the one-step filter.
+The map crop grows with N.
+
 Input guard
 -----------
 With ``guard=`` (a :class:`~safefilter.barriers.tcbf.guard.PatchGuard`) a patch no
@@ -142,6 +151,9 @@ class TCBFBarrier(Barrier):
         Convert only the reachable part of the map (module docstring); ``False`` converts all of it.
     guard : PatchGuard, optional
         Input guard (module docstring); None checks nothing.
+    horizon : int
+        N ≥ 1 control periods: ``h_next(u)`` is the least T-CBF value over the poses the command
+        reaches held for 1 … N periods (module docstring); 1 is the one-step barrier.
 
     Raises
     ------
@@ -160,6 +172,7 @@ class TCBFBarrier(Barrier):
         v_reach: float | None = None,
         crop: bool = True,
         guard: PatchGuard | None = None,
+        horizon: int = 1,
     ) -> None:
         if not isinstance(model, TCBF):
             raise ConfigError(f"model must be a TCBF network, got {type(model).__name__}")
@@ -188,6 +201,9 @@ class TCBFBarrier(Barrier):
         if guard is not None and not isinstance(guard, PatchGuard):
             raise ConfigError(f"guard must be a PatchGuard or None, got {type(guard).__name__}")
         self.guard = guard
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ConfigError(f"horizon must be an integer ≥ 1, got {horizon!r}")
+        self.horizon = horizon
         along, across = patch_spec.along(), patch_spec.across()
         self._patch_reach = float(math.hypot(np.abs(along).max(), np.abs(across).max()))
         self._wheels_only = isinstance(dynamics, KinodynamicModel)
@@ -225,7 +241,7 @@ class TCBFBarrier(Barrier):
         if prep is not None:
             return prep
         dtype = self.dtype
-        reach = self.v_reach * obs.dt
+        reach = self.v_reach * obs.dt * self.horizon
         half = reach + self._patch_reach + 0.05 if self.crop else None
         # the analytic model reads the map only under its wheels: a smaller crop for its HeightField
         half_hf = reach + self._wheel_reach + 0.05 if self.crop and self._wheels_only else half
@@ -270,7 +286,13 @@ class TCBFBarrier(Barrier):
         batch = u.shape[:-1]
         U = u.reshape(-1, 2).to(self.dtype)
         B = U.shape[0]
+        N = self.horizon
         nxt = self.dynamics.next_pose(prep.state.expand(B, 6), U, prep.heightfield, obs.dt).reshape(B, 6)
+        if N > 1:  # u held for N periods: every pose on the way, one batched patch and network pass
+            poses = [nxt]
+            for _ in range(N - 1):
+                poses.append(self.dynamics.next_pose(poses[-1], U, prep.heightfield, obs.dt).reshape(B, 6))
+            nxt, U = torch.cat(poses), U.repeat(N, 1)
         z_ref = prep.z + (nxt[:, 2] - prep.z_stay)
         patches = extract_patches_torch(
             prep.map_tensor, nxt[:, [0, 1, 5]], self.patch_spec, z_ref=z_ref, nan_unknown=True
@@ -282,6 +304,8 @@ class TCBFBarrier(Barrier):
                 flags = torch.ones_like(flags)
             if bool(flags.any()):
                 h = torch.where(flags, torch.minimum(h, torch.full_like(h, -self.guard.unsafe_value)), h)
+        if N > 1:
+            h = h.reshape(N, B).amin(dim=0)
         return h.reshape(batch)
 
     def predicted_poses(self, obs: TerrainObservation, u: Any) -> np.ndarray:
