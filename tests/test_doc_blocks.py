@@ -91,31 +91,6 @@ def _missing_optional(code: str) -> list[str]:
 
 # ---------------------------------------------------------------------------- the blocks run
 
-_REGISTRIES = [
-    ("safefilter.qp.registry", "SOLVERS"),
-    ("safefilter.nominal.registry", "PLANNERS"),
-    ("safefilter.filter", "INFEASIBILITY_POLICIES"),
-    ("safefilter.filter", "POLICIES"),
-]
-
-
-@pytest.fixture
-def restore_registries():
-    """Snapshot every registry dict that exists, put it back after the test."""
-    saved = []
-    for module, attr in _REGISTRIES:
-        try:
-            reg = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError):
-            continue
-        if isinstance(reg, dict):
-            saved.append((reg, dict(reg)))
-    yield
-    for reg, copy in saved:
-        reg.clear()
-        reg.update(copy)
-
-
 @pytest.fixture
 def agg_backend():
     """Plots go to the non-interactive Agg backend (and are closed afterwards)."""

@@ -40,32 +40,6 @@ def python_blocks(path: Path) -> list[tuple[int, str, bool]]:
     return blocks
 
 
-# (module, attribute) of every registry an extension may add to
-_REGISTRIES = [
-    ("safefilter.qp.registry", "SOLVERS"),
-    ("safefilter.nominal.registry", "PLANNERS"),
-    ("safefilter.filter", "INFEASIBILITY_POLICIES"),
-    ("safefilter.filter", "POLICIES"),
-]
-
-
-@pytest.fixture
-def restore_registries():
-    """Snapshot every registry dict that exists, put it back after the test."""
-    saved = []
-    for module, attr in _REGISTRIES:
-        try:
-            reg = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError):
-            continue
-        if isinstance(reg, dict):
-            saved.append((reg, dict(reg)))
-    yield
-    for reg, copy in saved:
-        reg.clear()
-        reg.update(copy)
-
-
 EXTENDING_BLOCKS = python_blocks(EXTENDING)
 
 

@@ -84,7 +84,7 @@ class SingleEvaluator:
     gradient there (their linearization is eager, so keeping it would cost more).
     """
 
-    __slots__ = ("barriers", "obs", "sizes", "vector", "seconds", "_kept_u", "_kept", "forwards")
+    __slots__ = ("barriers", "obs", "sizes", "vector", "seconds", "_kept_u", "_kept")
 
     reuse_verify = True
     """Class switch of the kept verify graph (tests compare both ways)."""
@@ -97,12 +97,12 @@ class SingleEvaluator:
         self.seconds = 0.0
         self._kept_u: np.ndarray | None = None
         self._kept: list = []
-        self.forwards = 0  # barrier evaluations at a new command (values, linearizations)
 
-    def _stack(self, vals: list, n: int) -> tuple[np.ndarray, Any]:
+    def _column(self, vals: list) -> np.ndarray:
+        """Per-barrier values (floats, or (r,) arrays of vector barriers) as one (m, 1) column."""
         if self.vector:
-            return (np.concatenate([np.reshape(v, -1) for v in vals]) if vals else np.empty(0))[:, None], None
-        return np.array([[v] for v in vals]), None
+            return (np.concatenate([np.reshape(v, -1) for v in vals]) if vals else np.empty(0))[:, None]
+        return np.array([[v] for v in vals])
 
     def linearize(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = perf_counter()
@@ -116,7 +116,6 @@ class SingleEvaluator:
                 lins.append((lz.value, checked_gradient(bar, lz, shape)))
             else:
                 lins.append(checked_linearize(bar, self.obs, u, r))
-                self.forwards += 1
         self._kept_u, self._kept = None, []  # the graphs are spent
         self.seconds += perf_counter() - t
         if self.vector:
@@ -142,17 +141,15 @@ class SingleEvaluator:
                 lz = checked_begin_linearize(bar, self.obs, u, r)
                 vals.append(lz.value)
                 kept.append(lz)
-        self.forwards += len(self.barriers)
         self._kept_u, self._kept = u.copy(), kept
-        out = self._stack(vals, U.shape[1])[0]
+        out = self._column(vals)
         self.seconds += perf_counter() - t
         return out
 
     def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
         t = perf_counter()
         vals = [checked_next(bar, self.obs, U[0], r) for bar, r in zip(self.barriers, self.sizes)]
-        self.forwards += len(self.barriers)
-        out = self._stack(vals, U.shape[1])[0]
+        out = self._column(vals)
         self.seconds += perf_counter() - t
         return out
 
@@ -166,7 +163,7 @@ class BatchEvaluator:
     barriers' graphs of its batch, as :class:`SingleEvaluator` does.
     """
 
-    __slots__ = ("barriers", "obs", "base", "index", "sizes", "seconds", "_kept_full", "_kept", "forwards")
+    __slots__ = ("barriers", "obs", "base", "index", "sizes", "seconds", "_kept_full", "_kept")
 
     reuse_verify = True
     """Class switch of the kept verify graph (tests compare both ways)."""
@@ -187,7 +184,6 @@ class BatchEvaluator:
         self.seconds = 0.0
         self._kept_full: np.ndarray | None = None
         self._kept: list = []
-        self.forwards = 0
 
     def _full(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         full = self.base.copy()
@@ -222,7 +218,6 @@ class BatchEvaluator:
                 v, g = lz.value, checked_gradient(bar, lz, (B, n) if r is None else (B, r, n))
             else:
                 v, g = checked_linearize_batch(bar, self.obs, full, r)
-                self.forwards += 1
             vals.append(v)
             grads.append(g)
         if kept is not None:
@@ -248,7 +243,6 @@ class BatchEvaluator:
                 lz = checked_begin_linearize_batch(bar, self.obs, full, r)
                 vals.append(lz.value)
                 kept.append(lz)
-        self.forwards += len(self.barriers)
         self._kept_full, self._kept = full, kept
         V = self._rows_of(vals, B, None)
         self.seconds += perf_counter() - t
@@ -261,7 +255,6 @@ class BatchEvaluator:
         V = self._rows_of(
             [checked_next_batch(bar, self.obs, full, r) for bar, r in zip(self.barriers, self.sizes)], B, None
         )
-        self.forwards += len(self.barriers)
         self.seconds += perf_counter() - t
         return V[:, at]
 

@@ -33,6 +33,29 @@ def _run(solver: str, problems) -> list[np.ndarray]:
     return [flt.filter(u, p).u for u, p in problems]
 
 
+def _in_threads(jobs: dict) -> dict:
+    """Run every ``jobs[name]()`` in its own thread, all released at once; their results by name
+    (the test fails on any exception raised in a thread)."""
+    out: dict = {}
+    errors: list[BaseException] = []
+    start = threading.Barrier(len(jobs))
+
+    def work(name) -> None:
+        try:
+            start.wait()
+            out[name] = jobs[name]()
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(name,)) for name in jobs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    return out
+
+
 @pytest.mark.parametrize("solver", [s for s in available_solvers() if s != "cvxpy"] + ["cvxpy"])
 def test_filters_in_threads_match_lone_runs_and_leave_stdout_alone(solver):
     if solver not in available_solvers():
@@ -40,23 +63,7 @@ def test_filters_in_threads_match_lone_runs_and_leave_stdout_alone(solver):
     before = sys.stdout
     seeds = [0, 1, 2, 3]
     lone = {s: _run(solver, _problems(s)) for s in seeds}
-    out: dict[int, list] = {}
-    errors: list[BaseException] = []
-    start = threading.Barrier(len(seeds))
-
-    def work(seed: int) -> None:
-        try:
-            start.wait()
-            out[seed] = _run(solver, _problems(seed))
-        except BaseException as exc:  # noqa: BLE001 - reported below
-            errors.append(exc)
-
-    threads = [threading.Thread(target=work, args=(s,)) for s in seeds]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors
+    out = _in_threads({s: (lambda s=s: _run(solver, _problems(s))) for s in seeds})
     assert sys.stdout is before
     for s in seeds:
         np.testing.assert_array_equal(np.array(out[s]), np.array(lone[s]))
@@ -89,23 +96,7 @@ def test_every_backend_at_once_in_threads_matches_its_lone_run():
     assert {"closed_form", "osqp", "clarabel"} <= set(solvers)
     before = sys.stdout
     lone = {s: _run(s, _problems(7)) for s in solvers}
-    out: dict[str, list] = {}
-    errors: list[BaseException] = []
-    start = threading.Barrier(len(solvers))
-
-    def work(solver: str) -> None:
-        try:
-            start.wait()
-            out[solver] = _run(solver, _problems(7))
-        except BaseException as exc:  # noqa: BLE001 - reported below
-            errors.append(exc)
-
-    threads = [threading.Thread(target=work, args=(s,)) for s in solvers]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors
+    out = _in_threads({s: (lambda s=s: _run(s, _problems(7))) for s in solvers})
     assert sys.stdout is before
     for s in solvers:
         np.testing.assert_array_equal(np.array(out[s]), np.array(lone[s]), err_msg=s)
