@@ -13,13 +13,14 @@ from safefilter.barriers import (
     check_barrier,
 )
 from safefilter.errors import *  # noqa: F403
-from safefilter.filter import BatchFilterResult, FilterResult, FilterStatus, SafetyFilter
+from safefilter.filter import BatchFilterResult, FilterResult, FilterStatus, SafetyFilter, SafetyLayer
 from safefilter.loop.episode import EpisodeResult, run_episode  # MuJoCo-free: the env is imported by the caller
 
 __all__ = [
     "__version__",
     *errors.__all__,
     "SafetyFilter",
+    "SafetyLayer",
     "FilterResult",
     "BatchFilterResult",
     "FilterStatus",

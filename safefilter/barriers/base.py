@@ -251,6 +251,20 @@ class Barrier(ABC):
             Differentiable in ``u``.
         """
 
+    def h_now_tensor(self, obs: Any) -> torch.Tensor:
+        """:meth:`h_now` as a float64 tensor that keeps whatever autograd graph it has.
+
+        What :class:`~safefilter.filter.layer.SafetyLayer` differentiates the threshold
+        ``(1 − γ) h_now`` through. The default wraps :meth:`h_now`'s value (a tensor keeps
+        its graph; a float or array is a constant); a barrier whose ``h_now`` detaches on
+        purpose overrides it.
+        """
+        with torch.enable_grad():
+            value = self.h_now(obs)
+        if isinstance(value, torch.Tensor):
+            return value.to(torch.float64)
+        return torch.as_tensor(np.asarray(value, dtype=np.float64))
+
     # -- autograd defaults -----------------------------------------------------------
     def _command_tensor(self, u: np.ndarray) -> torch.Tensor:
         """A fresh tensor of ``u`` in the barrier's dtype (the cast is done in numpy: cheaper)."""

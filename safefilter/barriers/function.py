@@ -84,6 +84,14 @@ class FunctionBarrier(Barrier):
         with torch.no_grad():  # h_now is a value, never differentiated
             return self._h_now(obs)
 
+    def h_now_tensor(self, obs: Any) -> torch.Tensor:
+        """``h_now`` with its graph kept (the filter itself never differentiates it: :meth:`h_now`)."""
+        with torch.enable_grad():
+            value = self._h_now(obs)
+        if isinstance(value, torch.Tensor):
+            return value.to(torch.float64)
+        return torch.as_tensor(np.asarray(value, dtype=np.float64))
+
     def h_next(self, obs: Any, u: torch.Tensor) -> torch.Tensor:
         return self._h_next(obs, u)
 

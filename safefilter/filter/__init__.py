@@ -13,11 +13,13 @@ module                 owns
 ``config``             construction checks
 ``safety_filter``      :class:`SafetyFilter` (see its module notes for the semantics)
 ``cascade``            :class:`FilterCascade`: filters tried in order, the first verified answer
+``layer``              :class:`SafetyLayer`: the filter as a differentiable ``torch.nn.Module``
 =====================  ==============================================================
 """
 
 from safefilter.filter.cascade import FilterCascade
 from safefilter.filter.conflict import Conflict, find_conflict
+from safefilter.filter.layer import SafetyLayer
 from safefilter.filter.policies import (
     INFEASIBILITY_POLICIES,
     Policy,
@@ -30,6 +32,7 @@ from safefilter.filter.safety_filter import SafetyFilter
 
 __all__ = [
     "SafetyFilter",
+    "SafetyLayer",
     "FilterCascade",
     "FilterResult",
     "BatchFilterResult",
