@@ -70,6 +70,23 @@ def test_gymnasium_wrapper(capsys):
     assert "the filter changed" in capsys.readouterr().out
 
 
+def test_vector_env_filter(capsys):
+    ex = load("vector_env_filter")
+    out = ex.main([], steps=6, envs=2)
+    applied, status, command, nominal = out["applied"], out["status"], out["command"], out["nominal"]
+    assert applied.shape == status.shape == (6, 2) and command.shape == nominal.shape == (6, 2, 2)
+    if out["episodes"] == 0:
+        assert applied.all()  # no episode ended, so no action was ignored
+    lo, hi = np.array(ex.U_MIN), np.array(ex.U_MAX)
+    on = applied
+    assert (command[on] >= lo - 1e-12).all() and (command[on] <= hi + 1e-12).all()
+    assert set(status[on]) <= {"passed", "projected", "relaxed", "fallback_brake"}
+    passed = on & (status == "passed")
+    np.testing.assert_array_equal(command[passed], np.clip(nominal[passed], lo, hi))
+    assert (on & (status != "passed")).any()  # the T-CBF changes some actions
+    assert "robot 1: the filter changed" in capsys.readouterr().out
+
+
 def test_compare_qp_backends(capsys):
     from safefilter.qp import available_solvers
 

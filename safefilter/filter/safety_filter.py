@@ -121,6 +121,7 @@ from safefilter.filter.config import (
 from safefilter.filter.conflict import PendingConflict
 from safefilter.filter.engine import BatchEvaluator, EngineRun, EngineSettings, SingleEvaluator, run_cuts
 from safefilter.filter.exact import gather_rows, solve_rows, values_at
+from safefilter.filter.per_row import PerRowBarrier, row_observations
 from safefilter.filter.policies import INFEASIBILITY_POLICIES, CheckedOutcome, PolicyContext, pad_cuts
 from safefilter.filter.results import BatchFilterResult, FilterResult, FilterStatus, FilterTimings
 from safefilter.filter.solving import FilterSolver
@@ -651,14 +652,22 @@ class SafetyFilter:
         return res
 
     # -- many commands --------------------------------------------------------------------
-    def filter_batch(self, u_nom: Any, obs: Any) -> BatchFilterResult:
+    def filter_batch(self, u_nom: Any, obs: Any, *, obs_per_row: bool = False) -> BatchFilterResult:
         """Filter B commands at once (see :meth:`_filter_many`); with ``on_barrier_error="brake"``
-        a failing barrier gives every row the backup command (one call serves them all)."""
+        a failing barrier gives every row the backup command (one call serves them all).
+
+        ``obs_per_row=True``: ``obs`` is a sequence of B observations and row ``i`` of the
+        commands is filtered against ``obs[i]`` (B robots in B different worlds, e.g. the
+        sub-environments of a vector env). Every barrier is then called once per row with that
+        row's observation through its single-command methods (``h_now``, ``begin_linearize``,
+        ``evaluate_next``, ``linearize``), so any barrier works, at the cost of B calls per
+        barrier and pass instead of one; the results are those of :meth:`filter` on each row
+        alone (``linearize_at`` and ``"hold"`` as for any batch)."""
         if self.on_barrier_error == "raise":
-            return self._filter_many(u_nom, obs)
+            return self._filter_many(u_nom, obs, obs_per_row)
         t_start = perf_counter()
         try:
-            return self._filter_many(u_nom, obs)
+            return self._filter_many(u_nom, obs, obs_per_row)
         except BarrierError as exc:
             Unom, _, clipped = prepare_commands(u_nom, self._lb, self._ub)
             self._last_batch_u = np.tile(self.backup, (Unom.shape[0], 1))
@@ -670,7 +679,7 @@ class SafetyFilter:
                 perf_counter() - t_start,
             )
 
-    def _filter_many(self, u_nom: Any, obs: Any) -> BatchFilterResult:
+    def _filter_many(self, u_nom: Any, obs: Any, obs_per_row: bool = False) -> BatchFilterResult:
         """Filter B commands at once (robots, or a planner's candidates).
 
         Same semantics as :meth:`filter` row by row, vectorized: each barrier is
@@ -688,18 +697,29 @@ class SafetyFilter:
         ----------
         u_nom : array_like, shape (B, n)
         obs : Any
+            Shared by all rows; with ``obs_per_row`` a sequence of B observations, one per row.
+        obs_per_row : bool
+            See :meth:`filter_batch`.
 
         Returns
         -------
         BatchFilterResult
+
+        Raises
+        ------
+        InputError
+            Bad commands, or with ``obs_per_row`` an ``obs`` that is not a sequence of B items.
         """
         t_start = perf_counter()
         Unom, Ubar, clipped = prepare_commands(u_nom, self._lb, self._ub)
         B, n = Ubar.shape
-        barriers = self._barriers
+        barriers: Sequence[Any] = self._barriers
         names = self._names
         m = len(names)
         rows = self._rows
+        if obs_per_row:
+            obs = row_observations(obs, B)
+            barriers = tuple(PerRowBarrier(bar, r) for bar, r in zip(barriers, rows))
 
         t = perf_counter()
         Hn = _stack_rows([checked_h_now_batch(bar, obs, B, r) for bar, r in zip(barriers, rows)], B)

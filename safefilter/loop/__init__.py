@@ -7,11 +7,14 @@
   (:mod:`safefilter.loop.observe`).
 * :class:`SafetyFilterWrapper` — a gymnasium wrapper filtering any policy's
   actions (:mod:`safefilter.loop.wrappers`; needs gymnasium, imported on first access).
+* :class:`VectorSafetyFilterWrapper` — the same for a ``gymnasium.vector.VectorEnv``:
+  one ``filter_batch`` call per step for all sub-environments (:mod:`safefilter.loop.vector`;
+  needs gymnasium, imported on first access; also ``safefilter.sim.VectorSafetyFilterWrapper``).
 * :func:`simulate_unicycle` — the unicycle demo's loop (:mod:`safefilter.loop.unicycle`).
 * :func:`rk4_hold` — continuous dynamics under a held command, for sampled-data checks
   (:mod:`safefilter.loop.integrate`).
 
-Everything here but the wrapper imports without MuJoCo or gymnasium: the env
+Everything here but the wrappers imports without MuJoCo or gymnasium: the env
 is built (and imported) by the caller.
 """
 
@@ -38,13 +41,14 @@ __all__ = [
     "local_map_of",
     "SafetyFilterWrapper",
     "filter_summary",
+    "VectorSafetyFilterWrapper",
     "simulate_unicycle",
     "UnicycleRun",
     "rk4_hold",
 ]
 
 # needs gymnasium: imported on first access
-_LAZY = {"SafetyFilterWrapper": "wrappers", "filter_summary": "wrappers"}
+_LAZY = {"SafetyFilterWrapper": "wrappers", "filter_summary": "wrappers", "VectorSafetyFilterWrapper": "vector"}
 
 
 def __getattr__(name: str) -> Any:

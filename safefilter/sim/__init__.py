@@ -8,6 +8,10 @@ The MuJoCo-free parts import on their own: :mod:`safefilter.sim.events`
 The MuJoCo-backed names (``World``, ``TerrainEnv``, ...) are imported on first
 access; without MuJoCo or gymnasium that access raises
 :class:`~safefilter.errors.SimulationError` saying what to install.
+``VectorSafetyFilterWrapper`` (filtering the actions of a ``gymnasium.vector.VectorEnv``
+of TerrainEnvs or any other env) is defined with the other wrappers in
+:mod:`safefilter.loop.vector` and named here too; it is imported on first access only,
+so nothing here imports the closed loop.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ __all__ = [
     "EVENTS",
     "TERMINAL_EVENTS",
     "ackermann_targets",
+    "VectorSafetyFilterWrapper",
 ]
 
 # name -> submodule that defines it (imported lazily so that the MuJoCo-free parts
@@ -51,6 +56,8 @@ _LOCATIONS = {
     "EVENTS": "events",
     "TERMINAL_EVENTS": "events",
     "ackermann_targets": "ackermann",
+    # defined with the other gymnasium wrappers (a full module path: outside safefilter.sim)
+    "VectorSafetyFilterWrapper": "safefilter.loop.vector",
 }
 
 
@@ -59,7 +66,7 @@ def __getattr__(name: str) -> Any:
         module = _LOCATIONS[name]
     except KeyError:
         raise AttributeError(f"module 'safefilter.sim' has no attribute {name!r}") from None
-    return getattr(importlib.import_module(f"safefilter.sim.{module}"), name)
+    return getattr(importlib.import_module(module if "." in module else f"safefilter.sim.{module}"), name)
 
 
 def __dir__() -> list[str]:
