@@ -15,6 +15,10 @@ stale map (the patch of the same drive 0.3–0.8 s earlier), over the held-out s
 
 The stale map is scored twice: as a patch alone, and with the observation carrying the map's
 true age (0.3–0.8 s), which the guard's ``max_map_age`` (``--max-map-age``, 0.25 s) checks.
+The shifted map (``shift_xy``, a localization jump) likewise: as a patch alone, and with the
+observation carrying the jump of the pose that placed it
+(:func:`~safefilter.terrain.faults.shift_cells` × the patch resolution), which the guard's
+``max_pose_jump`` (``--max-pose-jump``, 5 cm) checks.
 
 Clean patches are reported the same way (the guard's false alarms), and the probe of
 the issue: level ground plus uniform ±25 cm noise per cell.
@@ -41,7 +45,8 @@ from safefilter.barriers.tcbf.barrier import guard_path
 from safefilter.barriers.tcbf.guard import PatchGuard
 from safefilter.barriers.tcbf.io import default_model_path
 from safefilter.data.counterfactual import build_dataset, load_logs
-from safefilter.terrain.faults import SENSOR_FAULTS, apply_fault
+from safefilter.terrain.faults import SENSOR_FAULTS, apply_fault, shift_cells
+from safefilter.terrain.patches import PatchSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = [
@@ -98,6 +103,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval", type=int, default=4000, help="held-out samples (every unsafe one, then safe ones)")
     p.add_argument("--quantile", type=float, default=0.999)
     p.add_argument("--max-map-age", type=float, default=0.25, help="[s] the guard's map-age limit (2.5 control periods)")
+    p.add_argument(
+        "--max-pose-jump", type=float, default=0.05, help="[m] the guard's pose-jump limit (about 6 patch cells)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="processes rebuilding the patches")
     p.add_argument("--save-guard", action="store_true", help="write the guard beside the model")
@@ -120,6 +128,7 @@ def main(argv: list[str] | None = None) -> None:
         ds.state_t[cal, 3:5],
         quantile=a.quantile,
         max_map_age=a.max_map_age,
+        max_pose_jump=a.max_pose_jump,
         provenance={
             "command": "python benchmarks/sensor_faults.py" + (" --save-guard" if a.save_guard else ""),
             "data": [str(d) for d in a.data],
@@ -138,11 +147,13 @@ def main(argv: list[str] | None = None) -> None:
     h_clean = _h(model, clean, u, att)
     unsafe_value = guard.unsafe_value
 
-    def score(patches: np.ndarray, lab: np.ndarray, hc: np.ndarray, uu, aa, map_age=None) -> dict:
+    def score(patches: np.ndarray, lab: np.ndarray, hc: np.ndarray, uu, aa, map_age=None, pose_jump=None) -> dict:
         h = _h(model, patches, uu, aa)
         flag = _flags(guard, patches, aa)
-        if map_age is not None:  # the observation carries the map's age: the guard's fifth check
+        if map_age is not None:  # the observation carries the map's age
             flag = flag | np.array([guard.stale(t) for t in map_age])
+        if pose_jump is not None:  # the observation carries the jump of the pose that placed the map
+            flag = flag | np.array([guard.jumped(d) for d in pose_jump])
         hg = np.where(flag, np.minimum(h, -unsafe_value), h)
         n_u = int(lab.sum())
         return {
@@ -159,6 +170,11 @@ def main(argv: list[str] | None = None) -> None:
     for name in SENSOR_FAULTS:
         faulted = np.stack([apply_fault(name, c, rng, severity=3) for c in clean])
         table[name] = score(faulted, label, h_clean, u, att)
+        if name == "shift_xy":
+            jump = float(np.hypot(*shift_cells(3, clean.shape[1:]))) * PatchSpec().resolution
+            table["shift_xy, jump known"] = score(
+                faulted, label, h_clean, u, att, pose_jump=np.full(len(faulted), jump)
+            )
     keep, src = _stale(ds, rows, rng)
     idx = np.searchsorted(rows, keep)
     age = (ds.step[keep] - ds.step[src]) * ds.metadata.control_dt
@@ -176,12 +192,16 @@ def main(argv: list[str] | None = None) -> None:
     }
     suite = [k for k in table if k != "clean"]
     worst = max(table[k]["false_safe_guarded"] for k in suite)
+    # a stale or shifted map looks like real terrain: only the observation's record (map age, pose jump) tells
+    needs_record = ("stale", "shift_xy")
+    worst_seen = max(table[k]["false_safe_guarded"] for k in suite if k not in needs_record)
     result = {
         "model": str(a.model.relative_to(ROOT)) if a.model.is_relative_to(ROOT) else str(a.model),
         "guard": guard.to_dict(),
         "table": table,
         "probe": probe,
         "worst_false_safe_guarded": worst,
+        "worst_false_safe_guarded_with_records": worst_seen,
         "command": "python benchmarks/sensor_faults.py",
     }
     a.out.mkdir(parents=True, exist_ok=True)
@@ -205,7 +225,9 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Probe: level ground h = {probe['level_h']:+.3f}; with ±25 cm speckle h = {probe['speckled_h']:+.3f} "
         f"unguarded, flagged by the guard: {probe['speckled_flagged']}.",
-        f"Worst false-safe with the guard over the suite: {worst:.1%} (target ≤ 5 %).",
+        f"Worst false-safe with the guard over the suite: {worst:.1%} (target ≤ 5 %); over the suite when the "
+        f"observation carries the map's age and the pose jump (rows 'stale' and 'shift_xy' replaced by their "
+        f"'known' rows): {worst_seen:.1%}.",
         "",
         "Guard limits: " + ", ".join(f"{k} {v:.4g}" for k, v in guard.to_dict().items() if isinstance(v, float)),
     ]

@@ -111,6 +111,17 @@ class HeightFieldCache:
         return hf
 
 
+def _non_negative(value: Any, what: str) -> float:
+    """``value`` as a finite float ≥ 0, or the library's error saying ``what`` it must be."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}, got {value!r}") from None
+    if isinstance(value, bool) or not (math.isfinite(v) and v >= 0):
+        raise InputError(f"{what}, got {value!r}")
+    return v
+
+
 @dataclass(frozen=True, eq=False)
 class TerrainObservation:
     """One control step's view of the world (see the module docstring).
@@ -129,6 +140,12 @@ class TerrainObservation:
         [s] How old the map is: the time since it was last updated (0 for a map of this
         instant, the default). An input guard (:class:`~safefilter.barriers.tcbf.guard.PatchGuard`
         ``max_map_age``) calls every command unsafe on a map older than it allows.
+    pose_jump : float
+        [m] How far localization moved the robot's pose at this step beyond what odometry
+        predicted (a relocalization or loop closure: 0 for a smooth estimate, the default).
+        A map placed by a pose that just jumped may lie shifted under the robot; an input
+        guard (:class:`~safefilter.barriers.tcbf.guard.PatchGuard` ``max_pose_jump``) calls
+        every command unsafe after a jump larger than it allows.
     cache : dict
         Scratch space for barriers to memoize per-observation work; never read by the filter.
 
@@ -144,6 +161,7 @@ class TerrainObservation:
     last_command: np.ndarray = field(default_factory=lambda: np.zeros(2))
     dt: float = 0.1
     map_age: float = 0.0
+    pose_jump: float = 0.0
     cache: dict[Hashable, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -157,16 +175,13 @@ class TerrainObservation:
             raise InputError(f"dt must be a positive number of seconds, got {self.dt!r}") from None
         if isinstance(self.dt, bool) or not (math.isfinite(dt) and dt > 0):
             raise InputError(f"dt must be a positive number of seconds, got {self.dt!r}")
-        try:
-            age = float(self.map_age)
-        except (TypeError, ValueError):
-            raise InputError(f"map_age must be a number of seconds ≥ 0, got {self.map_age!r}") from None
-        if isinstance(self.map_age, bool) or not (math.isfinite(age) and age >= 0):
-            raise InputError(f"map_age must be a number of seconds ≥ 0, got {self.map_age!r}")
+        age = _non_negative(self.map_age, "map_age must be a number of seconds ≥ 0")
+        jump = _non_negative(self.pose_jump, "pose_jump must be a distance ≥ 0 [m]")
         object.__setattr__(self, "state", state)
         object.__setattr__(self, "last_command", cmd)
         object.__setattr__(self, "dt", dt)
         object.__setattr__(self, "map_age", age)
+        object.__setattr__(self, "pose_jump", jump)
 
     @classmethod
     def from_env(

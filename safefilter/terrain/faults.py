@@ -43,7 +43,7 @@ import numpy as np
 
 from safefilter.errors import ConfigError, InputError
 
-__all__ = ["SENSOR_FAULTS", "apply_fault", "register_fault"]
+__all__ = ["SENSOR_FAULTS", "apply_fault", "register_fault", "shift_cells"]
 
 FaultFn = Callable[[np.ndarray, np.random.Generator, int], np.ndarray]
 
@@ -135,10 +135,21 @@ def _holes(p: np.ndarray, rng: np.random.Generator, severity: int) -> np.ndarray
     return p
 
 
+def shift_cells(severity: int, shape: tuple[int, ...]) -> tuple[int, int]:
+    """How many cells ``shift_xy`` moves a patch of ``shape`` (rows, cols) along and across.
+
+    The pose error of the localization jump it stands for is ``hypot(rows, cols) ·
+    resolution`` [m] (``benchmarks/sensor_faults.py`` hands it to the guard as
+    ``TerrainObservation.pose_jump``).
+    """
+    k = int(_pick(severity, (3, 8, 15)))
+    return k, int(k * min(1.0, shape[1] / shape[0] * 2))
+
+
 @register_fault("shift_xy")
 def _shift_xy(p: np.ndarray, rng: np.random.Generator, severity: int) -> np.ndarray:
-    k = int(_pick(severity, (3, 8, 15)))
-    dr, dc = int(rng.choice([-k, k])), int(rng.choice([-k, k]) * min(1.0, p.shape[1] / p.shape[0] * 2))
+    k_r, k_c = shift_cells(severity, p.shape)
+    dr, dc = int(rng.choice([-k_r, k_r])), int(rng.choice([-k_c, k_c]))
     out = np.full_like(p, np.nan)
     R, C = p.shape
     src_r = slice(max(0, -dr), min(R, R - dr))

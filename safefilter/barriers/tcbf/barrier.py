@@ -57,8 +57,9 @@ Input guard
 With ``guard=`` (a :class:`~safefilter.barriers.tcbf.guard.PatchGuard`) a patch no
 training terrain looks like is called unsafe: ``h = min(h, −guard.unsafe_value)``.
 At the current pose all of the guard's checks run, with the measured attitude (and
-the map's age, ``obs.map_age``), and a flag there marks the whole observation (``h_now`` and every ``h_next``); at a
-predicted pose only the impulse check runs. :meth:`TCBFBarrier.from_file` loads the
+the observation's own record: ``obs.map_age`` and ``obs.pose_jump``, :meth:`PatchGuard.rejects`), and a
+flag there marks the whole observation (``h_now`` and every ``h_next``); at a predicted pose only the
+impulse and plateau checks run. :meth:`TCBFBarrier.from_file` loads the
 guard written beside the model (``<model>.guard.json``) when there is one.
 
 γ and the control period
@@ -265,7 +266,7 @@ class TCBFBarrier(Barrier):
             h_now = float(self.model(patch, u_last, state[3:5][None])[0])
             guard = self.guard
             flagged = guard is not None and (
-                guard.stale(obs.map_age) or bool(guard.flags(patch, state[3:5][None], self.patch_spec)[0])
+                guard.rejects(obs) or bool(guard.flags(patch, state[3:5][None], self.patch_spec)[0])
             )
         if flagged:
             h_now = min(h_now, -self.guard.unsafe_value)  # type: ignore[union-attr]

@@ -26,9 +26,18 @@ returns ``min(h, −unsafe_value)`` for a flagged patch:
 ``height``   [m] |mean height of the footprint cells − its usual value|: the map is
              higher or lower than the robot stands (also at the current pose only).
 
-A fifth check needs no patch: ``max_map_age`` [s] (optional) — an observation whose map
-is older than that (:attr:`TerrainObservation.map_age`) is flagged whole. A stale map
-looks like real terrain, so its age is the only way to tell.
+Two more checks need no patch, only what the observation says about itself (both optional):
+
+``max_map_age``   [s] an observation whose map is older than that
+                  (:attr:`TerrainObservation.map_age`) is flagged whole. A stale map looks
+                  like real terrain, so its age is the only way to tell.
+``max_pose_jump`` [m] an observation whose pose jumped by more than that at this step
+                  (:attr:`TerrainObservation.pose_jump`: a relocalization beyond what
+                  odometry predicted) is flagged whole. A map placed by a jumping pose
+                  lies shifted under the robot, and a shifted patch looks like real
+                  terrain somewhere else: the jump is the only way to tell.
+
+:meth:`PatchGuard.rejects` applies both to one observation.
 
 Limits are quantiles of the statistics over training patches (:meth:`PatchGuard.fit`),
 so about 1 − quantile of clean training patches are flagged per statistic; report the
@@ -185,6 +194,8 @@ class PatchGuard:
         [m] See :func:`patch_statistics`.
     max_map_age : float or None
         [s] Largest map age accepted (:attr:`TerrainObservation.map_age`); None: not checked.
+    max_pose_jump : float or None
+        [m] Largest pose jump accepted (:attr:`TerrainObservation.pose_jump`); None: not checked.
     unsafe_value : float
         A flagged patch's h is at most ``−unsafe_value`` (default 1, below the shipped
         networks' outputs: a flagged patch is never judged safer than its clean self).
@@ -200,6 +211,7 @@ class PatchGuard:
     impulse_tol: float = 0.03
     unsafe_value: float = 1.0
     max_map_age: float | None = None
+    max_pose_jump: float | None = None
     provenance: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
@@ -207,15 +219,12 @@ class PatchGuard:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"PatchGuard.{name} must be a finite number ≥ 0, got {v!r}")
-        if self.max_map_age is not None and not (
-            isinstance(self.max_map_age, (int, float))
-            and not isinstance(self.max_map_age, bool)
-            and math.isfinite(self.max_map_age)
-            and self.max_map_age >= 0
-        ):
-            raise ConfigError(
-                f"PatchGuard.max_map_age must be None or a number of seconds ≥ 0, got {self.max_map_age!r}"
-            )
+        for name, unit in (("max_map_age", "a number of seconds"), ("max_pose_jump", "a distance [m]")):
+            v = getattr(self, name)
+            if v is not None and not (
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+            ):
+                raise ConfigError(f"PatchGuard.{name} must be None or {unit} ≥ 0, got {v!r}")
         if not math.isfinite(self.height_center):
             raise ConfigError(f"PatchGuard.height_center must be finite, got {self.height_center!r}")
 
@@ -223,6 +232,15 @@ class PatchGuard:
     def stale(self, map_age: float) -> bool:
         """Whether a map of ``map_age`` [s] is older than :attr:`max_map_age` allows."""
         return self.max_map_age is not None and float(map_age) > self.max_map_age
+
+    def jumped(self, pose_jump: float) -> bool:
+        """Whether a pose jump of ``pose_jump`` [m] is larger than :attr:`max_pose_jump` allows."""
+        return self.max_pose_jump is not None and float(pose_jump) > self.max_pose_jump
+
+    def rejects(self, obs: Any) -> bool:
+        """Whether the observation's own record flags it whole: its map is too old or its pose
+        jumped too far (``obs.map_age``, ``obs.pose_jump``; an observation without them passes)."""
+        return self.stale(getattr(obs, "map_age", 0.0)) or self.jumped(getattr(obs, "pose_jump", 0.0))
 
     def violations(
         self, patches: Any, attitude: Any = None, spec: PatchSpec = PatchSpec(), *, at_pose: bool = True
@@ -260,6 +278,7 @@ class PatchGuard:
         impulse_tol: float = 0.03,
         unsafe_value: float = 1.0,
         max_map_age: float | None = None,
+        max_pose_jump: float | None = None,
         floors: dict[str, float] | None = None,
         provenance: dict | None = None,
     ) -> PatchGuard:
@@ -284,6 +303,7 @@ class PatchGuard:
             impulse_tol=float(impulse_tol),
             unsafe_value=float(unsafe_value),
             max_map_age=None if max_map_age is None else float(max_map_age),
+            max_pose_jump=None if max_pose_jump is None else float(max_pose_jump),
             provenance={"quantile": quantile, "n_patches": int(st["impulse"].shape[0]), **(provenance or {})},
         )
 

@@ -4,6 +4,7 @@ clipped readings but not clean terrain, a flagged patch is unsafe in the barrier
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import numpy as np
@@ -17,7 +18,7 @@ from safefilter.barriers.tcbf.guard import PatchGuard, impulse_share, patch_stat
 from safefilter.dynamics import HeightField, KinodynamicModel
 from safefilter.errors import ConfigError, FileFormatError, InputError
 from safefilter.terrain import HeightMap
-from safefilter.terrain.faults import SENSOR_FAULTS, apply_fault, register_fault
+from safefilter.terrain.faults import SENSOR_FAULTS, apply_fault, register_fault, shift_cells
 
 
 def _terrain_patches(n: int, seed: int) -> np.ndarray:
@@ -62,6 +63,17 @@ def test_faults_do_what_they_say():
     assert np.nanmax(sat) <= med + 0.03 + 1e-12 and np.nanmin(sat) >= med - 0.03 - 1e-12
     shifted = apply_fault("shift_xy", clean, rng, severity=1)
     assert np.isnan(shifted).sum() > np.isnan(clean).sum()
+    # the shift is exactly shift_cells: every known cell is the clean cell that many rows/cols away
+    ramp = np.add.outer(np.arange(100.0), 1000.0 * np.arange(40.0))
+    for severity in (1, 2, 3):
+        k_r, k_c = shift_cells(severity, ramp.shape)
+        moved = apply_fault("shift_xy", ramp, np.random.default_rng(severity), severity=severity)
+        r, c = np.argwhere(~np.isnan(moved))[0]
+        src_c, src_r = divmod(int(round(moved[r, c])), 1000)  # the cell it came from
+        dr, dc = r - src_r, c - src_c
+        assert (abs(dr), abs(dc)) == (k_r, k_c)
+        assert np.isnan(moved).sum() == 100 * 40 - (100 - k_r) * (40 - k_c)
+    assert shift_cells(3, (100, 40)) == (15, 12)
 
 
 def test_fault_errors_and_registry():
@@ -184,3 +196,37 @@ def test_a_stale_map_is_flagged_by_its_age():
     assert guarded.h_now(clean) == plain.h_now(clean)
     with pytest.raises(InputError, match="map_age"):
         TerrainObservation(state=clean.state, heightmap=clean.heightmap, map_age=-0.1)
+
+
+def test_a_jumping_pose_is_flagged_by_its_jump():
+    guard = PatchGuard(
+        max_impulse=0.005, max_plateau=0.3, max_tilt=0.5, height_center=-0.06, max_height=0.1, max_pose_jump=0.05
+    )
+    assert not guard.jumped(0.05) and guard.jumped(0.051)
+    assert not PatchGuard(max_impulse=0, max_plateau=0, max_tilt=0, height_center=0, max_height=0).jumped(10.0)
+    for bad in (-0.01, math.nan, True, "far"):
+        with pytest.raises(ConfigError, match="max_pose_jump"):
+            PatchGuard(max_impulse=0, max_plateau=0, max_tilt=0, height_center=0, max_height=0, max_pose_jump=bad)
+    clean = _observation(0.0)
+    moved = TerrainObservation(state=clean.state, heightmap=clean.heightmap, dt=0.1, pose_jump=0.12)
+    small = TerrainObservation(state=clean.state, heightmap=clean.heightmap, dt=0.1, pose_jump=0.02)
+    assert guard.rejects(moved) and not guard.rejects(small) and not guard.rejects(clean)
+    assert not guard.rejects(object())  # an observation without the record passes
+    net = load_default()
+    plain, guarded = TCBFBarrier(net), TCBFBarrier(net, guard=guard)
+    u = torch.tensor([[0.5, 0.0], [0.2, 0.3]], dtype=torch.float32)
+    assert plain.h_now(moved) == plain.h_now(clean) > 0  # the network cannot see the jump
+    assert guarded.h_now(moved) <= -guard.unsafe_value and bool((guarded.h_next(moved, u) <= -1.0).all())
+    assert guarded.h_now(small) == plain.h_now(clean)
+    for bad in (-0.1, math.inf, math.nan, "x"):
+        with pytest.raises(InputError, match="pose_jump"):
+            TerrainObservation(state=clean.state, heightmap=clean.heightmap, pose_jump=bad)
+
+
+def test_a_guard_file_without_the_newer_limits_loads(tmp_path):
+    guard = PatchGuard(max_impulse=0.005, max_plateau=0.3, max_tilt=0.5, height_center=-0.06, max_height=0.1)
+    doc = guard.to_dict()
+    del doc["max_pose_jump"]
+    (tmp_path / "old.guard.json").write_text(json.dumps(doc))
+    back = PatchGuard.load(tmp_path / "old.guard.json")
+    assert back == guard and back.max_pose_jump is None
