@@ -123,3 +123,21 @@ def test_train_tcbf_example_runs(tmp_path, monkeypatch, capsys):
     assert len(models) == 1, sorted(tmp_path.iterdir())
     load_model(models[0])  # verifies the sha256, config and tensors
     assert "held out" in capsys.readouterr().out
+
+
+def test_bag_to_model(tmp_path, capsys):
+    pytest.importorskip("rosbags")
+    from safefilter.barriers.tcbf import load_model
+    from safefilter.data.dataset import TransitionDataset
+
+    ex = load("bag_to_model")
+    out = ex.main(["--out", str(tmp_path), "--steps", "20", "--epochs", "1"])
+    assert [p.name for p in out["bags"]] == ["run_a.bag", "run_b"] and out["bags"][1].is_dir()  # ROS 1 and ROS 2
+    for path, report in zip(out["datasets"], out["reports"]):
+        ds = TransitionDataset.load(path)
+        assert len(ds) == report.samples > 0 and ds.metadata.creation["source"] == "robot log"
+    load_model(out["model"])
+    assert set(out["metrics"]["sources"]) == {"sim", "robot_log"}
+    r = out["replay"]
+    assert r.n_steps == out["reports"][0].instants and out["plot"].stat().st_size > 10_000
+    assert "the filter would have changed" in capsys.readouterr().out

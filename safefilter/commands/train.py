@@ -6,6 +6,9 @@ selection set of the training testbeds; balance each part 50/50 safe/unsafe
 (:func:`~safefilter.data.balance`, inside each difficulty by default:
 ``--balance``); train T-CBF with Adam on the three-term loss; write ``<out>/<name>.safetensors``,
 ``<name>.json`` (config + provenance) and ``<name>.metrics.json`` (held-out metrics).
+Datasets of several sources (:mod:`safefilter.data.sources`: simulated drives, branch logs,
+robot logs imported by ``safefilter import-bag``) can be mixed; the metrics then hold
+per-source scores too (``held_out_by_source``, ``train_by_source``, ``test_by_source``).
 With ``--dynamics-epochs`` > 0 it also trains the learned forward dynamics on the
 *unbalanced* samples of the same training testbeds and writes ``<out>/<dynamics-name>.*``
 with its held-out one-step errors next to the analytic model's.
@@ -36,7 +39,7 @@ def _three_floats(text: str, name: str) -> tuple[float, float, float]:
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     # one option per line: they read as a table
     # fmt: off
-    p.add_argument("--data", type=Path, nargs="+", required=True, help="dataset file(s) written by `safefilter collect`, or branch-log folders of `collect --branches` (several are joined)")
+    p.add_argument("--data", type=Path, nargs="+", required=True, help="dataset file(s) written by `safefilter collect` or `safefilter import-bag`, or branch-log folders of `collect --branches` (several are joined; scores per source)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--test-data", type=Path, nargs="*", default=[], help="dataset file(s) on testbeds no training run saw, scored at the end (all samples and balanced)")
     p.add_argument("--epochs", type=int, default=150, help="T-CBF epochs (default 150)")
@@ -118,6 +121,33 @@ def _by_difficulty(model, ds, gamma: float) -> dict:
     return out
 
 
+def _by_source(model, ds, source_of_drive: dict, gamma: float) -> dict:
+    """Metrics on the samples of each source (:mod:`safefilter.data.sources`) present in ``ds``."""
+    import numpy as np
+
+    from safefilter.barriers.tcbf import evaluate_tcbf
+
+    src = np.array([source_of_drive[int(d)] for d in ds.drive_id.tolist()], dtype=str)
+    return {str(name): evaluate_tcbf(model, ds.subset(src == name), gamma=gamma).to_dict() for name in np.unique(src)}
+
+
+def _sources(full, sample_source, held: list[int]) -> dict:
+    """Per source: samples, unsafe samples, testbeds, held-out testbeds."""
+    import numpy as np
+
+    out = {}
+    for name in np.unique(sample_source):
+        m = sample_source == name
+        tb = set(full.testbed_id[m].tolist())
+        out[str(name)] = {
+            "samples": int(m.sum()),
+            "unsafe": int(full.label_unsafe[m].sum()),
+            "testbeds": len(tb),
+            "held_out_testbeds": len(tb & set(held)),
+        }
+    return out
+
+
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
@@ -125,7 +155,8 @@ def _run(args: argparse.Namespace) -> int:
     from safefilter._version import __version__
     from safefilter.barriers.tcbf import LossConfig, TCBFConfig, TrainConfig, evaluate_tcbf, save_model, train_tcbf
     from safefilter.barriers.tcbf.train import SELECTIONS, calibrate_offset, with_offset
-    from safefilter.data.dataset import concat, split_by_testbed
+    from safefilter.data.dataset import split_by_testbed
+    from safefilter.data.sources import join_sources
     from safefilter.errors import ConfigError
 
     try:
@@ -152,7 +183,9 @@ def _run(args: argparse.Namespace) -> int:
     command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else None
     t0 = time.perf_counter()
     parts = load_data(args.data, workers=args.workers, progress=not args.no_progress)
-    full = parts[0] if len(parts) == 1 else concat(parts)
+    full, sample_source = join_sources(parts)  # without a robot log: concat, as always
+    source_of_drive = dict(zip(full.drive_id.tolist(), sample_source.tolist()))
+    by_source = len(set(sample_source.tolist())) > 1 or "robot_log" in sample_source  # per-source scores
     train_full, held_full = split_by_testbed(full, args.holdout, seed=args.seed)
     held = sorted(set(held_full.testbed_id.tolist()))
     select_ds = None
@@ -201,7 +234,7 @@ def _run(args: argparse.Namespace) -> int:
     test_metrics: dict[str, Any] | None = None
     if args.test_data:
         tparts = load_data(args.test_data, workers=args.workers, progress=not args.no_progress)
-        test = tparts[0] if len(tparts) == 1 else concat(tparts)
+        test, test_source = join_sources(tparts)
         shared = sorted(set(test.testbed_id.tolist()) & set(full.testbed_id.tolist()))
         if shared:
             print(
@@ -213,6 +246,15 @@ def _run(args: argparse.Namespace) -> int:
             "all": evaluate_tcbf(model, test, gamma=args.gamma).to_dict(),
             "balanced": evaluate_tcbf(model, _balance(test, args.balance, args.seed), gamma=args.gamma).to_dict(),
             "by_difficulty": _by_difficulty(model, test, args.gamma),
+            **(
+                {
+                    "by_source": _by_source(
+                        model, test, dict(zip(test.drive_id.tolist(), test_source.tolist())), args.gamma
+                    )
+                }
+                if len(set(test_source.tolist())) > 1 or "robot_log" in test_source
+                else {}
+            ),
             "data": [str(p) for p in args.test_data],
             "data_sha256": [_sha256(p) for p in args.test_data],
             "testbeds": len(np.unique(test.testbed_id)),
@@ -268,6 +310,15 @@ def _run(args: argparse.Namespace) -> int:
         ).to_dict(),
         "held_out_unbalanced": unbalanced.to_dict(),
         "held_out_by_difficulty": _by_difficulty(model, held_full, args.gamma),
+        **(
+            {
+                "sources": _sources(full, sample_source, held),
+                "held_out_by_source": _by_source(model, held_full, source_of_drive, args.gamma),
+                "train_by_source": _by_source(model, train_ds, source_of_drive, args.gamma),
+            }
+            if by_source
+            else {}
+        ),
         "test": test_metrics,
         "baseline": baseline,
         "tradeoff_held_out": tradeoff.to_dict() if tradeoff is not None else None,
@@ -326,6 +377,25 @@ def _run(args: argparse.Namespace) -> int:
             f"{_fmt(d['accuracy_safe'])}, unsafe acc. {_fmt(d['accuracy_unsafe'])}, CBF {_fmt(d['cbf_satisfied'])}, "
             f"AUC {_fmt(d.get('roc_auc'))}, ranking {_fmt(d.get('command_ranking'))}"
         )
+    if by_source:
+        for name, info in metrics["sources"].items():
+            h = metrics["held_out_by_source"].get(name)
+            tr = metrics["train_by_source"].get(name)
+            where = (
+                f"held out (all samples): {h['n']}, accuracy {_fmt(h['accuracy'])}, "
+                f"false-safe {_fmt(h['false_safe_rate'])}, CBF {_fmt(h['cbf_satisfied'])}"
+                if h
+                else "no testbed held out: the scores are on its training samples only"
+            )
+            fit = (
+                f"trained on {tr['n']} samples (accuracy {_fmt(tr['accuracy'])})"
+                if tr
+                else "no sample left after balancing"
+            )
+            print(
+                f"  source {name}: {info['samples']} samples ({info['unsafe']} unsafe) on {info['testbeds']} testbeds, "
+                f"{info['held_out_testbeds']} held out; {fit}; {where}"
+            )
     if test_metrics is not None:
         for kind in ("balanced", "all"):
             t = test_metrics[kind]
