@@ -35,7 +35,21 @@ Sections, every number measured in this process (median and p99 over many calls)
    ``FunctionBarrier`` objects (the only way before vector barriers) and as one
    vector ``FunctionBarrier`` through autograd.
 
-Run ``python benchmarks/filter_latency.py [--n-iter N] [--skip-qp]``.
+8. **filter(), the shipped T-CBF** on the observations of two MPPI drives (below).
+9. **filter(), the ONNX T-CBF next to the torch T-CBF** (``safefilter export --onnx``; needs the
+   ``onnx`` extra): :class:`~safefilter.barriers.tcbf.OnnxTCBFBarrier` (onnxruntime, NumPy, the
+   exact forward-mode gradient) against :class:`~safefilter.barriers.tcbf.TCBFBarrier` (torch,
+   autograd), each as ``from_dir`` / ``from_file`` read them (γ and the guard from the files), with
+   the analytic and with the learned dynamics, on the same fresh observations of section 8's drives,
+   interleaved: per-step filter() time (medians, p99, the ratio of the medians) and the agreement —
+   max |Δh| (h_now, h_next at u_nom), of the gradient at u_nom (relative to max(1, |∇h|)), max |Δu|
+   of the filtered commands, the share of steps within
+   1e-4, equal statuses — and the same agreement with the central-difference gradient
+   (``gradient="fd"``) and, as the floor float32 rounding sets, of the torch barrier run in float64
+   (its network and learned dynamics in float64). The export goes to a temporary folder
+   (``--onnx-dir`` reuses one).
+
+Run ``python benchmarks/filter_latency.py [--n-iter N] [--skip-qp] [--sections 8,9] [--onnx-dir DIR]``.
 """
 
 from __future__ import annotations
@@ -587,6 +601,88 @@ def bench_tcbf(cases: list[tuple], reps: int) -> dict:
     return {k: stats(v) for k, v in times.items()} | {"passes": count_of, "n_obs": len(obs), "statuses": share}
 
 
+# ------------------------------------------------------------------------------ 9. ONNX T-CBF
+def bench_onnx(cases: list[tuple], reps: int, onnx_dir: str | None = None) -> dict:
+    """The ONNX T-CBF next to the torch T-CBF on the same fresh observations (module docstring, 9.)."""
+    import tempfile
+
+    from safefilter.barriers.observation import TerrainObservation
+    from safefilter.barriers.tcbf import OnnxTCBFBarrier, TCBFBarrier, load_default
+    from safefilter.barriers.tcbf.onnx_export import export_onnx
+    from safefilter.dynamics.learned import load_default_dynamics
+
+    box = ((-0.8, -1.5), (1.0, 1.5))
+    tmp = None
+    if onnx_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="safefilter-onnx-")
+        onnx_dir = tmp.name
+        t0 = time.perf_counter()
+        export_onnx(onnx_dir)
+        export_s = time.perf_counter() - t0
+    else:
+        export_s = float("nan")
+
+    def obs_list() -> list:
+        return [TerrainObservation(state=s, heightmap=hm, last_command=lc, dt=dt) for _, s, hm, lc, dt in cases]
+
+    out: dict = {"n_obs": len(cases), "export_s": export_s}
+    try:
+        for variant in ("analytic", "learned"):
+            learned = variant == "learned"
+            torch_bar = TCBFBarrier.from_file(model_dynamics=load_default_dynamics() if learned else None)
+            onnx_bar = OnnxTCBFBarrier.from_dir(onnx_dir, learned_dynamics=learned)
+            fd_bar = OnnxTCBFBarrier.from_dir(onnx_dir, learned_dynamics=learned, gradient="fd")
+            dyn64 = load_default_dynamics() if learned else None
+            if dyn64 is not None:
+                dyn64.net.double()
+            # the same torch barrier in float64: how far float32 rounding alone moves the filtered commands
+            torch64 = TCBFBarrier(load_default().double(), gamma=torch_bar.gamma, guard=torch_bar.guard,
+                                  model_dynamics=dyn64)  # fmt: skip
+            filters = {k: SafetyFilter([b], *box, on_infeasible="slack")
+                       for k, b in (("torch", torch_bar), ("onnx", onnx_bar), ("fd", fd_bar), ("float64", torch64))}  # fmt: skip
+            obs = {k: obs_list() for k in filters}
+            res = {k: [filters[k].filter(c[0], o) for c, o in zip(cases, obs[k])] for k in filters}
+            dh = max(
+                max(abs(torch_bar.h_now(a) - onnx_bar.h_now(b)),
+                    abs(torch_bar.evaluate_next(a, c[0]) - onnx_bar.evaluate_next(b, c[0])))
+                for c, a, b in zip(cases, obs["torch"], obs["onnx"])
+            )  # fmt: skip
+            dg = max(
+                float(np.abs(ga - gb).max() / max(1.0, np.abs(ga).max()))
+                for ga, gb in (
+                    (torch_bar.linearize(a, c[0]).grad, onnx_bar.linearize(b, c[0]).grad)
+                    for c, a, b in zip(cases, obs["torch"], obs["onnx"])
+                )
+            )
+            agree = {}
+            for k in ("onnx", "fd", "float64"):
+                du = np.array([np.abs(r1.u - r2.u).max() for r1, r2 in zip(res["torch"], res[k])])
+                same = sum(r1.status is r2.status for r1, r2 in zip(res["torch"], res[k]))
+                agree[k] = dict(max_du=float(du.max()), median_du=float(np.median(du)),
+                                within=float((du <= 1e-4).mean()), same_status=same)  # fmt: skip
+            statuses = [r.status.value for r in res["torch"]]
+
+            def call(flt: SafetyFilter, observations: list) -> Callable[[int], object]:
+                def fn(i: int) -> None:
+                    j = i % len(cases)
+                    observations[j].cache.clear()
+                    flt.filter(cases[j][0], observations[j])
+
+                return fn
+
+            t = time_interleaved(
+                {k: call(filters[k], obs[k]) for k in ("torch", "onnx")}, count=reps * len(cases), warmup=10
+            )
+            out[variant] = dict(
+                torch=stats(t["torch"]), onnx=stats(t["onnx"]), max_dh=dh, max_dg=dg, agree=agree,
+                statuses={v: statuses.count(v) / len(statuses) for v in sorted(set(statuses))},
+            )  # fmt: skip
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return out
+
+
 # ------------------------------------------------------------------------------ main
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -594,17 +690,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-qp", action="store_true", help="skip the QP backend section")
     parser.add_argument(
-        "--sections", default="1,2,3,4,5,6,7,8", help="comma-separated section numbers to run (default: all)"
+        "--sections", default="1,2,3,4,5,6,7,8,9", help="comma-separated section numbers to run (default: all)"
     )
+    parser.add_argument("--onnx-dir", default=None, help="section 9: an existing `safefilter export --onnx` folder")
     args = parser.parse_args(argv)
     wanted = {int(k) for k in args.sections.split(",") if k.strip()}
     torch.set_num_threads(1)
     n = args.n_iter
 
-    section_of = dict(qp=1, analytic=2, autograd=3, cnn=4, batch=5, control_affine=6, many_rows=7, tcbf=8)
+    section_of = dict(qp=1, analytic=2, autograd=3, cnn=4, batch=5, control_affine=6, many_rows=7, tcbf=8, onnx=9)
     steps = ["cases"] + [k for k, v in section_of.items() if v in wanted]
     bar = tqdm(steps, desc="filter latency", leave=False, file=sys.stderr)
     results: dict = {}
+    tcbf_cases = None  # the drives of sections 8 and 9, recorded once
     for step in bar:
         bar.set_postfix_str(step)
         if step == "cases":
@@ -623,8 +721,13 @@ def main(argv: list[str] | None = None) -> None:
             results["control_affine"] = bench_control_affine(n, args.seed)
         elif step == "many_rows":
             results["many_rows"] = bench_many_rows(n, args.seed)
-        elif step == "tcbf":
-            results["tcbf"] = bench_tcbf(tcbf_episode_cases(seed=args.seed), reps=max(1, n // 2000))
+        elif step in ("tcbf", "onnx"):
+            if tcbf_cases is None:
+                tcbf_cases = tcbf_episode_cases(seed=args.seed)
+            if step == "tcbf":
+                results["tcbf"] = bench_tcbf(tcbf_cases, reps=max(1, n // 2000))
+            else:
+                results["onnx"] = bench_onnx(tcbf_cases, reps=max(1, n // 2000), onnx_dir=args.onnx_dir)
 
     print(f"safefilter filter latency — torch {torch.__version__}, 1 thread; µs (median / p99)")
     print(f"cases: {len(cases)} (state, u_nom) pairs where the unicycle example's filter projects\n")
@@ -718,6 +821,25 @@ def _report(results: dict) -> None:
             print(f"   filter(), {label:<27} {t[key][0]:9.1f} / {t[key][1]:9.1f}   ({t[key][0] / ref:5.2f}× the network's "
                   f"fwd+bwd; h_next {hn:.2f}, backward {bw:.2f} per call, h_now besides)")
         print("   targets: ≤ 2000 µs and ≤ 2.5× the network's fwd+bwd")
+    if "onnx" in results:
+        o = results["onnx"]
+        made = f"exported in {o['export_s']:.0f} s" if o["export_s"] == o["export_s"] else "export reused"
+        print(f"\n9. filter(), ONNX T-CBF (onnxruntime + NumPy, exact gradient) next to the torch T-CBF on the "
+              f"{o['n_obs']} fresh observations of section 8, γ and guard from the files; {made}; µs median / p99")
+        for variant, label in (("analytic", "analytic dynamics"), ("learned", "learned dynamics")):
+            r = o[variant]
+            shares = ", ".join(f"{k} {v:.0%}" for k, v in r["statuses"].items())
+            print(f"   {label} ({shares}):")
+            print(f"     torch filter():   {r['torch'][0]:9.1f} / {r['torch'][1]:9.1f}")
+            print(f"     ONNX filter():    {r['onnx'][0]:9.1f} / {r['onnx'][1]:9.1f}   "
+                  f"ratio ONNX/torch (medians) {r['onnx'][0] / r['torch'][0]:.2f}")
+            for k, name in (("onnx", "ONNX, exact gradient"), ("fd", "ONNX, central diff."),
+                            ("float64", "torch in float64")):  # fmt: skip
+                a = r["agree"][k]
+                print(f"     vs torch: {name:<21} max |Δu| {a['max_du']:.1e}, median {a['median_du']:.1e}, "
+                      f"{a['within']:.1%} of steps ≤ 1e-4, statuses equal {a['same_status']}/{o['n_obs']}")
+            print(f"     max |Δh| (h_now, h_next(u_nom)): {r['max_dh']:.1e}; max |Δ∇h(u_nom)| / max(1, |∇h|): "
+                  f"{r['max_dg']:.1e}")
 
 
 if __name__ == "__main__":

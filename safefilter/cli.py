@@ -52,6 +52,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "safefilter.commands.train",
     "safefilter.commands.safe_region",
     "safefilter.commands.model_card",
+    "safefilter.commands.export",
     "safefilter.commands.bags",
 )
 

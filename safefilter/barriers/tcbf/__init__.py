@@ -3,10 +3,13 @@
 :class:`TCBFBarrier` plugs the network into the filter (a
 :class:`~safefilter.barriers.base.Barrier` over
 :class:`~safefilter.barriers.observation.TerrainObservation` s); this package has no
-dependency on the simulator.
+dependency on the simulator. :func:`export_onnx` writes the network (and the learned
+dynamics) as ONNX, and :class:`OnnxTCBFBarrier` runs them on onnxruntime with NumPy around
+them (the ``onnx`` extra; ``docs/deploy.md``).
 """
 
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
+from safefilter.barriers.tcbf.guard import PatchGuard
 from safefilter.barriers.tcbf.io import (
     DEFAULT_MODEL_NAME,
     MODEL_SCHEMA_VERSION,
@@ -21,6 +24,9 @@ from safefilter.barriers.tcbf.io import (
 )
 from safefilter.barriers.tcbf.loss import LossConfig, LossTerms, tcbf_loss
 from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
+from safefilter.barriers.tcbf.onnx_barrier import OnnxTCBFBarrier
+from safefilter.barriers.tcbf.onnx_export import ExportedGraph, OnnxExport, export_onnx
+from safefilter.barriers.tcbf.onnx_io import GuardLimits, OnnxNetwork
 from safefilter.barriers.tcbf.train import (
     EpochRecord,
     Metrics,
@@ -34,6 +40,13 @@ from safefilter.barriers.tcbf.train import (
 
 __all__ = [
     "TCBFBarrier",
+    "PatchGuard",
+    "OnnxTCBFBarrier",
+    "OnnxNetwork",
+    "GuardLimits",
+    "export_onnx",
+    "OnnxExport",
+    "ExportedGraph",
     "TCBF",
     "TCBFConfig",
     "LossConfig",
