@@ -3,15 +3,21 @@
 With ``--branches`` the drives are branched (:mod:`safefilter.data.counterfactual`): ``--out`` is then a
 folder of resumable chunk files of a compact branch log (run the same command again to resume), from
 which ``safefilter train --data FOLDER`` derives the patches.
+
+With ``--ray [ADDRESS]`` the drives run as tasks on a Ray cluster (a local one without an address;
+:mod:`safefilter.parallel`, ``docs/cluster.md``); the dataset (or, with ``--branches``, the chunk files) is the
+one ``--workers 1`` writes.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import shlex
 import sys
 from pathlib import Path
+from typing import Any
 
 from safefilter.cli import register_subcommand
 
@@ -22,7 +28,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="dataset file to write (.npz); with --branches a folder of chunk files")
     p.add_argument("--drives", type=int, required=True, help="number of drives")
     p.add_argument("--seed", type=int, default=0, help="collection seed (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1; the result does not depend on it)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default 1; the result does not depend on it); with --ray and no address, the local Ray's CPUs (default all)")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS", help="run the drives as tasks on the Ray cluster at ADDRESS (host:port, ray://host:10001 or auto); without ADDRESS on a local Ray started for the run (needs the 'cluster' extra; see docs/cluster.md)")
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated testbed difficulties")
     p.add_argument("--testbeds", type=int, default=12, help="training testbeds per difficulty (default 12)")
     p.add_argument("--testbed-offset", type=int, default=0, help="skip the train split's first seeds (default 0), e.g. for a test set on unused testbeds")
@@ -51,16 +58,31 @@ def _run(args: argparse.Namespace) -> int:
         safe_keep=args.safe_keep,
     )
     command = "safefilter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["collect"] else None
-    if args.branches:
-        return _run_branches(args, config, command)
-    result = collect(
-        args.drives,
-        seed=args.seed,
-        config=config,
-        workers=args.workers,
-        progress=not args.no_progress,
-        creation={"command": command} if command else None,
-    )
+    if args.ray and args.workers is not None:
+        print(
+            "safefilter collect: note: --workers is not used with --ray ADDRESS (the cluster's CPUs run the drives)",
+            file=sys.stderr,
+        )
+    if args.ray is None and args.workers is None:
+        args.workers = 1
+    with contextlib.ExitStack() as stack:
+        executor = None
+        if args.ray is not None:
+            from safefilter.parallel import make_executor
+
+            executor = stack.enter_context(make_executor("ray", address=args.ray or None, workers=args.workers))
+            print(f"drives run on {executor.describe()}")
+        if args.branches:
+            return _run_branches(args, config, command, executor)
+        result = collect(
+            args.drives,
+            seed=args.seed,
+            config=config,
+            workers=1 if args.workers is None else args.workers,
+            progress=not args.no_progress,
+            creation={"command": command} if command else None,
+            executor=executor,
+        )
     ds = result.dataset
     args.out.parent.mkdir(parents=True, exist_ok=True)
     path = ds.save(args.out)
@@ -79,7 +101,7 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_branches(args: argparse.Namespace, config, command: str | None) -> int:
+def _run_branches(args: argparse.Namespace, config, command: str | None, executor: Any = None) -> int:
     from safefilter.data.branches import BranchConfig
     from safefilter.data.counterfactual import collect_branches, load_logs
 
@@ -90,10 +112,11 @@ def _run_branches(args: argparse.Namespace, config, command: str | None) -> int:
         out_dir=args.out,
         config=config,
         branch=branch,
-        workers=args.workers,
+        workers=1 if args.workers is None else args.workers,
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
         creation={"command": command} if command else None,
+        executor=executor,
     )
     log = load_logs(paths)
     a = log.arrays

@@ -6,11 +6,14 @@ high testbeds from the eval seed split, 60 s each); the episodes go to
 table to ``DIR/results.md`` (also printed), aggregates to ``DIR/summary.json``
 and the plots to ``DIR/success_by_difficulty.png`` and ``DIR/trajectories/``.
 See :mod:`safefilter.eval.planners` for the planners and :mod:`safefilter.eval.runner` for the record.
+With ``--ray [ADDRESS]`` the episodes run as tasks on a Ray cluster (a local one without an address;
+:mod:`safefilter.parallel`, ``docs/cluster.md``), streamed to the same files and resumed the same way.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shlex
 import sys
@@ -39,7 +42,8 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", choices=("eval", "train"), default="eval", help="seed split of the generated testbeds: eval (default; final runs only) or train (for choices: models, gamma, thresholds)")
     p.add_argument("--difficulties", default="low,medium,high", help="comma-separated (default low,medium,high)")
     p.add_argument("--timeout", type=float, default=None, help="episode time limit [s] (default 60; 30 with --quick)")
-    p.add_argument("--workers", type=int, default=1, help="episodes in parallel over processes (default 1)")
+    p.add_argument("--workers", type=int, default=None, help="episodes in parallel over processes (default 1); with --ray and no address, the local Ray's CPUs (default all)")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS", help="run the episodes as tasks on the Ray cluster at ADDRESS (host:port, ray://host:10001 or auto); without ADDRESS on a local Ray started for the run (needs the 'cluster' extra; see docs/cluster.md)")
     p.add_argument("--quick", action="store_true", help="a small subset: 1 testbed per difficulty, 3 planners, 30 s timeout")
     p.add_argument("--map", choices=("local", "full"), default="local", help="what planners and barriers read: the robot's local map (default) or the whole testbed")
     p.add_argument("--terrain", type=Path, default=None, help="evaluate on your own DEM (.npz with 'heights' [m] and 'resolution' [m/cell], or GeoTIFF)")
@@ -67,11 +71,12 @@ def _command_line(args: argparse.Namespace, planners: list[str], n_tb: int, time
         f"{timeout:g}",
         "--map",
         args.map,
-        "--workers",
-        str(args.workers),
-        "--out",
-        str(args.out),
     ]
+    if args.workers is not None:
+        parts += ["--workers", str(args.workers)]
+    if args.ray is not None:
+        parts += ["--ray", args.ray] if args.ray else ["--ray"]
+    parts += ["--out", str(args.out)]
     if args.tcbf_model is not None:
         parts += ["--tcbf-model", str(args.tcbf_model)]
     if args.terrain is not None:
@@ -124,8 +129,15 @@ def _run(args: argparse.Namespace) -> int:
         return _fail(f"--testbed-offset must be >= 0, got {args.testbed_offset}")
     if not timeout > 0:
         return _fail(f"--timeout must be positive, got {timeout}")
-    if args.workers < 1:
+    if args.ray is None and args.workers is None:
+        args.workers = 1
+    if args.workers is not None and args.workers < 1:
         return _fail(f"--workers must be >= 1, got {args.workers}")
+    if args.ray and args.workers is not None:
+        print(
+            "safefilter evaluate: note: --workers is not used with --ray ADDRESS (the cluster's CPUs run the episodes)",
+            file=sys.stderr,
+        )
     if (args.start is None) != (args.goal is None):
         return _fail("give both --start and --goal, or neither")
     if args.start is not None and args.terrain is None:
@@ -173,27 +185,37 @@ def _run(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     command = _command_line(args, planners, n_tb, timeout)
-    (out / "run.json").write_text(
-        json.dumps(
-            {
-                "command": command,
-                "planners": planners,
-                "testbeds": [t.id for t in testbeds],
-                "timeout_s": timeout,
-                "map": args.map,
-                "workers": args.workers,
-                "episodes": len(specs),
-            },
-            indent=1,
+    run_info = {
+        "command": command,
+        "planners": planners,
+        "testbeds": [t.id for t in testbeds],
+        "timeout_s": timeout,
+        "map": args.map,
+        "workers": args.workers,
+        "episodes": len(specs),
+    }
+    if args.ray is not None:
+        run_info["ray"] = args.ray or "local"
+    (out / "run.json").write_text(json.dumps(run_info, indent=1) + "\n", encoding="utf-8")
+    with contextlib.ExitStack() as stack:
+        executor = None
+        where = f"{args.workers} worker(s)"
+        if args.ray is not None:
+            from safefilter.parallel import make_executor
+
+            executor = stack.enter_context(make_executor("ray", address=args.ray or None, workers=args.workers))
+            where = f"on {executor.describe()}"
+        print(
+            f"{len(specs)} episodes: {len(planners)} planners × {len(testbeds)} testbeds, timeout {timeout:g} s, "
+            f"{where}; results in {out}"
         )
-        + "\n",
-        encoding="utf-8",
-    )
-    print(
-        f"{len(specs)} episodes: {len(planners)} planners × {len(testbeds)} testbeds, timeout {timeout:g} s, "
-        f"{args.workers} worker(s); results in {out}"
-    )
-    run = run_benchmark(specs, out / "episodes.jsonl", workers=args.workers, progress=not args.no_progress)
+        run = run_benchmark(
+            specs,
+            out / "episodes.jsonl",
+            workers=1 if args.workers is None else args.workers,
+            progress=not args.no_progress,
+            executor=executor,
+        )
     for label, err in run.errors.items():
         notes.append(
             f"episode {label} raised (recorded as event 'error', counted as a failure; a rerun retries it): {err}"

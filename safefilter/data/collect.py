@@ -38,17 +38,19 @@ testbed, driver kind and every random draw come from
 ``numpy.random.default_rng([seed, i])``, and each drive builds a fresh
 environment (so nothing carries over from an earlier drive in the same
 process). :func:`collect` runs drives in ``workers`` processes
-(``multiprocessing``, "spawn" start method) and keeps them in drive order,
-so the dataset does not depend on the number of workers. Workers exchange
-only plain NumPy arrays and numbers with the parent (through
-multiprocessing's pipes); nothing is written to disk but the final ``.npz``.
+(:class:`~safefilter.parallel.ProcessExecutor`, "spawn" start method) or as
+tasks on a Ray cluster (``executor=`` a :class:`~safefilter.parallel.RayExecutor`)
+and keeps them in drive order, so the dataset does not depend on the number
+of workers or where they ran. Workers exchange only plain NumPy arrays and
+numbers with the parent (through multiprocessing's pipes or Ray's object
+store); nothing is written to disk but the final ``.npz``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
-import multiprocessing
 import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
@@ -63,7 +65,8 @@ from safefilter.criteria import DEFAULT_CRITERIA
 from safefilter.data.dataset import DIFFICULTY_NAMES, FIELDS, DatasetMetadata, TransitionDataset
 from safefilter.data.drivers import DriverConfig, make_driver
 from safefilter.data.labels import LabelConfig, label_drive
-from safefilter.errors import ConfigError, SimulationError
+from safefilter.errors import ConfigError, InputError, SimulationError
+from safefilter.parallel import Executor, ProcessExecutor, in_order
 from safefilter.sim.events import EventDetector
 from safefilter.sim.localmap import LocalMapConfig, local_heightmap
 from safefilter.terrain.generate import TERRAIN_KINDS, Testbed, generate, testbed_seeds
@@ -468,6 +471,7 @@ def collect(
     workers: int = 1,
     progress: bool = True,
     creation: dict[str, Any] | None = None,
+    executor: Executor | None = None,
 ) -> CollectResult:
     """Run ``n_drives`` drives and gather them into one :class:`TransitionDataset`.
 
@@ -483,6 +487,12 @@ def collect(
         A tqdm bar over the drives.
     creation : dict, optional
         Extra creation info for the metadata (e.g. the command line).
+    executor : :class:`~safefilter.parallel.Executor`, optional
+        Where the drives run instead (e.g. a :class:`~safefilter.parallel.RayExecutor`, entered by
+        the caller); ``workers`` is then not used, and the dataset is the same. A drive that
+        fails (on Ray: after its retries, as a :class:`~safefilter.parallel.WorkUnitError`) stops
+        the collection with its error, as in this process; arrays from another machine are
+        checked against the schema before they are kept.
 
     Returns
     -------
@@ -499,15 +509,19 @@ def collect(
     results: list[tuple[dict[str, np.ndarray], DriveStats]] = []
     jobs = [(s, config) for s in specs]
     try:
-        if workers == 1 or len(specs) <= 1:
+        if executor is None and (workers == 1 or len(specs) <= 1):
             for job in jobs:
                 results.append(_run(job))
                 bar.update(1)
                 bar.set_postfix(unsafe=sum(r[1].unsafe for r in results))
         else:
-            ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(workers, len(specs)), initializer=_init_worker) as pool:
-                for out in pool.imap(_run, jobs, chunksize=1):
+            pool = ProcessExecutor(workers) if executor is None else executor
+            runs = pool.run(_run, jobs, initializer=_init_worker)
+            with pool if executor is None else contextlib.nullcontext(pool), contextlib.closing(runs):
+                for res in in_order(runs):  # drive order, as the serial loop
+                    if res.error is not None:
+                        raise res.error
+                    out = _check_drive(res.value, specs[res.index], config.patch) if pool.remote else res.value
                     results.append(out)
                     bar.update(1)
                     bar.set_postfix(unsafe=sum(r[1].unsafe for r in results))
@@ -547,6 +561,31 @@ def collect(
         }
     dataset = TransitionDataset(**merged, metadata=metadata)
     return CollectResult(dataset=dataset, drives=[s for _, s in results], seconds=seconds)
+
+
+def _check_drive(value: Any, spec: DriveSpec, patch: PatchSpec) -> tuple[dict[str, np.ndarray], DriveStats]:
+    """A drive's result from another machine, checked like any other input: the schema's arrays, of this drive.
+
+    The names, dtypes and shapes of :data:`~safefilter.data.dataset.FIELDS` (no object arrays), one length,
+    every sample of drive ``spec.index``; the merged dataset then passes the checks of a loaded file.
+    """
+    if not (isinstance(value, tuple) and len(value) == 2 and isinstance(value[0], dict)):
+        raise InputError(f"drive {spec.index}: a worker returned a {type(value).__name__}, not (arrays, stats)")
+    arrays, stats = value
+    if not isinstance(stats, DriveStats) or stats.index != spec.index:
+        raise InputError(f"drive {spec.index}: a worker returned the statistics of another drive")
+    if set(arrays) != set(FIELDS):
+        raise InputError(f"drive {spec.index}: a worker returned the arrays {sorted(arrays)}, not {sorted(FIELDS)}")
+    n = stats.samples
+    for name, field_spec in FIELDS.items():
+        arr = arrays[name]
+        shape = (n, *_trailing(name, patch))
+        if not isinstance(arr, np.ndarray) or arr.dtype != np.dtype(field_spec.dtype) or arr.shape != shape:
+            got = f"{arr.dtype} {arr.shape}" if isinstance(arr, np.ndarray) else type(arr).__name__
+            raise InputError(f"drive {spec.index}: array {name} from a worker is {got}, not {field_spec.dtype} {shape}")
+    if not (arrays["drive_id"] == spec.index).all():
+        raise InputError(f"drive {spec.index}: a worker returned samples of another drive")
+    return arrays, stats
 
 
 def _trailing(name: str, patch: PatchSpec) -> tuple[int, ...]:

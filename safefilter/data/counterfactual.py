@@ -26,6 +26,7 @@ Three steps (the question the labels answer: :mod:`safefilter.data.branches`):
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -58,6 +59,7 @@ from safefilter.data.collect import (
 )
 from safefilter.data.dataset import DIFFICULTY_NAMES, DatasetMetadata, TransitionDataset
 from safefilter.errors import ConfigError, FileFormatError, InputError, SimulationError
+from safefilter.parallel import Executor, ProcessExecutor, in_order
 from safefilter.sim.events import EventDetector
 from safefilter.sim.localmap import LocalMapConfig, LocalMapper, local_heightmap
 from safefilter.terrain.patches import PatchSpec, extract_patches
@@ -233,6 +235,7 @@ def collect_branches(
     chunk_size: int = 20,
     progress: bool = True,
     creation: dict[str, Any] | None = None,
+    executor: Executor | None = None,
 ) -> list[Path]:
     """Run ``n_drives`` branched drives and write them to ``out_dir`` in chunks (resumable).
 
@@ -253,6 +256,10 @@ def collect_branches(
         A tqdm bar over the drives still to run.
     creation : dict, optional
         Extra creation info for each chunk's metadata (e.g. the command line).
+    executor : :class:`~safefilter.parallel.Executor`, optional
+        Where the drives run instead of ``workers`` processes (e.g. a
+        :class:`~safefilter.parallel.RayExecutor`): the chunks are still written here, on the
+        caller's side, in drive order, so the files and the resume are the same.
 
     Returns
     -------
@@ -321,17 +328,37 @@ def collect_branches(
             current = next(order, None)
 
     try:
-        if workers == 1 or len(jobs) <= 1:
+        if executor is None and (workers == 1 or len(jobs) <= 1):
             for job in jobs:
                 _accept(_run(job))
         else:
-            ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
-                for result in pool.imap(_run, jobs, chunksize=1):
-                    _accept(result)
+            pool = ProcessExecutor(min(workers, len(jobs))) if executor is None else executor
+            runs = pool.run(_run, jobs, initializer=_init_worker)
+            with pool if executor is None else contextlib.nullcontext(pool), contextlib.closing(runs):
+                for res in in_order(runs):  # drive order: the chunks fill as in the serial loop
+                    if res.error is not None:
+                        raise res.error
+                    _accept(_check_branch_drive(res.value, jobs[res.index][0]) if pool.remote else res.value)
     finally:
         bar.close()
     return paths
+
+
+def _check_branch_drive(result: Any, spec: DriveSpec) -> tuple[dict[str, np.ndarray], DriveStats, str]:
+    """A branched drive that came back from another machine, checked like any input before it is written."""
+    ok = (
+        isinstance(result, tuple)
+        and len(result) == 3
+        and isinstance(result[0], dict)
+        and all(isinstance(k, str) and isinstance(v, np.ndarray) for k, v in result[0].items())
+        and isinstance(result[1], DriveStats)
+        and isinstance(result[2], str)
+    )
+    if not ok:
+        raise FileFormatError(f"drive {spec.index}: a worker returned {type(result).__name__}, not a branched drive")
+    if result[1].index != spec.index:
+        raise FileFormatError(f"drive {spec.index}: a worker returned drive {result[1].index}")
+    return result
 
 
 def load_logs(paths: Iterable[str | Path]) -> BranchLog:

@@ -38,10 +38,12 @@ Running many: :func:`run_benchmark`
 -----------------------------------
 Skips the specs whose ``key`` is already in the results file (:mod:`safefilter.eval.records`;
 an error record there does not count, see below), runs
-the rest in-process (``workers=1``) or over a spawn-context
-``ProcessPoolExecutor`` (torch set to one thread per worker), and appends each
-record to the file as soon as it finishes, so an interrupted run resumes where
-it stopped.
+the rest in-process (``workers=1``), over a spawn-context process pool
+(:class:`~safefilter.parallel.ProcessExecutor`, torch set to one thread per worker)
+or as tasks on a Ray cluster (``executor=`` a :class:`~safefilter.parallel.RayExecutor`),
+and appends each record to the file as soon as it finishes, so an interrupted run
+resumes where it stopped. On Ray, an episode whose task is lost or fails after its
+retries is recorded as an error record (see below) and the run goes on.
 
 An episode that raises a library error (:class:`~safefilter.errors.SafeFilterError`:
 a barrier that fails, a model file that cannot be read, ...) is never dropped:
@@ -51,21 +53,22 @@ recorded by :func:`error_record` with the event :data:`~safefilter.eval.records.
 in the episodes ``n`` and as a failure (their ``error`` column). Resuming re-runs
 an episode whose latest record is an error (the cause may have been fixed since);
 its new record is appended and, when several share a key, the last one counts.
-Any other exception (a bug, an interrupt) stops the whole run.
+Any other exception (a bug, an interrupt) stops the whole run; on Ray, where a lost
+worker or a node's trouble shows as one, the task is retried first and, failing still,
+recorded as a :class:`~safefilter.parallel.WorkUnitError` (an interrupt stops the run).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import math
-import multiprocessing
 import os
 import time
 import zlib
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,6 +86,7 @@ from safefilter.eval.planners import (
 )
 from safefilter.eval.records import ERROR_EVENT, append_record, load_records
 from safefilter.eval.testbeds import TestbedSpec, load_testbed
+from safefilter.parallel import Executor, ProcessExecutor
 
 __all__ = [
     "MAPS",
@@ -416,6 +420,24 @@ def _worker_init() -> None:
         pass
 
 
+def _check_record(spec: EpisodeSpec, record: Any) -> dict[str, Any]:
+    """A record that came back from another machine, checked like any other input: plain JSON answering ``spec``."""
+    if not isinstance(record, dict):
+        raise InputError(f"a worker returned a {type(record).__name__}, not an episode record")
+    try:
+        plain = json.loads(json.dumps(record, allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"a worker returned an episode record that is not plain JSON: {exc}") from None
+    for name, want in (("key", spec.key), ("planner", spec.planner), ("testbed", spec.testbed.id)):
+        if plain.get(name) != want:
+            raise InputError(
+                f"a worker returned the record of another episode ({name} {plain.get(name)!r}, not {want!r})"
+            )
+    if not isinstance(plain.get("event"), str) or not isinstance(plain.get("success"), bool):
+        raise InputError("a worker returned an episode record without its 'event' and 'success'")
+    return plain
+
+
 def run_benchmark(
     specs: Sequence[EpisodeSpec],
     results_path: str | os.PathLike,
@@ -423,6 +445,7 @@ def run_benchmark(
     workers: int = 1,
     progress: bool = True,
     runner: Callable[[dict], dict] = run_episode_spec,
+    executor: Executor | None = None,
 ) -> BenchmarkRun:
     """Run the specs not yet in ``results_path``, appending each record as it finishes.
 
@@ -440,7 +463,13 @@ def run_benchmark(
     progress : bool
         tqdm bar over the episodes to run.
     runner : callable ``(spec dict) -> record``
-        The episode function (a module-level function when ``workers > 1``).
+        The episode function (a module-level function when ``workers > 1`` or with ``executor``).
+    executor : :class:`~safefilter.parallel.Executor`, optional
+        Where the episodes run instead (e.g. a :class:`~safefilter.parallel.RayExecutor`, entered
+        by the caller); ``workers`` is then not used. An episode that fails there after its
+        retries comes back as a :class:`~safefilter.parallel.WorkUnitError` and is recorded like
+        one that raised; a record from another machine is checked first (plain JSON, the key,
+        planner and testbed of its spec) and recorded as an error when it is not right.
     """
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ConfigError(f"workers must be a positive integer, got {workers!r}")
@@ -475,7 +504,7 @@ def run_benchmark(
             bar.set_postfix_str(f"{label}: {record['event']}", refresh=False)
 
     try:
-        if workers == 1 or len(todo) <= 1:
+        if executor is None and (workers == 1 or len(todo) <= 1):
             for spec in todo:
                 t_ep = time.perf_counter()
                 try:
@@ -485,19 +514,20 @@ def run_benchmark(
                 else:
                     finish(spec, record, None)
         else:
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init) as pool:
-                pending = {pool.submit(runner, s.to_dict()): s for s in todo}
-                while pending:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        spec = pending.pop(fut)
-                        error = fut.exception()
-                        if error is not None and not isinstance(error, SafeFilterError):
-                            for other in pending:
-                                other.cancel()
-                            raise error
-                        finish(spec, None if error else fut.result(), error)
+            pool = ProcessExecutor(int(workers)) if executor is None else executor
+            results = pool.run(runner, [s.to_dict() for s in todo], initializer=_worker_init)
+            with pool if executor is None else contextlib.nullcontext(pool), contextlib.closing(results):
+                for res in results:
+                    spec = todo[res.index]
+                    error, record = res.error, res.value
+                    if error is not None and not isinstance(error, SafeFilterError):
+                        raise error  # a bug or an interrupt stops the run (the pool cancels the rest)
+                    if error is None and pool.remote:
+                        try:
+                            record = _check_record(spec, record)
+                        except InputError as exc:
+                            error = exc
+                    finish(spec, None if error else record, error)
     finally:
         if bar is not None:
             bar.close()
