@@ -190,7 +190,7 @@ def test_quick_evaluation_on_ray_equals_one_worker_and_resumes(local_ray, tmp_pa
     assert main(["evaluate", *EVALUATE, "--ray", "--out", str(resumed)]) == 0
     lines = (resumed / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 3 and lines[0] == first
-    assert "(2 run now, 1 resumed from episodes.jsonl)" in (resumed / "results.md").read_text()
+    assert "(2 run now, 1 resumed)" in (resumed / "results.md").read_text()
     assert _records(resumed) == serial
     assert main(["evaluate", *EVALUATE, "--ray", "--out", str(resumed)]) == 0
     assert len((resumed / "episodes.jsonl").read_text().splitlines()) == 3

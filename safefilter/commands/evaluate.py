@@ -107,7 +107,7 @@ def _run(args: argparse.Namespace) -> int:
     from safefilter.eval.planners import PLANNER_ORDER, PLANNERS, QUICK_PLANNERS, planner_available
     from safefilter.eval.report import write_report
     from safefilter.eval.runner import episode_specs, run_benchmark
-    from safefilter.eval.testbeds import generated_testbeds, load_testbed
+    from safefilter.eval.testbeds import TestbedSpec, generated_testbeds, load_testbed
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -196,7 +196,7 @@ def _run(args: argparse.Namespace) -> int:
     }
     if args.ray is not None:
         run_info["ray"] = args.ray or "local"
-    (out / "run.json").write_text(json.dumps(run_info, indent=1) + "\n", encoding="utf-8")
+    invocations = _write_run_info(out / "run.json", run_info)
     with contextlib.ExitStack() as stack:
         executor = None
         where = f"{args.workers} worker(s)"
@@ -222,22 +222,66 @@ def _run(args: argparse.Namespace) -> int:
         )
 
     by_id = {t.id: t for t in testbeds}
+    records = folder_records(out / "episodes.jsonl", run.records)
+    for r in records:  # testbeds of earlier invocations: generated ones are rebuilt from their id
+        tb = r.get("testbed")
+        if tb not in by_id and tb == f"{r.get('difficulty')}-{r.get('seed')}":
+            terrain = {"kind": "generated", "difficulty": r["difficulty"], "seed": int(r["seed"])}
+            by_id[tb] = TestbedSpec(tb, r["difficulty"], int(r["seed"]), terrain)
+    order = list(dict.fromkeys([*planners, *(r["planner"] for r in records)]))
 
     def load_map(tb_id: str):
         hm, _, _, hazards = load_testbed(by_id[tb_id])
         return hm, hazards
 
+    earlier = len(records) - len(run.records)
     header = (
-        f"# Benchmark results\n\n`{command}`\n\n{len(run.records)} episodes "
-        f"({run.ran} run now, {run.skipped} resumed from episodes.jsonl); timeout {timeout:g} s; "
-        f"map: {args.map}; wall time of this run {run.wall_s:.0f} s."
+        f"# Benchmark results\n\n`{command}`\n\n{len(records)} episodes: every record in episodes.jsonl, "
+        f"from {invocations} invocation(s) of `safefilter evaluate` in this folder (their commands: run.json). "
+        f"This one: {len(run.records)} episodes ({run.ran} run now, {run.skipped} resumed), timeout {timeout:g} s, "
+        f"map: {args.map}, wall time {run.wall_s:.0f} s; {earlier} record(s) from earlier invocations."
     )
     paths = write_report(
-        run.records, out, planners=planners, load_map=None if args.no_plots else load_map, header=header, notes=notes
+        records,
+        out,
+        planners=order,
+        load_map=None if args.no_plots else load_map,
+        header=header,
+        notes=notes,
+        plot_records=[r for r in records if r.get("testbed") in by_id],
     )
     print(paths["markdown"].read_text(encoding="utf-8"))
     print(f"wrote {', '.join(str(p) for p in paths.values())} ({time.perf_counter() - t0:.0f} s)")
     return 1 if run.errors else 0
+
+
+def folder_records(path: Path, current: list[dict]) -> list[dict]:
+    """Every episode in the results file ``path``, the last record of each key, in file order, with
+    ``current`` (this invocation's records) taking the place of theirs: what the report summarizes."""
+    from safefilter.eval.records import load_records
+
+    latest: dict[str, dict] = {}
+    for r in load_records(path):
+        latest[r["key"]] = r
+    for r in current:
+        latest[r["key"]] = r
+    return list(latest.values())
+
+
+def _write_run_info(path: Path, info: dict) -> int:
+    """Write ``run.json``: this invocation's fields at the top and every invocation so far under
+    ``"invocations"`` (a run.json written before that list existed counts as one). Returns their count."""
+    history: list = []
+    if path.exists():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError:
+            old = None
+        if isinstance(old, dict):
+            history = old.get("invocations") or [{k: v for k, v in old.items() if k != "invocations"}]
+    history = [*history, info]
+    path.write_text(json.dumps({**info, "invocations": history}, indent=1) + "\n", encoding="utf-8")
+    return len(history)
 
 
 register_subcommand("evaluate", "benchmark planners on testbeds (the T-CBF paper's Table I)", _arguments, _run)

@@ -180,6 +180,7 @@ def write_report(
     load_map: Callable[[str], tuple[Any, list]] | None = None,
     header: str = "",
     notes: Sequence[str] = (),
+    plot_records: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Path]:
     """Write ``results.md``, ``summary.json`` and the plots for ``records`` into ``out_dir``.
 
@@ -195,6 +196,9 @@ def write_report(
         Markdown put above the table (e.g. the command line).
     notes : sequence of str
         Bullet points put below the table (skipped planners, errors, ...).
+    plot_records : sequence of dict, optional
+        The records whose trajectories are drawn (default ``records``; those of testbeds
+        ``load_map`` cannot load are left out by the caller).
 
     Returns
     -------
@@ -217,7 +221,8 @@ def write_report(
     if stats:
         paths["success_plot"] = out / "success_by_difficulty.png"
         plot_success(stats, paths["success_plot"])
-    if load_map is not None and records:
+    drawn = records if plot_records is None else plot_records
+    if load_map is not None and drawn:
         paths["trajectories"] = out / "trajectories"
-        plot_trajectories(records, load_map, paths["trajectories"])
+        plot_trajectories(drawn, load_map, paths["trajectories"])
     return paths

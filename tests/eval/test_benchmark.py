@@ -482,6 +482,35 @@ def test_load_terrain_scales_and_fills(tmp_path):
 
 
 # ---------------------------------------------------------------------- the CLI
+def test_the_report_covers_every_record_of_the_folder(tmp_path):
+    from safefilter.cli import main
+
+    dem = tmp_path / "tiny.npz"
+    _write_tiny_dem(dem)
+    out = tmp_path / "out"
+    generated = ["evaluate", "--planners", "rollpitch", "--testbeds", "1", "--difficulties", "low",
+                 "--timeout", "0.3", "--out", str(out), "--no-progress"]
+    assert main(generated) == 0
+    first_tb = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])["testbed"]
+    custom = ["evaluate", "--terrain", str(dem), "--start", "0.5", "0.6", "0", "--goal", "1.5", "0.6",
+              "--planners", "mppi", "--timeout", "0.5", "--out", str(out), "--no-progress"]
+    assert main(custom) == 0
+    table = (out / "results.md").read_text()
+    # both invocations' planners and testbeds are in the table, the summary and the plots
+    assert "| custom | mppi | 1 |" in table and "| low | rollpitch | 1 |" in table
+    assert "2 episodes: every record in episodes.jsonl, from 2 invocation(s)" in table
+    assert "1 record(s) from earlier invocations" in table
+    assert {g["planner"] for g in json.loads((out / "summary.json").read_text())} == {"mppi", "rollpitch"}
+    assert (out / "trajectories" / "tiny-0.png").exists() and (out / f"trajectories/{first_tb}.png").exists()
+    info = json.loads((out / "run.json").read_text())
+    assert info["planners"] == ["mppi"] and [r["planners"] for r in info["invocations"]] == [["rollpitch"], ["mppi"]]
+    # a rerun of the first command resumes its episode and still reports both
+    assert main(generated) == 0
+    table = (out / "results.md").read_text()
+    assert "| custom | mppi | 1 |" in table and "(0 run now, 1 resumed)" in table
+    assert len(json.loads((out / "run.json").read_text())["invocations"]) == 3
+
+
 def test_cli_tiny_run_writes_table_json_and_plots(tmp_path):
     from safefilter.cli import main
 
