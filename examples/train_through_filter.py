@@ -18,7 +18,7 @@ and the script prints how often each enters the obstacle (barrier h < 0).
 
 Run::
 
-    python examples/train_through_filter.py               # about half a minute on one core
+    python examples/train_through_filter.py               # under a minute on one core
     python examples/train_through_filter.py --out out     # also writes out/train_through_filter.png
 """
 
