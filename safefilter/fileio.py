@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import math
 import os
 import struct
@@ -12,7 +13,7 @@ import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -43,6 +44,17 @@ def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through :func:`open_atomic`: a reader never sees a half-written file."""
     with open_atomic(path) as fh:
         fh.write(data)
+
+
+def read_json(path: Path, what: str) -> Any:
+    """The JSON document at ``path`` (plain JSON: nothing is executed), or a :class:`FileFormatError`
+    naming ``what`` the file is meant to be when it is missing or not JSON."""
+    try:
+        return json.loads(Path(path).read_bytes().decode("utf-8"))
+    except FileNotFoundError as exc:
+        raise FileFormatError(f"{what} {path} does not exist") from exc
+    except (OSError, UnicodeError, ValueError) as exc:
+        raise FileFormatError(f"{what} {path} cannot be read as JSON: {exc}") from exc
 
 
 def check_format(doc: dict, tag: str, version: int, *, where: str, kind: str) -> None:

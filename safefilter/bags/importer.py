@@ -32,10 +32,9 @@ from typing import Any
 
 from safefilter._version import __version__
 from safefilter.bags.config import ReadConfig
-from safefilter.bags.read import read_bag
 from safefilter.bags.report import ImportReport
 from safefilter.bags.samples import LOGGED_DRIVE_LABELS, build_samples
-from safefilter.bags.sync import SyncedRun, synchronize
+from safefilter.bags.sync import SyncedRun, read_run
 from safefilter.data.dataset import DIFFICULTY_NAMES, DatasetMetadata, TransitionDataset
 from safefilter.data.labels import LabelConfig
 from safefilter.errors import ConfigError
@@ -170,13 +169,8 @@ def import_bag(
         raise ConfigError(f"config must be an ImportConfig, got {type(config).__name__}")
     t0 = time.perf_counter()
     path = Path(path)
-    contents = read_bag(path, config.read)
-    run = synchronize(contents, config.read)
+    contents, run = read_run(path, config.read)
     report = contents.report
-    report.instants = int(run.times_ns.size)
-    report.gaps = run.gaps(contents.start_ns)
-    report.command_timeouts = run.command_timeouts
-    report.attitude = run.attitude
     testbed_id = default_testbed_id(path) if config.testbed_id is None else config.testbed_id
     names = config.difficulty_names
     arrays, segments = build_samples(

@@ -37,9 +37,9 @@ from tqdm.auto import tqdm
 
 from safefilter.bags.config import ReadConfig
 from safefilter.bags.mosaic import MapMosaic
-from safefilter.bags.read import iter_maps, read_bag
+from safefilter.bags.read import iter_maps
 from safefilter.bags.report import ImportReport
-from safefilter.bags.sync import synchronize
+from safefilter.bags.sync import read_run
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.errors import ConfigError
 from safefilter.robot import V4W, RobotSpec
@@ -250,13 +250,8 @@ def replay_bag(
     if not callable(getattr(safety_filter, "filter", None)):
         raise ConfigError(f"safety_filter must have filter(u_nom, obs), got {type(safety_filter).__name__}")
     t0 = time.perf_counter()
-    contents = read_bag(path, config.read)
-    run = synchronize(contents, config.read)
+    contents, run = read_run(path, config.read)
     report = contents.report
-    report.instants = int(run.times_ns.size)
-    report.gaps = run.gaps(contents.start_ns)
-    report.command_timeouts = run.command_timeouts
-    report.attitude = run.attitude
     steps = np.flatnonzero(run.valid)
     by_map: dict[int, list[int]] = {}
     for k in steps.tolist():

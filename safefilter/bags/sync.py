@@ -31,15 +31,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from safefilter.bags.config import ReadConfig
 from safefilter.bags.errors import MissingTopicError
-from safefilter.bags.read import BagContents, Stream
+from safefilter.bags.read import BagContents, Stream, read_bag
 from safefilter.bags.report import Gap
 
-__all__ = ["SyncedRun", "synchronize", "sample_at", "held_at"]
+__all__ = ["SyncedRun", "synchronize", "read_run", "sample_at", "held_at"]
 
 _REASONS = ("pose", "imu", "no_map", "map_age")
 
@@ -264,3 +265,16 @@ def synchronize(contents: BagContents, config: ReadConfig | None = None) -> Sync
         attitude=attitude,
         dt=1.0 / config.control_rate,
     )
+
+
+def read_run(path: str | Path, config: ReadConfig) -> tuple[BagContents, SyncedRun]:
+    """Read the bag at ``path`` and synchronize it to the control rate; the bag's report gets the
+    instants, gaps, command timeouts and attitude source of the run (what import and replay share)."""
+    contents = read_bag(Path(path), config)
+    run = synchronize(contents, config)
+    report = contents.report
+    report.instants = int(run.times_ns.size)
+    report.gaps = run.gaps(contents.start_ns)
+    report.command_timeouts = run.command_timeouts
+    report.attitude = run.attitude
+    return contents, run

@@ -135,6 +135,7 @@ class SafetyLayer(torch.nn.Module):
         self.dual_tol = float(dual_tol)
         self.last_result: BatchFilterResult | None = None
         self._W = safety_filter.weights
+        self._Winv = torch.from_numpy(np.linalg.inv(self._W))
         self._lb = safety_filter.u_min
         self._ub = safety_filter.u_max
 
@@ -272,7 +273,7 @@ class SafetyLayer(torch.nn.Module):
         sel_t = torch.from_numpy(sel)
         N = N_all.gather(1, sel_t[:, :, None].expand(k, n, n))  # (k, n, n), zero rows in empty slots
         r = r_all.gather(1, sel_t)  # (k, n)
-        Winv = torch.from_numpy(np.linalg.inv(W))
+        Winv = self._Winv
         u0 = U64[idx_t]
         NWi = N @ Winv  # (k, n, n)
         G = NWi @ N.transpose(1, 2) + torch.diag_embed(torch.from_numpy((~slot).astype(np.float64)))

@@ -87,11 +87,11 @@ from safefilter.barriers.base import Barrier
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.barriers.tcbf.guard import PatchGuard
 from safefilter.barriers.tcbf.network import TCBF
+from safefilter.barriers.tcbf.onnx_geometry import reachable_crop
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
 from safefilter.errors import ConfigError, InputError
 from safefilter.robot import V4W
-from safefilter.terrain.heightmap import HeightMap
 from safefilter.terrain.patches import MapTensor, PatchSpec, extract_patches_torch
 
 __all__ = ["TCBFBarrier"]
@@ -108,25 +108,6 @@ class _Prepared:
     z_stay: torch.Tensor  # () the dynamics model's z for u = 0
     h_now: float
     flagged: bool = False  # the guard flagged the current patch: every h is unsafe
-
-
-def _reachable(hm: HeightMap, x: float, y: float, half: float | None) -> tuple[HeightMap, float | None]:
-    """The square of half-side ``half`` [m] around (x, y) cut from ``hm`` (all of it for None), and the
-    lowest known height of the whole map (the fill value that keeps the crop's lookups identical)."""
-    known = hm.known
-    fill = float(np.min(hm.heights[known])) if known.any() else None
-    if half is None:
-        return hm, fill
-    nx, ny = hm.shape
-    res = hm.resolution
-    i0 = min(max(int(math.floor((x - half - hm.origin[0]) / res)), 0), nx - 2)
-    j0 = min(max(int(math.floor((y - half - hm.origin[1]) / res)), 0), ny - 2)
-    i1 = max(min(int(math.ceil((x + half - hm.origin[0]) / res)) + 1, nx), i0 + 2)
-    j1 = max(min(int(math.ceil((y + half - hm.origin[1]) / res)) + 1, ny), j0 + 2)
-    if (i0, j0, i1, j1) == (0, 0, nx, ny):
-        return hm, fill
-    crop = HeightMap(hm.heights[i0:i1, j0:j1], res, (hm.origin[0] + i0 * res, hm.origin[1] + j0 * res))
-    return crop, fill
 
 
 class TCBFBarrier(Barrier):
@@ -250,8 +231,8 @@ class TCBFBarrier(Barrier):
         maps = obs.cache.get(shared)
         if maps is None:
             x, y = obs.state[0], obs.state[1]
-            hm, fill = _reachable(obs.heightmap, x, y, half)
-            hm_hf = hm if half_hf == half else _reachable(obs.heightmap, x, y, half_hf)[0]
+            hm, fill = reachable_crop(obs.heightmap, x, y, half)
+            hm_hf = hm if half_hf == half else reachable_crop(obs.heightmap, x, y, half_hf)[0]
             maps = (MapTensor(hm, dtype=dtype, fill=fill), HeightField(hm_hf, dtype=dtype, fill=fill))
             obs.cache[shared] = maps
         map_tensor, hf = maps

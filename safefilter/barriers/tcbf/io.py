@@ -35,7 +35,7 @@ import torch
 
 from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
 from safefilter.errors import ConfigError, FileFormatError, InputError
-from safefilter.fileio import check_format
+from safefilter.fileio import check_format, read_json
 from safefilter.fileio import write_atomic as _write_atomic
 
 __all__ = [
@@ -195,16 +195,6 @@ def _json_path(path: str | os.PathLike) -> Path:
     return p.with_name(p.name + ".json")
 
 
-def _read_json(path: Path, what: str) -> Any:
-    try:
-        text = path.read_bytes().decode("utf-8")
-        return json.loads(text)
-    except FileNotFoundError as exc:
-        raise FileFormatError(f"{what} {path} does not exist") from exc
-    except (OSError, UnicodeError, ValueError) as exc:
-        raise FileFormatError(f"{what} {path} cannot be read as JSON: {exc}") from exc
-
-
 def _plain_name(value: Any, path: Path, key: str) -> str:
     if not isinstance(value, str) or not value or Path(value).name != value or value in (".", ".."):
         raise FileFormatError(f"model file {path}: {key!r} must be a plain file name, got {value!r}")
@@ -245,7 +235,7 @@ def read_model_info(path: str | os.PathLike) -> ModelInfo:
     FileFormatError
     """
     json_path = _json_path(path)
-    doc = _read_json(json_path, "model file")
+    doc = read_json(json_path, "model file")
     if not isinstance(doc, dict):
         raise FileFormatError(f"model file {json_path} must hold a JSON object")
     check_format(doc, MODEL_FORMAT, MODEL_SCHEMA_VERSION, where=f"model file {json_path}", kind="T-CBF model file")
@@ -268,7 +258,7 @@ def read_model_info(path: str | os.PathLike) -> ModelInfo:
     metrics = metrics_path = None
     if doc["metrics_file"] is not None:
         metrics_path = json_path.parent / _plain_name(doc["metrics_file"], json_path, "metrics_file")
-        mdoc = _read_json(metrics_path, "metrics file")
+        mdoc = read_json(metrics_path, "metrics file")
         if (
             not isinstance(mdoc, dict)
             or mdoc.get("format") != MODEL_FORMAT + ".metrics"

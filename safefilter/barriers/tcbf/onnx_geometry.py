@@ -10,7 +10,7 @@ the same numbers:
 ==============================  ===================================================================
 here                            torch original
 ==============================  ===================================================================
-:func:`reachable_crop`          ``safefilter.barriers.tcbf.barrier._reachable``
+:func:`reachable_crop`          (shared: ``TCBFBarrier`` calls it too)
 :class:`MapGrid`                :class:`~safefilter.terrain.MapTensor` (``grid_sample``, bilinear,
                                 border padding, ``align_corners=True``; the validity rule) and
                                 :class:`~safefilter.dynamics.HeightField` (the coefficient table)
@@ -49,8 +49,8 @@ F32 = np.float32
 
 def reachable_crop(hm: HeightMap, x: float, y: float, half: float | None) -> tuple[HeightMap, float | None]:
     """The square of half-side ``half`` [m] around (x, y) cut from ``hm`` (all of it for None) and the
-    lowest known height of the whole map (the fill that keeps the crop's lookups identical); the
-    same crop as :class:`~safefilter.barriers.tcbf.TCBFBarrier`'s."""
+    lowest known height of the whole map (the fill that keeps the crop's lookups identical). NumPy only:
+    :class:`~safefilter.barriers.tcbf.TCBFBarrier` crops with it too."""
     known = hm.known
     fill = float(np.min(hm.heights[known])) if known.any() else None
     if half is None:

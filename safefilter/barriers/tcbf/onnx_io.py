@@ -13,7 +13,6 @@ imported when a graph is loaded (:func:`require_onnxruntime` names the extra to 
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import os
 from dataclasses import dataclass, fields
@@ -24,7 +23,7 @@ import numpy as np
 
 from safefilter.barriers.tcbf.onnx_geometry import F32
 from safefilter.errors import ConfigError, FileFormatError
-from safefilter.fileio import check_format
+from safefilter.fileio import check_format, read_json
 
 __all__ = [
     "ONNX_FORMAT",
@@ -73,16 +72,7 @@ def sidecar_path(onnx_path: str | os.PathLike) -> Path:
 
 def read_sidecar(path: str | os.PathLike) -> Any:
     """The parsed JSON of a sidecar (FileFormatError when missing or not JSON)."""
-    return _read_json(Path(path), "ONNX sidecar")
-
-
-def _read_json(path: Path, what: str) -> Any:
-    try:
-        return json.loads(path.read_bytes().decode("utf-8"))
-    except FileNotFoundError as exc:
-        raise FileFormatError(f"{what} {path} does not exist") from exc
-    except (OSError, UnicodeError, ValueError) as exc:
-        raise FileFormatError(f"{what} {path} cannot be read as JSON: {exc}") from exc
+    return read_json(Path(path), "ONNX sidecar")
 
 
 def _plain_name(value: Any, where: Path, key: str) -> str:
@@ -146,7 +136,7 @@ class OnnxNetwork:
         """
         ort = require_onnxruntime()
         side = sidecar_path(path)
-        doc = _read_json(side, "ONNX sidecar")
+        doc = read_json(side, "ONNX sidecar")
         if not isinstance(doc, dict):
             raise FileFormatError(f"ONNX sidecar {side} must hold a JSON object")
         check_format(
@@ -235,7 +225,7 @@ class GuardLimits:
     @classmethod
     def load(cls, path: str | os.PathLike) -> GuardLimits:
         """Read a guard file (``<model>.guard.json``, format ``safefilter.tcbf_guard``)."""
-        data = _read_json(Path(path), "T-CBF guard")
+        data = read_json(Path(path), "T-CBF guard")
         if not isinstance(data, dict) or data.get("format") != "safefilter.tcbf_guard":
             raise FileFormatError(f"{path} is not a T-CBF guard file (format 'safefilter.tcbf_guard')")
         known = {f.name for f in fields(cls)}
