@@ -230,6 +230,14 @@ def main(argv: list[str] | None = None) -> None:
         f"'known' rows): {worst_seen:.1%}.",
         "",
         "Guard limits: " + ", ".join(f"{k} {v:.4g}" for k, v in guard.to_dict().items() if isinstance(v, float)),
+        "",
+        f"Quantile {a.quantile} of each statistic over the calibration patches (a limit is the larger of it "
+        "and its physical floor): "
+        + ", ".join(
+            f"{k} {v:.4g} (floor {guard.provenance['floors']['max_' + k]:.4g})"
+            for k, v in guard.provenance["statistic_quantiles"].items()
+        )
+        + ".",
     ]
     (a.out / "results.md").write_text("\n".join(lines) + "\n")
     import matplotlib

@@ -15,6 +15,15 @@ returns ``min(h, −unsafe_value)`` for a flagged patch:
 ``plateau``  share of known cells within 0.1 mm of the patch's highest known cell, when
              that cell is more than 1 cm above the patch's median: clipped, saturated
              readings that flatten obstacles (a flat floor is its own median: 0).
+``clipped``  the ``plateau`` share times the share of the plateau's edge that falls steeply: of the
+             pairs (plateau cell, known 4-neighbour off the plateau), those where the neighbour
+             lies more than ``clip_edge_tol`` [m] (3 mm, a slope of about 20° at 8 mm) below the
+             top. A sensor that clips heights cuts an obstacle's flank: a flat top whose edge
+             drops at once. The large flat tops of the training patches (ground a centimetre
+             or so above the patch's median, blended into its surroundings) fall away by less
+             than that, so this limit can sit far below ``plateau``'s (for the shipped guard
+             see ``benchmarks/results/sensor_faults/results.md``). A flat-topped slab or box
+             higher than everything else in the patch looks the same and is flagged too.
 ``tilt``     [rad] the larger of |pitch − pitch_map| and |roll − roll_map|, where
              (roll_map, pitch_map) come from the plane fitted to the known cells
              under the robot's footprint (the same plane the kinodynamic model
@@ -38,6 +47,9 @@ Two more checks need no patch, only what the observation says about itself (both
                   terrain somewhere else: the jump is the only way to tell.
 
 :meth:`PatchGuard.rejects` applies both to one observation.
+
+A guard without ``max_clipped`` (``None``, e.g. a guard file written before the check existed)
+does not check ``clipped``.
 
 Limits are quantiles of the statistics over training patches (:meth:`PatchGuard.fit`),
 so about 1 − quantile of clean training patches are flagged per statistic; report the
@@ -69,11 +81,12 @@ __all__ = [
     "patch_statistics",
     "impulse_share",
     "plateau_share",
+    "clipped_share",
     "footprint_statistics",
     "GUARD_STATISTICS",
 ]
 
-GUARD_STATISTICS = ("impulse", "plateau", "tilt", "height")
+GUARD_STATISTICS = ("impulse", "plateau", "clipped", "tilt", "height")
 """The statistics a guard checks, in the order of :func:`patch_statistics`."""
 
 _FORMAT = "safefilter.tcbf_guard"
@@ -112,16 +125,47 @@ def impulse_share(patches: torch.Tensor, impulse_tol: float = 0.03) -> torch.Ten
     return spike.flatten(1).sum(1) / known.flatten(1).sum(1).clamp(min=1)
 
 
+def _top_plateau(P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The known cells within 0.1 mm of the highest known one (B, rows, cols), the highest known
+    height (B,), whether it lies more than 1 cm above the median of the known cells (B,), and the
+    share of the known cells on the plateau (B,)."""
+    known = ~torch.isnan(P)
+    top = torch.where(known, P, torch.full_like(P, -math.inf)).flatten(1).amax(1)
+    med = torch.nanmedian(P.flatten(1), dim=1).values
+    plateau = (P >= (top - 1e-4)[:, None, None]) & known
+    at_top = plateau.flatten(1).sum(1) / known.flatten(1).sum(1).clamp(min=1)
+    return plateau, top, torch.isfinite(top) & (top - med > 0.01), at_top
+
+
 def plateau_share(patches: torch.Tensor) -> torch.Tensor:
     """(B,) share of known cells within 0.1 mm of the highest known one, when it lies more than 1 cm
     above the median of the known cells (else 0; module docstring)."""
+    _, _, use, at_top = _top_plateau(patches)
+    return torch.where(use, at_top, torch.zeros_like(at_top))
+
+
+_EDGES = (  # (this cell, its 4-neighbour): below, above, right, left
+    ((slice(None), slice(None, -1), slice(None)), (slice(None), slice(1, None), slice(None))),
+    ((slice(None), slice(1, None), slice(None)), (slice(None), slice(None, -1), slice(None))),
+    ((slice(None), slice(None), slice(None, -1)), (slice(None), slice(None), slice(1, None))),
+    ((slice(None), slice(None), slice(1, None)), (slice(None), slice(None), slice(None, -1))),
+)
+
+
+def clipped_share(patches: torch.Tensor, edge_tol: float = 0.003) -> torch.Tensor:
+    """(B,) :func:`plateau_share` times the share of the plateau's edge pairs (plateau cell, known
+    4-neighbour off it) whose neighbour lies more than ``edge_tol`` [m] below the top (module
+    docstring; 0 for a plateau without an edge)."""
     P = patches
+    plateau, top, use, at_top = _top_plateau(P)
     known = ~torch.isnan(P)
-    flat = P.flatten(1)
-    top = torch.where(known, P, torch.full_like(P, -math.inf)).flatten(1).amax(1)
-    med = torch.nanmedian(flat, dim=1).values
-    at_top = ((flat >= (top - 1e-4)[:, None]) & known.flatten(1)).sum(1) / known.flatten(1).sum(1).clamp(min=1)
-    return torch.where(torch.isfinite(top) & (top - med > 0.01), at_top, torch.zeros_like(at_top))
+    edges = steep = torch.zeros(P.shape[0], dtype=torch.int64)
+    for a, b in _EDGES:
+        pair = plateau[a] & ~plateau[b] & known[b]
+        edges = edges + pair.flatten(1).sum(1)
+        steep = steep + (pair & (top[:, None, None] - P[b] > edge_tol)).flatten(1).sum(1)
+    share = at_top * (steep / edges.clamp(min=1))
+    return torch.where(use, share, torch.zeros_like(share))
 
 
 def footprint_statistics(
@@ -157,6 +201,7 @@ def patch_statistics(
     spec: PatchSpec = PatchSpec(),
     *,
     impulse_tol: float = 0.03,
+    clip_edge_tol: float = 0.003,
 ) -> dict[str, torch.Tensor]:
     """The guard's statistics of B patches (module docstring), each a (B,) tensor.
 
@@ -168,13 +213,21 @@ def patch_statistics(
     spec : PatchSpec
     impulse_tol : float
         [m] Height above or below every neighbour that makes a cell an impulse.
+    clip_edge_tol : float
+        [m] Drop from the top to a neighbour that makes a plateau's edge steep (``clipped``).
     """
     P = torch.as_tensor(patches)
     if not P.dtype.is_floating_point:
         P = P.to(torch.float64)
     P = P.detach()
     tilt, height = footprint_statistics(P, attitude, spec)
-    return {"impulse": impulse_share(P, impulse_tol), "plateau": plateau_share(P), "tilt": tilt, "height": height}
+    return {
+        "impulse": impulse_share(P, impulse_tol),
+        "plateau": plateau_share(P),
+        "clipped": clipped_share(P, clip_edge_tol),
+        "tilt": tilt,
+        "height": height,
+    }
 
 
 @dataclass(frozen=True)
@@ -192,6 +245,11 @@ class PatchGuard:
         distance from it.
     impulse_tol : float
         [m] See :func:`patch_statistics`.
+    max_clipped : float or None
+        Largest ``clipped`` statistic of a clean patch; None: not checked (guard files written
+        before the check existed load so).
+    clip_edge_tol : float
+        [m] See :func:`patch_statistics` (default 3 mm).
     max_map_age : float or None
         [s] Largest map age accepted (:attr:`TerrainObservation.map_age`); None: not checked.
     max_pose_jump : float or None
@@ -212,14 +270,28 @@ class PatchGuard:
     unsafe_value: float = 1.0
     max_map_age: float | None = None
     max_pose_jump: float | None = None
+    max_clipped: float | None = None
+    clip_edge_tol: float = 0.003
     provenance: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("max_impulse", "max_plateau", "max_tilt", "max_height", "impulse_tol", "unsafe_value"):
+        for name in (
+            "max_impulse",
+            "max_plateau",
+            "max_tilt",
+            "max_height",
+            "impulse_tol",
+            "clip_edge_tol",
+            "unsafe_value",
+        ):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"PatchGuard.{name} must be a finite number ≥ 0, got {v!r}")
-        for name, unit in (("max_map_age", "a number of seconds"), ("max_pose_jump", "a distance [m]")):
+        for name, unit in (
+            ("max_map_age", "a number of seconds"),
+            ("max_pose_jump", "a distance [m]"),
+            ("max_clipped", "a share"),
+        ):
             v = getattr(self, name)
             if v is not None and not (
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
@@ -246,12 +318,15 @@ class PatchGuard:
         self, patches: Any, attitude: Any = None, spec: PatchSpec = PatchSpec(), *, at_pose: bool = True
     ) -> dict[str, torch.Tensor]:
         """Per statistic, a (B,) bool tensor: the patch breaks that limit. ``at_pose=False``
-        (predicted poses) checks only ``impulse`` and ``plateau``."""
+        (predicted poses) checks only ``impulse``, ``plateau`` and ``clipped`` (the last only with
+        :attr:`max_clipped` set)."""
         P = torch.as_tensor(patches).detach()
         out = {
             "impulse": impulse_share(P, self.impulse_tol) > self.max_impulse,
             "plateau": plateau_share(P) > self.max_plateau,
         }
+        if self.max_clipped is not None:
+            out["clipped"] = clipped_share(P, self.clip_edge_tol) > self.max_clipped
         if at_pose:
             tilt, h = footprint_statistics(P, attitude, spec)
             out["tilt"] = tilt > self.max_tilt
@@ -276,6 +351,7 @@ class PatchGuard:
         *,
         quantile: float = 0.999,
         impulse_tol: float = 0.03,
+        clip_edge_tol: float = 0.003,
         unsafe_value: float = 1.0,
         max_map_age: float | None = None,
         max_pose_jump: float | None = None,
@@ -284,12 +360,19 @@ class PatchGuard:
     ) -> PatchGuard:
         """Limits at the ``quantile`` of each statistic over clean training patches (B, rows, cols)
         with their measured attitudes (B, 2); ``floors`` (per limit name) keeps a limit from
-        falling below a physical minimum (default: impulse 0.002, plateau 0.01, tilt 2°, height 2 cm)."""
+        falling below a physical minimum (default: impulse 0.002, plateau 0.01, clipped 0.01, tilt 2°,
+        height 2 cm)."""
         if not 0.5 < quantile < 1:
             raise ConfigError(f"quantile must lie in (0.5, 1), got {quantile!r}")
-        base = {"max_impulse": 0.002, "max_plateau": 0.01, "max_tilt": math.radians(2.0), "max_height": 0.02}
+        base = {
+            "max_impulse": 0.002,
+            "max_plateau": 0.01,
+            "max_clipped": 0.01,
+            "max_tilt": math.radians(2.0),
+            "max_height": 0.02,
+        }
         base.update(floors or {})
-        st = patch_statistics(patches, attitude, spec, impulse_tol=impulse_tol)
+        st = patch_statistics(patches, attitude, spec, impulse_tol=impulse_tol, clip_edge_tol=clip_edge_tol)
         q = {k: float(torch.quantile(v[~torch.isnan(v)].to(torch.float64), quantile)) for k, v in st.items()}
         h = st["height"][~torch.isnan(st["height"])].to(torch.float64)
         center = float(h.median())
@@ -304,7 +387,15 @@ class PatchGuard:
             unsafe_value=float(unsafe_value),
             max_map_age=None if max_map_age is None else float(max_map_age),
             max_pose_jump=None if max_pose_jump is None else float(max_pose_jump),
-            provenance={"quantile": quantile, "n_patches": int(st["impulse"].shape[0]), **(provenance or {})},
+            max_clipped=max(q["clipped"], base["max_clipped"]),
+            clip_edge_tol=float(clip_edge_tol),
+            provenance={
+                "quantile": quantile,
+                "n_patches": int(st["impulse"].shape[0]),
+                "statistic_quantiles": {k: q[k] for k in ("impulse", "plateau", "clipped", "tilt")},
+                "floors": base,
+                **(provenance or {}),
+            },
         )
 
     # ------------------------------------------------------------------ files

@@ -167,7 +167,7 @@ class OnnxTCBFBarrier(GradientBarrier):
         self._patch_reach = float(math.hypot(np.abs(spec.along()).max(), np.abs(spec.across()).max()))
         r = robot if dynamics is None else V4W  # TCBFBarrier's wheel reach: the analytic model's robot
         self._wheel_reach = 0.5 * math.hypot(r.wheelbase, r.track)
-        self._key = ("safefilter.onnx_tcbf", id(self))
+        self._key = ("safefilter.onnx_tcbf", object())  # a sentinel, not id(self) (see TCBFBarrier)
 
     @classmethod
     def from_files(

@@ -27,12 +27,13 @@ last bit); the agreement is measured in ``tests/barriers/tcbf/test_onnx_export.p
 from __future__ import annotations
 
 import math
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from safefilter.robot import V4W
-from safefilter.terrain.heightmap import HeightMap
+from safefilter.terrain.heightmap import HeightMap, bilinear_coefficients
 from safefilter.terrain.patches import PatchSpec
 
 __all__ = [
@@ -46,13 +47,15 @@ __all__ = [
 
 F32 = np.float32
 
+FEW_POINTS = 64
+"""Wheel lookups of at most this many points read their cells' coefficients alone (no table)."""
+
 
 def reachable_crop(hm: HeightMap, x: float, y: float, half: float | None) -> tuple[HeightMap, float | None]:
     """The square of half-side ``half`` [m] around (x, y) cut from ``hm`` (all of it for None) and the
     lowest known height of the whole map (the fill that keeps the crop's lookups identical). NumPy only:
     :class:`~safefilter.barriers.tcbf.TCBFBarrier` crops with it too."""
-    known = hm.known
-    fill = float(np.min(hm.heights[known])) if known.any() else None
+    fill = hm.derived(("lowest_known",), lambda: _lowest_known(hm))
     if half is None:
         return hm, fill
     nx, ny = hm.shape
@@ -65,6 +68,14 @@ def reachable_crop(hm: HeightMap, x: float, y: float, half: float | None) -> tup
         return hm, fill
     crop = HeightMap(hm.heights[i0:i1, j0:j1], res, (hm.origin[0] + i0 * res, hm.origin[1] + j0 * res))
     return crop, fill
+
+
+def _lowest_known(hm: HeightMap) -> float | None:
+    """The lowest known height of a map [m] (None when no cell is known)."""
+    h = hm.heights
+    if np.isnan(h).all():
+        return None
+    return float(np.nanmin(h))
 
 
 class MapGrid:
@@ -82,15 +93,28 @@ class MapGrid:
         self.shape: tuple[int, int] = hm.shape
         self.resolution = float(hm.resolution)
         self.origin = (float(hm.origin[0]), float(hm.origin[1]))
-        filled = hm.filled_view(fill)  # float64, unknown cells filled
-        self.heights = filled.astype(F32)  # what MapTensor holds
+        self._filled = hm.filled_view(fill)  # float64, unknown cells filled
         known = hm.known
         self.known = known
         self.all_known = bool(known.all())
-        self.block_known = (known[:-1, :-1] & known[1:, :-1] & known[:-1, 1:] & known[1:, 1:]).reshape(-1)
-        h00, h10, h01, h11 = filled[:-1, :-1], filled[1:, :-1], filled[:-1, 1:], filled[1:, 1:]
-        # HeightField's bilinear table: built in float64, then cast
-        self.coef = np.stack([h00, h10 - h00, h01 - h00, h11 - h10 - h01 + h00], axis=-1).reshape(-1, 4).astype(F32)
+
+    # the tables, each built on first use (patch sampling reads heights and block_known, wheel
+    # contacts read coef: a crop used for one of the two never builds the other's)
+    @cached_property
+    def heights(self) -> np.ndarray:
+        """Filled heights (nx, ny) float32: what :class:`~safefilter.terrain.MapTensor` holds."""
+        return self._filled.astype(F32)
+
+    @cached_property
+    def block_known(self) -> np.ndarray:
+        """Per cell block (flat, (nx − 1)·(ny − 1)): all four corners known."""
+        k = self.known
+        return (k[:-1, :-1] & k[1:, :-1] & k[:-1, 1:] & k[1:, 1:]).reshape(-1)
+
+    @cached_property
+    def coef(self) -> np.ndarray:
+        """HeightField's bilinear table (flat cells, 4) float32: built in float64, then cast."""
+        return bilinear_coefficients(self._filled).astype(F32)
 
     # -------------------------------------------------------------- patch sampling (MapTensor)
     def sample(self, X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -177,7 +201,11 @@ class MapGrid:
         j = np.clip(rj, F32(0.0), F32(ny - 1))
         i0 = np.minimum(np.floor(i), F32(nx - 2))
         j0 = np.minimum(np.floor(j), F32(ny - 2))
-        c = self.coef[i0.astype(np.intp) * (ny - 1) + j0.astype(np.intp)]
+        a, b = i0.astype(np.intp), j0.astype(np.intp)
+        if "coef" not in self.__dict__ and a.size <= FEW_POINTS:  # a few wheels: their cells' rows alone
+            c = bilinear_coefficients(self._filled, a, b).astype(F32)
+        else:
+            c = self.coef[a * (ny - 1) + b]
         fi, fj = i - i0, j - j0
         z = c[..., 0] + fi * c[..., 1] + fj * (c[..., 2] + fi * c[..., 3])
         dzx = (c[..., 1] + fj * c[..., 3]) * ((ri >= 0) & (ri <= nx - 1)) * scale
@@ -185,16 +213,21 @@ class MapGrid:
         return z, dzx, dzy
 
 
-def patches_at(grid: MapGrid, poses: np.ndarray, spec: PatchSpec, z_ref: np.ndarray) -> np.ndarray:
-    """Patches (B, rows, cols) float32 at poses (B, 3) = (x, y, yaw), heights minus ``z_ref`` (B,) [m],
-    NaN where a sample is not valid (off the map or interpolating an unknown cell)."""
+def _sample_points(poses: np.ndarray, spec: PatchSpec) -> tuple[np.ndarray, ...]:
+    """World points X, Y (B, rows, cols) of the patch samples at poses (B, 3), float32, with what their
+    tangents need: cos and sin of the yaws (B, 1, 1) and the offsets along (1, rows, 1) and across (1, 1, cols)."""
     p = np.asarray(poses, dtype=F32)
     s = spec.along().astype(F32)[None, :, None]
     lat = spec.across().astype(F32)[None, None, :]
     x, y, yaw = p[:, 0, None, None], p[:, 1, None, None], p[:, 2, None, None]
     c, sn = np.cos(yaw), np.sin(yaw)
-    X = x + c * s - sn * lat
-    Y = y + sn * s + c * lat
+    return x + c * s - sn * lat, y + sn * s + c * lat, c, sn, s, lat
+
+
+def patches_at(grid: MapGrid, poses: np.ndarray, spec: PatchSpec, z_ref: np.ndarray) -> np.ndarray:
+    """Patches (B, rows, cols) float32 at poses (B, 3) = (x, y, yaw), heights minus ``z_ref`` (B,) [m],
+    NaN where a sample is not valid (off the map or interpolating an unknown cell)."""
+    X, Y = _sample_points(poses, spec)[:2]
     vals, valid = grid.sample(X, Y)
     rel = vals - np.asarray(z_ref, dtype=F32)[:, None, None]
     return np.where(valid, rel, F32(np.nan))
@@ -205,13 +238,7 @@ def patches_dot(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`patches_at` and the patches' tangents (B, K, rows, cols) for pose tangents ``poses_dot``
     (B, K, 3) of (x, y, yaw) and ``z_ref_dot`` (B, K); 0 at invalid samples (their NaN is a constant)."""
-    p = np.asarray(poses, dtype=F32)
-    s = spec.along().astype(F32)[None, :, None]
-    lat = spec.across().astype(F32)[None, None, :]
-    x, y, yaw = p[:, 0, None, None], p[:, 1, None, None], p[:, 2, None, None]
-    c, sn = np.cos(yaw), np.sin(yaw)
-    X = x + c * s - sn * lat
-    Y = y + sn * s + c * lat
+    X, Y, c, sn, s, lat = _sample_points(poses, spec)
     vals, valid, d_dx, d_dy = grid.sample_slopes(X, Y)
     rel = np.where(valid, vals - np.asarray(z_ref, dtype=F32)[:, None, None], F32(np.nan))
     t = np.asarray(poses_dot, dtype=F32)[:, :, :, None, None]  # (B, K, 3, 1, 1)
@@ -241,7 +268,8 @@ def _impulse_share(P: np.ndarray, tol: float) -> np.ndarray:
     return spike.reshape(B, -1).sum(1).astype(F32) / np.maximum(known.reshape(B, -1).sum(1), 1).astype(F32)
 
 
-def _plateau_share(P: np.ndarray) -> np.ndarray:
+def _top_plateau(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """guard.py's ``_top_plateau``: plateau mask (B, R, C), top (B,), use (B,), plateau share (B,)."""
     B = P.shape[0]
     flat = P.reshape(B, -1)
     known = ~np.isnan(flat)
@@ -250,9 +278,38 @@ def _plateau_share(P: np.ndarray) -> np.ndarray:
     srt = np.sort(flat, axis=1)  # NaN last
     med = np.where(n > 0, srt[np.arange(B), np.maximum(n - 1, 0) // 2], np.nan)  # torch: the lower median
     with np.errstate(invalid="ignore"):
-        at_top = ((flat >= (top - F32(1e-4))[:, None]) & known).sum(1).astype(F32) / np.maximum(n, 1).astype(F32)
+        plateau = (P >= (top - F32(1e-4))[:, None, None]) & ~np.isnan(P)
+        at_top = plateau.reshape(B, -1).sum(1).astype(F32) / np.maximum(n, 1).astype(F32)
         use = np.isfinite(top) & (top - med > F32(0.01))
+    return plateau, top, use, at_top
+
+
+def _plateau_share(P: np.ndarray) -> np.ndarray:
+    _, _, use, at_top = _top_plateau(P)
     return np.where(use, at_top, F32(0.0))
+
+
+_EDGES = (  # (this cell, its 4-neighbour): below, above, right, left (as in guard.py)
+    ((slice(None), slice(None, -1), slice(None)), (slice(None), slice(1, None), slice(None))),
+    ((slice(None), slice(1, None), slice(None)), (slice(None), slice(None, -1), slice(None))),
+    ((slice(None), slice(None), slice(None, -1)), (slice(None), slice(None), slice(1, None))),
+    ((slice(None), slice(None), slice(1, None)), (slice(None), slice(None), slice(None, -1))),
+)
+
+
+def _clipped_share(P: np.ndarray, edge_tol: float) -> np.ndarray:
+    plateau, top, use, at_top = _top_plateau(P)
+    known = ~np.isnan(P)
+    B = P.shape[0]
+    edges = np.zeros(B, dtype=np.int64)
+    steep = np.zeros(B, dtype=np.int64)
+    for a, b in _EDGES:
+        pair = plateau[a] & ~plateau[b] & known[b]
+        edges += pair.reshape(B, -1).sum(1)
+        with np.errstate(invalid="ignore"):
+            steep += (pair & (top[:, None, None] - P[b] > F32(edge_tol))).reshape(B, -1).sum(1)
+    share = at_top * (steep.astype(F32) / np.maximum(edges, 1).astype(F32))
+    return np.where(use, share, F32(0.0))
 
 
 def _footprint(P: np.ndarray, attitude: np.ndarray, spec: PatchSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -284,12 +341,15 @@ def guard_flags(
 ) -> np.ndarray:
     """(B,) bool: the float32 patches break a limit of a guard (the fields of a
     :class:`~safefilter.barriers.tcbf.guard.PatchGuard`, read from its JSON). ``at_pose=False``
-    (predicted poses) checks impulse and plateau only; at the pose, ``attitude`` (B, 2) (roll, pitch)
-    [rad] is the measured attitude."""
+    (predicted poses) checks impulse, plateau and clipped only (clipped where ``max_clipped`` is
+    given and not None; ``clip_edge_tol`` defaults to 3 mm); at the pose, ``attitude`` (B, 2)
+    (roll, pitch) [rad] is the measured attitude."""
     P = np.asarray(patches, dtype=F32)
     flags = (_impulse_share(P, limits["impulse_tol"]) > F32(limits["max_impulse"])) | (
         _plateau_share(P) > F32(limits["max_plateau"])
     )
+    if limits.get("max_clipped") is not None:
+        flags = flags | (_clipped_share(P, limits.get("clip_edge_tol", 0.003)) > F32(limits["max_clipped"]))
     if at_pose:
         assert attitude is not None
         tilt, h = _footprint(P, attitude, spec)

@@ -198,8 +198,9 @@ def _check_io(side: Path, what: str, declared: Any, actual: list) -> None:
 class GuardLimits:
     """The limits of a :class:`~safefilter.barriers.tcbf.guard.PatchGuard`, read from its JSON without torch.
 
-    Same fields and meaning; :meth:`load` refuses a guard file with a field it does not know (a check
-    this reader would silently skip), and :meth:`rejects` is :meth:`PatchGuard.rejects`.
+    Same fields, defaults and meaning (a file without ``max_clipped`` does not check ``clipped``);
+    :meth:`load` refuses a guard file with a field it does not know (a check this reader would
+    silently skip), and :meth:`rejects` is :meth:`PatchGuard.rejects`.
     """
 
     max_impulse: float
@@ -211,11 +212,13 @@ class GuardLimits:
     unsafe_value: float = 1.0
     max_map_age: float | None = None
     max_pose_jump: float | None = None
+    max_clipped: float | None = None
+    clip_edge_tol: float = 0.003
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("max_map_age", "max_pose_jump") and v is None:
+            if f.name in ("max_map_age", "max_pose_jump", "max_clipped") and v is None:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f"GuardLimits.{f.name} must be a finite number, got {v!r}")

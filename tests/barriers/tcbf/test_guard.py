@@ -14,10 +14,12 @@ import torch
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.barriers.tcbf import TCBFBarrier, default_model_path, load_default
 from safefilter.barriers.tcbf.barrier import guard_path
-from safefilter.barriers.tcbf.guard import PatchGuard, impulse_share, patch_statistics, plateau_share
+from safefilter.barriers.tcbf.guard import PatchGuard, clipped_share, impulse_share, patch_statistics, plateau_share
+from safefilter.barriers.tcbf.onnx_geometry import guard_flags
+from safefilter.barriers.tcbf.onnx_io import GuardLimits
 from safefilter.dynamics import HeightField, KinodynamicModel
 from safefilter.errors import ConfigError, FileFormatError, InputError
-from safefilter.terrain import HeightMap
+from safefilter.terrain import HeightMap, PatchSpec
 from safefilter.terrain.faults import SENSOR_FAULTS, apply_fault, register_fault, shift_cells
 
 
@@ -230,3 +232,112 @@ def test_a_guard_file_without_the_newer_limits_loads(tmp_path):
     (tmp_path / "old.guard.json").write_text(json.dumps(doc))
     back = PatchGuard.load(tmp_path / "old.guard.json")
     assert back == guard and back.max_pose_jump is None
+
+
+# ------------------------------------------------------------------ the clipped-top check
+def _rock(height: float = 0.2, width: float = 0.05) -> np.ndarray:
+    """Level floor 6 cm below the robot with one round rock centred on a cell."""
+    r, c = np.mgrid[0:100, 0:40] * 0.008
+    return -0.06 + height * np.exp(-((r - 0.4) ** 2 + (c - 0.16) ** 2) / (2 * width**2))
+
+
+def _raised_pad(height: float = 0.015, blend: float = 0.12) -> np.ndarray:
+    """Level floor, its front fifth raised by ``height`` over a smoothstep ``blend`` [m] long: a large
+    flat top, just above the median, that falls away gently (like the flattened lanes and pads)."""
+    s = np.arange(100) * 0.008
+    t = np.clip((s - (0.8 - 0.16 - blend)) / blend, 0.0, 1.0)
+    return np.repeat((-0.06 + height * t * t * (3 - 2 * t))[:, None], 40, axis=1)
+
+
+def _clip_guard(**kw) -> PatchGuard:
+    return PatchGuard(
+        max_impulse=0.005, max_plateau=0.22, max_tilt=0.5, height_center=-0.06, max_height=0.1, max_clipped=0.01, **kw
+    )
+
+
+def test_a_saturated_rock_is_flagged_by_its_clipped_top_not_a_round_rock_level_ground_or_a_pad():
+    rock = _rock()
+    sat = apply_fault("saturated", rock, np.random.default_rng(0), severity=3)
+    P = torch.as_tensor(np.stack([rock, sat, np.full((100, 40), -0.06), _raised_pad()]))
+    clipped, plateau = clipped_share(P).numpy(), plateau_share(P).numpy()
+    # the sawn-off rock: a flat top of about 11 % of the cells whose edge drops at once
+    assert 0.05 < plateau[1] < 0.22  # below the plateau limit: the plateau check alone misses it
+    assert clipped[1] > 0.05
+    assert clipped[0] < 1e-3  # the round rock's top is one cell
+    assert clipped[2] == 0.0  # level ground is its own median
+    assert plateau[3] > 0.15 and clipped[3] == 0.0  # a large flat top that falls away gently
+    guard = _clip_guard()
+    v = guard.violations(P, torch.zeros(4, 2, dtype=P.dtype))
+    assert v["clipped"].tolist() == [False, True, False, False]
+    assert not v["plateau"].any()
+    assert guard.flags(P, at_pose=False).tolist() == [False, True, False, False]
+    # a steeper threshold than the flank's drop per cell turns it off; the default (3 mm) is stored
+    assert not bool(_clip_guard(clip_edge_tol=0.05).flags(P[1:2], at_pose=False)[0])
+    assert guard.clip_edge_tol == 0.003
+    for bad in ({"max_clipped": -0.01}, {"clip_edge_tol": math.nan}):
+        with pytest.raises(ConfigError):
+            PatchGuard(max_impulse=0, max_plateau=0, max_tilt=0, height_center=0, max_height=0, **bad)
+
+
+def test_a_fitted_guard_checks_the_clipped_top_with_its_floor_and_says_which_quantile():
+    train = np.stack([_rock(height=a, width=w) for a in (0.05, 0.1, 0.2) for w in (0.03, 0.05, 0.08)])
+    guard = PatchGuard.fit(train, np.zeros((len(train), 2)), quantile=0.99, floors={"max_tilt": 0.5})
+    assert guard.max_clipped == 0.01  # round rocks: their statistic lies below the floor
+    assert guard.provenance["statistic_quantiles"]["clipped"] < 0.01
+    assert guard.provenance["floors"]["max_clipped"] == 0.01
+    sat = np.stack([apply_fault("saturated", p, np.random.default_rng(0), severity=3) for p in train[-3:]])
+    assert guard.flags(torch.as_tensor(sat), at_pose=False).all()
+    assert not guard.flags(torch.as_tensor(train), at_pose=False).any()
+
+
+def _random_patches(n: int, seed: int) -> np.ndarray:
+    """Terrain, faulted terrain, clipped rocks of random size and raw noise, with unknown cells."""
+    rng = np.random.default_rng(seed)
+    out = list(_terrain_patches(n, seed))
+    for k in range(n):
+        rock = _rock(height=rng.uniform(0.02, 0.3), width=rng.uniform(0.02, 0.1)) + rng.normal(0, 0.001, (100, 40))
+        out.append(apply_fault("saturated", rock, rng, severity=int(rng.integers(1, 4))))
+        name = list(SENSOR_FAULTS)[k % len(SENSOR_FAULTS)]
+        out.append(apply_fault(name, out[k], rng, severity=int(rng.integers(1, 4))))
+        noise = rng.uniform(-0.1, 0.1, (100, 40))
+        noise[rng.random((100, 40)) < 0.1] = np.nan
+        out.append(noise)
+    return np.asarray(out, dtype=np.float32)
+
+
+def test_the_numpy_twin_of_the_guard_agrees_with_the_torch_guard(tmp_path):
+    P = _random_patches(24, 7)
+    att = np.random.default_rng(1).normal(0, 0.05, (len(P), 2)).astype(np.float32)
+    guard = _clip_guard(impulse_tol=0.03)
+    limits = GuardLimits.load(guard.save(tmp_path / "g.guard.json")).as_dict()
+    assert limits["max_clipped"] == 0.01 and limits["clip_edge_tol"] == 0.003
+    for at_pose in (True, False):
+        ref = guard.flags(torch.from_numpy(P), torch.from_numpy(att), PatchSpec(), at_pose=at_pose).numpy()
+        got = guard_flags(limits, P, att, PatchSpec(), at_pose=at_pose)
+        np.testing.assert_array_equal(got, ref)
+    # the clipped check is what decides some of them, in both twins
+    off = {**limits, "max_clipped": None}
+    only_clipped = guard_flags(limits, P, None, PatchSpec(), at_pose=False) & ~guard_flags(
+        off, P, None, PatchSpec(), at_pose=False
+    )
+    clipped = guard.violations(torch.from_numpy(P), at_pose=False)["clipped"].numpy()
+    assert only_clipped.sum() >= 5 and clipped[only_clipped].all()
+    assert (~clipped).sum() >= 5
+
+
+def test_a_guard_file_without_the_clipped_check_loads_with_the_check_off(tmp_path):
+    new = _clip_guard()
+    doc = new.to_dict()
+    del doc["max_clipped"], doc["clip_edge_tol"]  # a guard file written before the check existed
+    path = tmp_path / "old.guard.json"
+    path.write_text(json.dumps(doc))
+    old = PatchGuard.load(path)
+    assert old.max_clipped is None and old.clip_edge_tol == 0.003
+    limits = GuardLimits.load(path)
+    assert limits.max_clipped is None and limits.clip_edge_tol == 0.003
+    sat = apply_fault("saturated", _rock(), np.random.default_rng(0), severity=3)[None]
+    assert bool(new.flags(torch.as_tensor(sat), at_pose=False)[0])
+    assert "clipped" not in old.violations(torch.as_tensor(sat), at_pose=False)
+    assert not bool(old.flags(torch.as_tensor(sat), at_pose=False)[0])
+    assert not guard_flags(limits.as_dict(), sat.astype(np.float32), None, PatchSpec(), at_pose=False)[0]
+    assert PatchGuard.load(new.save(tmp_path / "new.guard.json")) == new

@@ -259,7 +259,7 @@ def test_the_guard_matches_the_torch_guard_on_faulty_patches():
     P = np.asarray(patches, dtype=np.float32)
     att = rng.normal(0, 0.3, size=(len(P), 2)).astype(np.float32)
     limits = {k: getattr(guard, k) for k in ("max_impulse", "max_plateau", "max_tilt", "height_center",
-                                             "max_height", "impulse_tol")}  # fmt: skip
+                                             "max_height", "impulse_tol", "max_clipped", "clip_edge_tol")}  # fmt: skip
     for at_pose in (True, False):
         ref = guard.flags(torch.from_numpy(P), torch.from_numpy(att), PatchSpec(), at_pose=at_pose).numpy()
         got = guard_flags(limits, P, att, PatchSpec(), at_pose=at_pose)
