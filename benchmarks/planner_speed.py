@@ -14,7 +14,8 @@ plan, as in an episode; an episode that reaches the goal restarts). Modes:
 
 Reported per mode: median and p99 of the call [ms], the ratio of the median to
 the 30 ms target, the median time inside the kinodynamic rollout [ms] and its
-share of the call, and the mean number of rejected samples. Reference measured
+share of the call, and the mean number of rejected samples (of those the barrier checked:
+``PlanInfo.n_rejected``). Reference measured
 in the same process: one bare ``rollout`` of K × T commands (no planner).
 
 Run: ``python benchmarks/planner_speed.py`` (``--K``, ``--T``, ``--calls``).

@@ -8,6 +8,8 @@
   row per call; high-order CBFs for relative degree ≥ 2.
 * :class:`UnicycleCircleBarrier` — an analytic distance barrier with its own gradient.
 * :class:`WorkspaceBarrier` — a geofence: the robot's centre stays inside a rectangle.
+* :class:`KnownGroundBarrier` — reverse only onto known map cells behind the footprint; stopping
+  is always allowed.
 * :class:`RollPitchBarrier` — analytic roll/pitch limits at the pose the kinodynamic model predicts.
 * :class:`TerrainObservation` — what terrain barriers read (state, elevation map, last command, dt).
 * :func:`check_barrier` — a checker for plug-ins.
@@ -21,6 +23,7 @@ from safefilter.barriers.base import Barrier, GradientBarrier
 from safefilter.barriers.checker import check_barrier
 from safefilter.barriers.control_affine import ControlAffineBarrier, sampled_data_margin
 from safefilter.barriers.function import FunctionBarrier
+from safefilter.barriers.known_ground import KnownGroundBarrier
 from safefilter.barriers.linearization import LazyLinearization, Linearization
 from safefilter.barriers.observation import HeightFieldCache, TerrainObservation
 from safefilter.barriers.terrain import RollPitchBarrier
@@ -36,6 +39,7 @@ __all__ = [
     "sampled_data_margin",
     "UnicycleCircleBarrier",
     "WorkspaceBarrier",
+    "KnownGroundBarrier",
     "RollPitchBarrier",
     "TerrainObservation",
     "HeightFieldCache",

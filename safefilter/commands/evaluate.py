@@ -32,15 +32,37 @@ class _QuickPreset(TypedDict):
 _QUICK = _QuickPreset(testbeds=1, timeout=30.0)
 
 
+def _planners_help() -> str:
+    """The --planners help, from the registry (every registered planner, the table's first)."""
+    from safefilter.eval.planners import PLANNER_ORDER, PLANNERS, QUICK_PLANNERS
+
+    ablations = sorted(set(PLANNERS) - set(PLANNER_ORDER))
+    return (
+        f"comma-separated planners ({', '.join(PLANNER_ORDER)}, and the ablations {', '.join(ablations)}; "
+        f"default the first {len(PLANNER_ORDER)}, or {','.join(QUICK_PLANNERS)} with --quick)"
+    )
+
+
+def _difficulties_help() -> str:
+    """The --difficulties help: every terrain kind the generator knows (rock difficulties, natural families)."""
+    from safefilter.terrain.generate import NATURAL_FAMILIES, TERRAIN_KINDS
+
+    rocks = [k for k in TERRAIN_KINDS if k not in NATURAL_FAMILIES]
+    return (
+        f"comma-separated terrain kinds: the rock difficulties {', '.join(rocks)} and the natural "
+        f"families {', '.join(NATURAL_FAMILIES)} (default low,medium,high)"
+    )
+
+
 def _arguments(p: argparse.ArgumentParser) -> None:
     # one option per line: they read as a table
     # fmt: off
-    p.add_argument("--planners", default=None, help="comma-separated planners (wmvct, tal, tcbf, tcbf_planner, mppi, rollpitch, and the ablations tcbf_analytic, tcbf_learned_dynamics, tcbf_brake, tcbf_geofence; default the first six, " "or mppi,tcbf,rollpitch with --quick)")
+    p.add_argument("--planners", default=None, help=_planners_help())
     p.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output folder (default out/evaluate)")
     p.add_argument("--testbeds", type=int, default=None, help="testbeds per difficulty (default 10; 1 with --quick)")
     p.add_argument("--testbed-offset", type=int, default=0, help="skip the eval split's first seeds of each difficulty, e.g. 10 for a second, fresh set " "(default 0: seeds 10000-10009)")
     p.add_argument("--split", choices=("eval", "train"), default="eval", help="seed split of the generated testbeds: eval (default; final runs only) or train (for choices: models, gamma, thresholds)")
-    p.add_argument("--difficulties", default="low,medium,high", help="comma-separated (default low,medium,high)")
+    p.add_argument("--difficulties", default="low,medium,high", help=_difficulties_help())
     p.add_argument("--timeout", type=float, default=None, help="episode time limit [s] (default 60; 30 with --quick)")
     p.add_argument("--workers", type=int, default=None, help="episodes in parallel over processes (default 1); with --ray and no address, the local Ray's CPUs (default all)")
     p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS", help="run the episodes as tasks on the Ray cluster at ADDRESS (host:port, ray://host:10001 or auto); without ADDRESS on a local Ray started for the run (needs the 'cluster' extra; see docs/cluster.md)")

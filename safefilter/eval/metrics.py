@@ -18,6 +18,11 @@ Definitions
   episodes and as failures, never dropped.
 * intervention rate: Σ interventions / Σ steps over the episodes that ran a
   safety filter (``None`` for a planner without one).
+* plan-rejected rate: Σ ``plan_rejected_steps`` / Σ ``plan_checked_steps`` — of the steps
+  where the planner's own barrier checked samples (``tcbf_planner``), the share where it
+  rejected every one it checked — over the records that carry ``plan_checked_steps``
+  (written since issue 13; older records counted unchecked samples as rejected and are
+  left out); ``None`` when no such step was recorded.
 * latency: the median over all control steps of the group of the per-step
   filter time and planner time [ms] (``None`` where no step recorded one).
 
@@ -98,6 +103,11 @@ class GroupStats:
         Σ interventions and Σ steps over the episodes that ran a safety filter.
     intervention_rate : float or None
         interventions / filtered_steps; None when no episode ran a filter.
+    plan_checked_steps, plan_rejected_steps : int
+        Σ steps where the planner's own barrier checked samples, and where it rejected
+        every checked one (records with ``plan_checked_steps`` only).
+    plan_rejected_rate : float or None
+        plan_rejected_steps / plan_checked_steps; None when no step was checked.
     filter_ms, planner_ms : float or None
         Median per-step filter and planner time [ms] over all the group's steps.
     """
@@ -121,6 +131,9 @@ class GroupStats:
     interventions: int
     filtered_steps: int
     intervention_rate: float | None
+    plan_checked_steps: int
+    plan_rejected_steps: int
+    plan_rejected_rate: float | None
     filter_ms: float | None
     planner_ms: float | None
 
@@ -182,6 +195,9 @@ def group_stats(planner: str, difficulty: str, records: Sequence[Mapping[str, An
     n_int = sum(int(r["interventions"]) for r in filtered)
     n_steps = sum(int(r["steps"]) for r in filtered)
     rate = (n_int / n_steps if n_steps > 0 else 0.0) if filtered else None
+    planned = [r for r in records if r.get("plan_checked_steps") is not None]
+    n_checked = sum(int(r["plan_checked_steps"]) for r in planned)
+    n_rejected = sum(int(r.get("plan_rejected_steps") or 0) for r in planned)
     return GroupStats(
         planner=planner,
         difficulty=difficulty,
@@ -202,6 +218,9 @@ def group_stats(planner: str, difficulty: str, records: Sequence[Mapping[str, An
         interventions=n_int,
         filtered_steps=n_steps,
         intervention_rate=rate,
+        plan_checked_steps=n_checked,
+        plan_rejected_steps=n_rejected,
+        plan_rejected_rate=n_rejected / n_checked if n_checked > 0 else None,
         filter_ms=_median_ms(filtered, "filter"),
         planner_ms=_median_ms(records, "planner"),
     )

@@ -18,10 +18,11 @@ Importing this module registers, into the planner registry
                   ``SafetyFilter([TCBFBarrier(model, model_dynamics=<the learned model>)])`` —
                   the learned forward model (the planner's own instance) predicts the pose
                   at which ``h_next`` reads its patch
-``tcbf_planner``  ``GoalStabilityMPC(barrier=TCBFBarrier(model), barrier_mode="reject")``
-                  on the analytic model: the T-CBF condition inside the planner (the paper's
-                  own form), checked on the best :data:`TCBF_PLANNER_SAMPLES` samples by
-                  cost; no filter
+``tcbf_planner``  the T-CBF condition inside TAL (the paper's own form): ``tal`` with
+                  ``barrier=TCBFBarrier(model, model_dynamics=<the learned model>)``,
+                  ``barrier_mode="reject"``, checked on every one of its samples; no filter
+                  (version 2; before Table I v2 the analytic-model MPPI form, now
+                  ``tcbf_planner_analytic``)
 ``mppi``          :class:`~safefilter.nominal.GoalStabilityMPC` on the *analytic*
                   kinodynamic model, K = 800, T = 10; no filter
 ``rollpitch``     ``mppi`` filtered by analytic roll/pitch barriers on the kinodynamic model
@@ -47,6 +48,16 @@ Ablations, registered but not in the default table:
                             (:class:`~safefilter.filter.FilterCascade`)
 ``tcbf_geofence``           ``tcbf_analytic`` plus a :class:`~safefilter.barriers.WorkspaceBarrier`
                             keeping the robot's centre :data:`GEOFENCE_MARGIN` inside the map
+``tcbf_known``              ``tcbf`` plus two hard barriers: a
+                            :class:`~safefilter.barriers.KnownGroundBarrier` (reverse only onto
+                            known cells of the local map, :data:`KNOWN_GROUND_MARGIN` behind the
+                            footprint; stopping always allowed) and the testbed's geofence
+                            (the ``tcbf_geofence`` one)
+``tcbf_analytic_known``     ``tcbf_analytic`` plus the same two hard barriers
+``tcbf_planner_analytic``   ``GoalStabilityMPC(barrier=TCBFBarrier(model), barrier_mode="reject")``
+                            on the analytic model, K = 800, the condition checked on the best
+                            :data:`TCBF_PLANNER_SAMPLES` samples by cost — what ``tcbf_planner``
+                            meant before Table I v2 (its records: :data:`RENAMED_PLANNERS`)
 ==========================  =====================================================================
 
 TAL's size
@@ -139,6 +150,7 @@ __all__ = [
     "current_planner",
     "planner_as_recorded",
     "GEOFENCE_MARGIN",
+    "KNOWN_GROUND_MARGIN",
     "COMMAND_BOX",
     "FILTER_POLICY",
     "register_planner",
@@ -156,6 +168,10 @@ network pass on all 800 first commands takes over a second a step on one core.""
 
 GEOFENCE_MARGIN = 0.1
 """How far inside the map's edges [m] the ``tcbf_geofence`` planner keeps the robot's centre."""
+
+KNOWN_GROUND_MARGIN = 0.05
+"""How far behind the footprint [m] the ``*_known`` planners' :class:`~safefilter.barriers.KnownGroundBarrier`
+wants known ground before it allows reversing (its default)."""
 
 
 def _filter(barriers: list, policy: str = FILTER_POLICY) -> Any:
@@ -208,6 +224,20 @@ def _geofence(ctx: PlannerContext) -> Any:
     return WorkspaceBarrier((x0 + m, x1 - m, y0 + m, y1 - m))
 
 
+def _no_reversing_into_the_unknown(ctx: PlannerContext) -> list:
+    """The hard barriers of the ``*_known`` planners: known ground behind the footprint, and the geofence."""
+    from safefilter.barriers.known_ground import KnownGroundBarrier
+
+    return [KnownGroundBarrier(margin=KNOWN_GROUND_MARGIN), _geofence(ctx)]
+
+
+def _make_tcbf_known(ctx: PlannerContext) -> tuple[Any, Any]:
+    """``tcbf_known``: ``tcbf`` with the known-ground barrier and the geofence beside the T-CBF barrier."""
+    dynamics = _learned_dynamics()
+    barriers = [_tcbf_learned_dynamics(ctx, dynamics), *_no_reversing_into_the_unknown(ctx)]
+    return tal_controller(ctx, dynamics), _filter(barriers)
+
+
 def _rollpitch_barrier() -> Any:
     from safefilter.barriers.terrain import RollPitchBarrier
     from safefilter.data.labels import LABEL_CRITERIA
@@ -225,13 +255,29 @@ register_planner(
     lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx)])),
     "ablation: MPPI (analytic model) filtered by the T-CBF QP on the analytic model (tcbf before Table I v2)",
 )
+
+
+def _make_tcbf_planner(ctx: PlannerContext) -> tuple[Any, Any]:
+    """``tcbf_planner``: TAL rejecting samples whose first command violates the T-CBF condition, the
+    learned model predicting the barrier's next pose (every sample checked: TAL has few)."""
+    dynamics = _learned_dynamics()
+    barrier = _tcbf_learned_dynamics(ctx, dynamics)
+    return tal_controller(ctx, dynamics, barrier=barrier, barrier_mode="reject"), None
+
+
 register_planner(
     "tcbf_planner",
+    _make_tcbf_planner,
+    "TAL rejecting samples that violate the T-CBF condition (the paper's form), the learned model in the barrier",
+)
+register_planner(
+    "tcbf_planner_analytic",
     lambda ctx: (
         mppi_controller(ctx, barrier=_tcbf_barrier(ctx), barrier_mode="reject", barrier_samples=TCBF_PLANNER_SAMPLES),
         None,
     ),
-    "MPPI rejecting samples that violate the T-CBF condition (the paper's form)",
+    "ablation: MPPI (analytic model) rejecting samples that violate the T-CBF condition (tcbf_planner before "
+    "Table I v2)",
 )
 register_planner(
     "tcbf_learned_dynamics",
@@ -272,6 +318,17 @@ register_planner(
     "ablation: tcbf_analytic plus a geofence barrier keeping the robot 0.1 m inside the map",
 )
 register_planner(
+    "tcbf_known",
+    _make_tcbf_known,
+    "ablation: tcbf plus hard barriers that allow reversing only onto known ground (KnownGroundBarrier) "
+    "and keep the robot inside the map (the geofence)",
+)
+register_planner(
+    "tcbf_analytic_known",
+    lambda ctx: (mppi_controller(ctx), _filter([_tcbf_barrier(ctx), *_no_reversing_into_the_unknown(ctx)])),
+    "ablation: tcbf_analytic plus the known-ground barrier and the geofence (hard)",
+)
+register_planner(
     "rollpitch",
     lambda ctx: (mppi_controller(ctx), _filter([_rollpitch_barrier()])),
     "MPPI filtered by analytic roll/pitch barriers on the kinodynamic model",
@@ -293,17 +350,24 @@ TCBF_PLANNERS: frozenset[str] = frozenset(
         "tcbf_slow",
         "tcbf_horizon",
         "tcbf_geofence",
+        "tcbf_known",
+        "tcbf_analytic_known",
+        "tcbf_planner_analytic",
     }
 )
 """Planners that read :attr:`PlannerContext.tcbf_model`."""
 
 # ---------------------------------------------------------------------- planner versions (old records)
-PLANNER_VERSIONS: dict[str, int] = {"tcbf": 2}
+PLANNER_VERSIONS: dict[str, int] = {"tcbf": 2, "tcbf_planner": 2}
 """Planners whose configuration changed under the same name → the current version (absent: 1).
 
-``tcbf`` 2 (Table I v2): ``tal`` filtered by T-CBF on the learned model; 1: ``tcbf_analytic``."""
+``tcbf`` 2 (Table I v2): ``tal`` filtered by T-CBF on the learned model; 1: ``tcbf_analytic``.
+``tcbf_planner`` 2: the condition inside ``tal``; 1: ``tcbf_planner_analytic``."""
 
-RENAMED_PLANNERS: dict[tuple[str, int], str] = {("tcbf", 1): "tcbf_analytic"}
+RENAMED_PLANNERS: dict[tuple[str, int], str] = {
+    ("tcbf", 1): "tcbf_analytic",
+    ("tcbf_planner", 1): "tcbf_planner_analytic",
+}
 """(recorded planner name, recorded version) → the planner that builds that configuration today."""
 
 

@@ -4,8 +4,9 @@
   Table I columns (success rate, traversal time of successes, mean roll, mean
   pitch, mean ± std) plus rollovers, immobilizations, timeouts, off-map,
   episodes that raised (``error``: counted in the episodes and as failures),
-  the filter's intervention rate and the median per-step filter and planner
-  times.
+  the filter's intervention rate, the share of the planner's own barrier steps
+  that rejected every checked sample (``plan rejected``, ``tcbf_planner``) and the
+  median per-step filter and planner times.
 * :func:`plot_success` — success rate per difficulty, one bar per planner.
 * :func:`plot_trajectories` — per testbed, every planner's path on one top view
   (:func:`safefilter.eval.plots.plot_top_view`), with where each episode ended.
@@ -53,6 +54,7 @@ TABLE_COLUMNS: dict[str, Callable[[GroupStats], str]] = {
     "off-map": lambda g: str(g.off_map),
     "error": lambda g: str(g.errors),
     "interventions": lambda g: "—" if g.intervention_rate is None else f"{100.0 * g.intervention_rate:.1f} %",
+    "plan rejected": lambda g: "—" if g.plan_rejected_rate is None else f"{100.0 * g.plan_rejected_rate:.1f} %",
     "filter [ms]": lambda g: _opt(g.filter_ms, ".2f"),
     "planner [ms]": lambda g: _opt(g.planner_ms, ".1f"),
 }

@@ -25,12 +25,17 @@ The record (one per episode)
 over the episode [rad]), ``max_roll``, ``max_pitch``, ``rollover``,
 ``immobilized``, ``timeout``, ``off_map`` (bools: how it ended),
 ``filtered``, ``interventions`` (steps where the filter changed the
-command), ``plan_rejected_steps`` (steps where the planner's own barrier
-rejected every sample), ``path_length``, ``final_distance``, ``trajectory``
+command), ``plan_checked_steps`` (steps where the planner's own barrier
+checked samples: it reported a margin), ``plan_rejected_steps`` (steps where it
+rejected every sample it checked: the planner fell back to ``"safest"`` or
+``"brake"``, :data:`~safefilter.nominal.base.ALL_REJECTED_FALLBACKS`; records
+written before issue 13 have no ``plan_checked_steps`` and counted every step on
+which any sample went unchecked), ``path_length``, ``final_distance``, ``trajectory``
 ([[x, y], …] per step [m]), ``trace`` (per step: ``t`` [s], ``roll``,
 ``pitch`` [rad], ``nominal`` and ``command`` [[v, ω]], filter ``status``,
-``h_now`` and ``margin`` per barrier, the planner's own ``plan_margin`` and
-``plan_rejected``; what :mod:`safefilter.eval.diagnose` reads); timing: ``wall_s`` and ``step_ms``
+``h_now`` and ``margin`` per barrier, the planner's own ``plan_margin``,
+``plan_rejected`` (checked samples it rejected) and ``plan_fallback``; what
+:mod:`safefilter.eval.diagnose` reads); timing: ``wall_s`` and ``step_ms``
 (``{"planner": [...], "filter": [...]}`` per step [ms]). An episode that raised has these keys but ``trace``
 and measured nothing (:func:`error_record`: event ``"error"``, its message in ``error``).
 
@@ -242,7 +247,22 @@ def _trace(res: Any) -> dict[str, Any]:
         "margin": {k: _r(v) for k, v in res.margin.items()},
         "plan_margin": _r(res.plan_margin),
         "plan_rejected": [int(v) for v in np.asarray(res.plan_rejected)],
+        "plan_fallback": [None if f is None else str(f) for f in res.plan_fallback],
     }
+
+
+def _plan_steps(res: Any) -> tuple[int, int]:
+    """(steps where the planner's barrier checked samples, steps where it rejected every checked one).
+
+    A step counts as checked when the planner reported a barrier margin (finite
+    ``plan_margin``) or fell back because every checked sample was rejected; as
+    rejected in the second case (:data:`~safefilter.nominal.base.ALL_REJECTED_FALLBACKS`).
+    """
+    from safefilter.nominal.base import ALL_REJECTED_FALLBACKS
+
+    rejected = np.array([f in ALL_REJECTED_FALLBACKS for f in res.plan_fallback], dtype=bool)
+    checked = np.isfinite(np.asarray(res.plan_margin, dtype=np.float64)) | rejected
+    return int(checked.sum()), int(rejected.sum())
 
 
 def _ms(a: np.ndarray) -> list[float]:
@@ -292,7 +312,7 @@ def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
         finally:
             env.close()
     event = res.event
-    plan_rej = np.asarray(res.plan_rejected) > 0
+    plan_checked, plan_rejected = _plan_steps(res)
     return (
         {
             "planner": spec.planner,
@@ -321,7 +341,8 @@ def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
             "off_map": event == "off_map",
             "filtered": bool(safety_filter is not None),
             "interventions": int(res.n_interventions),
-            "plan_rejected_steps": int(plan_rej.sum()),
+            "plan_checked_steps": plan_checked,
+            "plan_rejected_steps": plan_rejected,
             "path_length": float(res.path_length),
             "final_distance": float(res.final_distance),
             "trajectory": [[round(float(x), 4), round(float(y), 4)] for x, y in res.states[:, :2]],
@@ -376,6 +397,7 @@ def error_record(spec: EpisodeSpec, error: BaseException, *, wall_s: float | Non
         "off_map": False,
         "filtered": None,
         "interventions": 0,
+        "plan_checked_steps": 0,
         "plan_rejected_steps": 0,
         "path_length": None,
         "final_distance": None,

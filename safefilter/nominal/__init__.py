@@ -10,7 +10,7 @@
   name → factory of ``(controller, safety_filter or None)`` for one episode.
 """
 
-from safefilter.nominal.base import Controller, PlanInfo, goal_distance
+from safefilter.nominal.base import ALL_REJECTED_FALLBACKS, Controller, PlanInfo, goal_distance
 from safefilter.nominal.costs import COST_TERMS, CostContext, CostWeights, total_cost
 from safefilter.nominal.mppi import ALL_REJECTED_POLICIES, BARRIER_MODES, GoalStabilityMPC
 from safefilter.nominal.registry import (
@@ -27,6 +27,7 @@ from safefilter.nominal.wmvct import WMVCTPlanner
 __all__ = [
     "Controller",
     "PlanInfo",
+    "ALL_REJECTED_FALLBACKS",
     "goal_distance",
     "CostWeights",
     "CostContext",

@@ -26,7 +26,22 @@ from safefilter.errors import InputError, TerrainError
 from safefilter.terrain.heightmap import HeightMap
 from safefilter.validation import check_positive
 
-__all__ = ["Controller", "PlanInfo", "goal_distance", "as_state", "as_goal", "terrain_fields", "check_positive"]
+__all__ = [
+    "Controller",
+    "PlanInfo",
+    "ALL_REJECTED_FALLBACKS",
+    "goal_distance",
+    "as_state",
+    "as_goal",
+    "terrain_fields",
+    "check_positive",
+]
+
+
+ALL_REJECTED_FALLBACKS: frozenset[str] = frozenset({"safest", "brake"})
+"""The :attr:`PlanInfo.fallback` values that mean "the barrier rejected every checked sample"
+(:class:`~safefilter.nominal.GoalStabilityMPC`'s ``on_all_rejected`` policies); what the
+benchmark's ``plan_rejected_steps`` counts (:mod:`safefilter.eval.runner`)."""
 
 
 @runtime_checkable
@@ -67,13 +82,21 @@ class PlanInfo:
         The best sample's cost split by term (weighted, summed over the horizon).
     rollout_time_s : float or None
         Time spent in the kinodynamic rollout [s].
-    n_samples, n_rejected : int
-        Sampled sequences, and how many the barrier rejected.
+    n_samples : int
+        Sampled sequences.
+    n_checked : int
+        Samples whose first command the planner's barrier evaluated (0 without a barrier;
+        all of them unless the planner checks only its best few, e.g.
+        ``GoalStabilityMPC(barrier_samples=...)``, whose unchecked samples get no weight).
+    n_rejected : int
+        Checked samples the barrier rejected (their condition failed, or was not finite);
+        unchecked samples are not counted. 0 where the barrier only penalizes.
     barrier_margin : float or None
         ``h_next(u) − (1 − γ) h_now`` at the returned command (≥ 0: condition holds).
     fallback : str or None
         ``None`` when the planner's own answer was returned; otherwise which
-        fallback produced ``command`` (``"safest"``, ``"brake"``, ``"best_sample"``).
+        fallback produced ``command``: ``"safest"`` or ``"brake"`` (the barrier rejected
+        every checked sample, :data:`ALL_REJECTED_FALLBACKS`), ``"best_sample"``.
     """
 
     command: np.ndarray
@@ -89,9 +112,15 @@ class PlanInfo:
     cost_terms: dict[str, float] = field(default_factory=dict)
     rollout_time_s: float | None = None
     n_samples: int = 0
+    n_checked: int = 0
     n_rejected: int = 0
     barrier_margin: float | None = None
     fallback: str | None = None
+
+    @property
+    def all_rejected(self) -> bool:
+        """Whether the barrier checked samples and rejected every one of them."""
+        return self.n_checked > 0 and self.n_rejected >= self.n_checked
 
 
 def as_state(state: Any) -> np.ndarray:

@@ -22,10 +22,13 @@ One call of :meth:`GoalStabilityMPC.plan`
    score them with :func:`safefilter.nominal.costs.total_cost`
    (λ1‖u‖ + λ2 C_goal + λ3 C_stab + off-map penalty, summed over the horizon).
 5. Barrier (optional; eq. 6c of the paper): each sample's *first* command is
-   checked at the current observation, margin = h_next(obs, U_k,0) − (1 − γ) h_now(obs).
-   ``barrier_mode="reject"`` gives samples with margin < 0 (or a non-finite
-   margin) infinite cost; ``"penalty"`` adds ``barrier_penalty · (1 + violation)``
-   instead (soft: the answer may violate).
+   checked at the current observation, margin = h_next(obs, U_k,0) − (1 − γ) h_now(obs)
+   — every sample, or with ``barrier_samples`` only the lowest-cost ones plus rows 0
+   and 1 (the others are not checked and get no weight). ``barrier_mode="reject"``
+   gives samples with margin < 0 (or a non-finite margin) infinite cost; ``"penalty"``
+   adds ``barrier_penalty · (1 + violation)`` instead (soft: the answer may violate).
+   ``PlanInfo.n_checked`` counts the checked samples, ``n_rejected`` the checked ones
+   rejected.
 6. MPPI update over the samples with finite cost:
    w_k ∝ exp(−(S_k − S_min) / λ), plan = Σ w_k U_k, with the temperature
    λ = 0.1 (the public RobotiXX value) in the units of the normalized costs
@@ -37,10 +40,11 @@ One call of :meth:`GoalStabilityMPC.plan`
 7. Reject mode: the weighted mean of accepted first commands need not satisfy
    a non-convex barrier, so the returned command is checked again; if it
    fails, the lowest-cost accepted sample replaces the plan
-   (``fallback="best_sample"``). If no sample was accepted,
-   ``on_all_rejected`` decides: ``"safest"`` (default) takes the sample with
-   the largest margin — the brake row is one of them, so braking wins when it
-   is the safest — and ``"brake"`` returns the zero command. Then
+   (``fallback="best_sample"``). If no sample was accepted (every checked
+   sample rejected: ``PlanInfo.all_rejected``), ``on_all_rejected`` decides:
+   ``"safest"`` (default) takes the sample with the largest margin — the brake
+   row is one of them, so braking wins when it is the safest — and ``"brake"``
+   returns the zero command. Then
    ``barrier_margin`` < 0 in the info says the condition could not be met.
 
 What the barrier sees
@@ -121,7 +125,8 @@ BARRIER_MODES = ("reject", "penalty")
 """How a sample whose first command violates the barrier is treated."""
 
 ALL_REJECTED_POLICIES = ("safest", "brake")
-"""What the planner returns when the barrier rejects every sample."""
+"""What the planner returns when the barrier rejects every checked sample (also the
+:attr:`PlanInfo.fallback` it reports then: :data:`~safefilter.nominal.base.ALL_REJECTED_FALLBACKS`)."""
 
 
 class GoalStabilityMPC:
@@ -166,7 +171,8 @@ class GoalStabilityMPC:
     barrier_samples : int, optional
         Evaluate the barrier only on this many samples: the lowest-cost ones, plus
         the warm start (row 0) and the brake sequence (row 1); every other sample
-        counts as rejected. ``None`` (default) evaluates all ``samples`` — the exact
+        gets no weight (unchecked: not counted in ``PlanInfo.n_checked`` nor
+        ``n_rejected``). ``None`` (default) evaluates all ``samples`` — the exact
         form. A learned barrier costs a network pass per sample (T-CBF: ≈ 1.5 ms
         per command on one core), so 800 samples would take over a second a step;
         the best few dozen by cost are where the weighted average lands anyway.
@@ -348,6 +354,7 @@ class GoalStabilityMPC:
 
         margins = None
         h_now = 0.0
+        n_checked = n_rejected = 0
         if self.barrier is not None:
             if obs is None:
                 obs = self.barrier_obs(s, hf) if self.barrier_obs is not None else s.copy()
@@ -355,23 +362,27 @@ class GoalStabilityMPC:
             first = U[:, 0].to(torch.float64).numpy()
             if self.barrier_samples is None or self.barrier_samples + 2 >= K:
                 margins = self._h_next(obs, first) - (1.0 - self._gamma) * h_now
-            else:  # only the best samples by cost (and rows 0, 1) are checked; the rest count as rejected
+                checked = np.ones(K, dtype=bool)
+            else:  # only the best samples by cost (and rows 0, 1) are checked; the rest get no weight
                 order = torch.argsort(cost)[: self.barrier_samples].numpy()
                 idx = np.unique(np.concatenate([order, [0, 1]]))
                 margins = np.full(K, -np.inf)
                 margins[idx] = self._h_next(obs, first[idx]) - (1.0 - self._gamma) * h_now
-            violation = ~(margins >= 0.0)  # NaN counts as a violation
+                checked = np.zeros(K, dtype=bool)
+                checked[idx] = True
+            violation = ~(margins >= 0.0)  # NaN counts as a violation; so does an unchecked sample
+            n_checked = int(checked.sum())
             if self.barrier_mode == "reject":
                 cost = torch.where(torch.from_numpy(violation), math.inf, cost)
+                n_rejected = int(violation[checked].sum())
             else:
                 excess = np.where(np.isfinite(margins), np.maximum(-margins, 0.0), 0.0)
                 cost = cost + torch.from_numpy(violation * self.barrier_penalty * (1.0 + excess))
         accepted = torch.isfinite(cost)
-        n_rejected = int(K - accepted.sum())
 
         fallback = None
         margin = None
-        if n_rejected == K:
+        if not bool(accepted.any()):
             new_plan, best, fallback = self._all_rejected(U, margins)
             mean_cost = None
         else:
@@ -407,6 +418,7 @@ class GoalStabilityMPC:
             cost_terms={name: float(p[best]) for name, p in parts.items()},
             rollout_time_s=rollout_time,
             n_samples=K,
+            n_checked=n_checked,
             n_rejected=n_rejected,
             barrier_margin=margin,
             fallback=fallback,
@@ -430,7 +442,7 @@ class GoalStabilityMPC:
         return torch.cat([p[1:], p[-1:]], dim=0)
 
     def _all_rejected(self, U: torch.Tensor, margins: np.ndarray | None) -> tuple[torch.Tensor, int, str]:
-        """Plan, index of the reported sample, and fallback name when the barrier rejected every sample."""
+        """Plan, index of the reported sample, and fallback name when the barrier rejected every checked sample."""
         assert margins is not None
         if self.on_all_rejected == "brake":
             return torch.zeros_like(U[1]), 1, "brake"

@@ -284,6 +284,10 @@ def test_tcbf_planners_run_end_to_end_with_a_given_model(tiny_testbeds, untraine
         assert len(tr["t"]) == len(tr["roll"]) == 3 and len(tr["status"]) == len(tr["command"]) == 2
         assert (list(tr["h_now"]) == ["tcbf"]) == (spec.planner == "tcbf")
         assert (tr["plan_margin"][0] is not None) == (spec.planner == "tcbf_planner")
+        assert len(tr["plan_fallback"]) == 2
+        # the planner's own barrier checked samples on both steps (tcbf_planner), none otherwise
+        assert rec["plan_checked_steps"] == (2 if spec.planner == "tcbf_planner" else 0)
+        assert rec["plan_rejected_steps"] == sum(f in ("safest", "brake") for f in tr["plan_fallback"])
         assert diagnose_record(rec).cause in CAUSES
         json.dumps(rec, allow_nan=False)  # the trace keeps the record valid JSON (NaN → null)
     other = bm.episode_specs(tiny_testbeds[:1], ["tcbf"], timeout_s=0.2)[0]

@@ -138,3 +138,28 @@ def test_reproduce_records_reruns_an_old_tcbf_record_as_tcbf_analytic(tmp_path, 
     # without the mapping the record would not reproduce: today's `tcbf` plans on the learned model
     new = run_episode_spec(spec)
     assert new["step_ms"]["filter"] and deterministic_view(new) != deterministic_view(old)
+
+
+def test_tcbf_planner_is_the_condition_inside_tal_and_its_old_form_is_an_ablation():
+    from safefilter.dynamics import KinodynamicModel, LearnedKinodynamicModel
+    from safefilter.nominal import GoalStabilityMPC
+
+    _need("tcbf_planner")
+    ctrl, filt = pl.build_planner("tcbf_planner", pl.PlannerContext(seed=2))
+    assert filt is None and isinstance(ctrl, GoalStabilityMPC)
+    assert isinstance(ctrl.model, LearnedKinodynamicModel) and (ctrl.samples, ctrl.horizon) == (
+        pl.TAL_SAMPLES,
+        pl.TAL_HORIZON,
+    )
+    assert type(ctrl.barrier).__name__ == "TCBFBarrier" and ctrl.barrier.dynamics is ctrl.model
+    assert ctrl.barrier_mode == "reject" and ctrl.barrier_samples is None  # every sample checked
+    assert pl.planner_version("tcbf_planner") == 2
+    # the configuration recorded before Table I v2
+    old_ctrl, old_filt = pl.build_planner("tcbf_planner_analytic", pl.PlannerContext(seed=2))
+    assert old_filt is None and type(old_ctrl.model) is KinodynamicModel and old_ctrl.samples == 800
+    assert type(old_ctrl.barrier.dynamics) is KinodynamicModel
+    assert old_ctrl.barrier_samples == pl.TCBF_PLANNER_SAMPLES and old_ctrl.barrier_mode == "reject"
+    old = {"planner": "tcbf_planner", "testbed": "low-3"}  # a committed record: no planner_version
+    assert pl.current_planner(old) == "tcbf_planner_analytic"
+    assert pl.current_planner({**old, "planner_version": 2}) == "tcbf_planner"
+    assert "tcbf_planner_analytic" in pl.TCBF_PLANNERS and "tcbf_planner_analytic" not in pl.PLANNER_ORDER

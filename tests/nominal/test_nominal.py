@@ -285,7 +285,37 @@ def test_reject_mode_on_the_best_samples_only(flat):
     # 16 best + warm start + brake per plan, then one single command for the returned plan
     assert barrier.sizes and max(barrier.sizes) <= 18 and min(barrier.sizes) == 1
     assert cmds[:, 0].max() <= 0.5 and cmds[:, 0].max() > 0.3
-    assert min(info.n_rejected for info in infos) >= 800 - 18
+    # only the checked samples count: 16 best + rows 0 and 1 (fewer where they coincide) ...
+    plans = [info for info in infos if not info.done]
+    assert all(3 <= info.n_checked <= 18 and info.n_samples == 800 for info in plans)
+    assert all(0 <= info.n_rejected <= info.n_checked for info in plans)
+    # ... and the other 782 are not rejected: the planner accepted checked samples on every step
+    assert not any(info.all_rejected for info in plans) and all(info.fallback is None for info in plans)
+    # the limit bites: some checked samples exceed 0.5 m/s and are rejected on some step
+    assert max(info.n_rejected for info in plans) > 0
+
+
+def test_all_rejected_counts_only_checked_samples(flat):
+    """Every checked sample violates (v ≤ −1 is outside the box): all rejected, 782 unchecked not counted."""
+    never = FunctionBarrier(h_now=lambda obs: 0.0, h_next=lambda obs, u: -1.0 - u[..., 0], gamma=1.0, name="never")
+    info = GoalStabilityMPC(seed=0, barrier=never, barrier_samples=16).plan([0, 0, 0, 0, 0, 0], flat, (2.0, 0.0))
+    assert 3 <= info.n_checked <= 18 and info.n_rejected == info.n_checked and info.all_rejected
+    # the safest checked sample: the lowest v among them, the zero rows (warm start and brake at rest)
+    assert info.fallback == "safest" and info.command[0] == 0.0 and info.barrier_margin == pytest.approx(-1.0)
+    # one acceptable checked sample (the brake row, v = 0 ≤ 0) and the step is not all-rejected
+    stop_ok = FunctionBarrier(h_now=lambda obs: 0.0, h_next=lambda obs, u: -u[..., 0].abs(), gamma=1.0, name="stop")
+    info = GoalStabilityMPC(seed=0, barrier=stop_ok, barrier_samples=16).plan([0, 0, 0, 0, 0, 0], flat, (2.0, 0.0))
+    assert not info.all_rejected and info.n_rejected < info.n_checked and info.fallback is None
+    assert info.command.tolist() == [0.0, 0.0]
+    # without a barrier nothing is checked
+    info = GoalStabilityMPC(seed=0, samples=16).plan([0, 0, 0, 0, 0, 0], flat, (2.0, 0.0))
+    assert (info.n_checked, info.n_rejected, info.all_rejected) == (0, 0, False)
+
+
+def test_all_rejected_fallbacks_are_the_policies():
+    from safefilter.nominal import ALL_REJECTED_FALLBACKS, ALL_REJECTED_POLICIES
+
+    assert set(ALL_REJECTED_POLICIES) == ALL_REJECTED_FALLBACKS
 
 
 def test_reject_mode_with_library_function_barrier(flat):
@@ -315,7 +345,7 @@ def test_all_rejected_policies(flat):
                                  gamma=1.0, name="never")
     safest = GoalStabilityMPC(seed=0, samples=300, barrier=impossible, on_all_rejected="safest")
     info = safest.plan([0, 0, 0, 0, 0, 0], flat, (2.0, 0.0))
-    assert info.fallback == "safest" and info.n_rejected == 300
+    assert info.fallback == "safest" and info.n_rejected == info.n_checked == 300 and info.all_rejected
     assert info.barrier_margin == pytest.approx(-1.0 - abs(info.command[0] - 0.3))
     assert abs(info.command[0] - 0.3) < 0.05  # the best of 300 samples around 0 with σ_v = 0.2
     brake = GoalStabilityMPC(seed=0, barrier=impossible, on_all_rejected="brake")
@@ -329,6 +359,7 @@ def test_penalty_mode_is_soft(flat):
     cmds, _, infos, _ = _drive(ctrl, flat, (2.5, 0.0), steps=12)
     assert cmds[:, 0].max() <= 0.55  # steered by the penalty ...
     assert all(info.n_rejected == 0 for info in infos)  # ... without rejecting anything
+    assert all(info.n_checked == 800 for info in infos if not info.done)
 
 
 def test_barrier_observation_sources(flat):
