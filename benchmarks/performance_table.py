@@ -7,14 +7,16 @@ the command) and the table between the ``<!-- performance-table -->`` markers of
 docs/benchmarks.md. Every figure is machine-dependent; the ratios are what carries
 across machines.
 
-Run ``python benchmarks/performance_table.py [--n-iter N] [--no-docs]`` (a few minutes
-on one core; ``--n-iter 1000`` for a quick look).
+Run ``python benchmarks/performance_table.py [--n-iter N] [--no-docs] [--keep-tcbf]`` (a few
+minutes on one core; ``--n-iter 1000`` for a quick look). ``--keep-tcbf`` measures every row but
+the T-CBF one, which it copies from the table it replaces (the header then gives that row's date).
 """
 
 from __future__ import annotations
 
 import argparse
 import platform
+import re
 import sys
 import time
 from pathlib import Path
@@ -30,18 +32,28 @@ DOCS = ROOT / "docs" / "benchmarks.md"
 START, END = "<!-- performance-table:start -->", "<!-- performance-table:end -->"
 
 
-def rows(n_iter: int, seed: int) -> list[tuple[str, float, str, float | None, str]]:
-    """(what, median µs, reference, ratio to it, target) per row."""
+TCBF_ROW = "| `filter()`, shipped T-CBF"
+
+
+def kept_tcbf_row(path: Path = OUT) -> tuple[str, str]:
+    """The T-CBF row of the table in ``path`` and the date it was measured (``--keep-tcbf``)."""
+    text = path.read_text() if path.exists() else ""
+    row = next((line for line in text.splitlines() if line.startswith(TCBF_ROW)), None)
+    date = re.search(r" on (\d{4}-\d{2}-\d{2}),", text)
+    if row is None or date is None:
+        raise SystemExit(f"--keep-tcbf: no T-CBF row (and date) in {path}; run without --keep-tcbf")
+    return row, date.group(1)
+
+
+def rows(n_iter: int, seed: int, *, tcbf: bool = True) -> list[tuple[str, float, str, float | None, str]]:
+    """(what, median µs, reference, ratio to it, target) per row (the T-CBF row only with ``tcbf``)."""
     cases = fl.projected_cases(seed)
     ca = fl.bench_control_affine(n_iter, seed)
     an = fl.bench_analytic(cases, n_iter)
     ag = fl.bench_autograd(cases, n_iter)
     ba = fl.bench_batch(cases, reps=max(20, n_iter // 100), seed=seed)
-    tc = fl.bench_tcbf(fl.tcbf_episode_cases(seed=seed), reps=max(1, n_iter // 2000))
     qp = ca["qp"][0]
-    net = tc["net_fwd_bwd"][0]
-    h_now_next = tc["passes"][True]
-    return [
+    out = [
         ("closed-form QP alone, 2 variables, 1 row", qp, "—", None, "—"),
         ("`filter()`, analytic barrier with its own gradient, projecting", an["projected"][0],
          f"the QP alone ({qp:.1f} µs)", an["projected"][0] / qp, "≤ 15 µs"),
@@ -55,18 +67,28 @@ def rows(n_iter: int, seed: int) -> list[tuple[str, float, str, float | None, st
          f"h fwd + bwd ({ca['h_fwd_bwd'][0]:.0f} µs)", ca["autograd_projected"][0] / ca["h_fwd_bwd"][0], "≤ 80 µs"),
         ("`filter_batch()`, 1024 commands, per command", ba["total"][0],
          f"its QP part ({ba['qp'][0]:.2f} µs)", ba["total"][0] / ba["qp"][0], "≤ 1 µs"),
-        (f"`filter()`, shipped T-CBF, fresh observations of two MPPI drives (h_next {h_now_next[0]:.2f}, "
-         f"backward {h_now_next[1]:.2f} per call)", tc["reuse"][0],
-         f"the network's fwd + bwd at batch 1 ({net:.0f} µs)", tc["reuse"][0] / net, "≤ 2000 µs and ≤ 2.5×"),
     ]
+    if tcbf:
+        tc = fl.bench_tcbf(fl.tcbf_episode_cases(seed=seed), reps=max(1, n_iter // 2000))
+        net = tc["net_fwd_bwd"][0]
+        h_now_next = tc["passes"][True]
+        out.append(
+            (f"`filter()`, shipped T-CBF, fresh observations of two MPPI drives (h_next {h_now_next[0]:.2f}, "
+             f"backward {h_now_next[1]:.2f} per call)", tc["reuse"][0],
+             f"the network's fwd + bwd at batch 1 ({net:.0f} µs)", tc["reuse"][0] / net, "≤ 2000 µs and ≤ 2.5×")
+        )
+    return out
 
 
-def table(data: list[tuple[str, float, str, float | None, str]], n_iter: int) -> str:
+def table(data: list[tuple[str, float, str, float | None, str]], n_iter: int, kept: tuple[str, str] | None = None) -> str:
+    """The markdown table; ``kept``: a T-CBF row (and its date) copied from an earlier run."""
+    flag = " --keep-tcbf" if kept else ""
+    also = f"; the T-CBF row is kept from the run of {kept[1]}" if kept else ""
     head = [
-        f"Measured by `python benchmarks/performance_table.py --n-iter {n_iter}` on {time.strftime('%Y-%m-%d')}, "
-        f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch thread, torch "
-        f"{torch.__version__} (machine-dependent: the ratios, each against a reference measured in the same "
-        "run, carry across machines; the targets are the filter-step issue's).",
+        f"Measured by `python benchmarks/performance_table.py --n-iter {n_iter}{flag}` on "
+        f"{time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, {torch.get_num_threads()} "
+        f"torch thread, torch {torch.__version__} (machine-dependent: the ratios, each against a reference "
+        f"measured in the same run, carry across machines; the targets are the filter-step issue's{also}).",
         "",
         "| what | median | reference (same run) | ratio | target |",
         "|---|---|---|---|---|",
@@ -75,6 +97,8 @@ def table(data: list[tuple[str, float, str, float | None, str]], n_iter: int) ->
         r = "—" if ratio is None else f"{ratio:.2f}×"
         m = f"{med / 1000:.2f} ms" if med >= 1000 else f"{med:.2f} µs" if med < 10 else f"{med:.0f} µs"
         head.append(f"| {what} | {m} | {ref} | {r} | {target} |")
+    if kept:
+        head.append(kept[0])
     return "\n".join(head)
 
 
@@ -83,9 +107,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--n-iter", type=int, default=4000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-docs", action="store_true", help="write only benchmarks/results/performance/latest.md")
+    p.add_argument("--keep-tcbf", action="store_true", help="copy the T-CBF row from the current table")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    text = table(rows(a.n_iter, a.seed), a.n_iter)
+    kept = kept_tcbf_row() if a.keep_tcbf else None
+    text = table(rows(a.n_iter, a.seed, tcbf=kept is None), a.n_iter, kept)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text("# Filter performance (generated)\n\n" + text + "\n")
     if not a.no_docs:

@@ -12,10 +12,13 @@ versions of the code can be compared on one machine (rerun the file one version
 saved with the other).
 
 Renamed planners (Table I v2): ``tcbf`` now means ``tal`` filtered by T-CBF on
-the learned forward model; what it meant before is ``tcbf_analytic``. A
+the learned forward model; what it meant before is ``tcbf_analytic``. Likewise
+``tcbf_planner`` now checks the condition inside ``tal``; what it meant before is
+``tcbf_planner_analytic``. A
 record's planner version is its ``planner_version`` field, and a record
 without one predates the change (every record committed before Table I v2:
-none has the field), so such a ``tcbf`` record is rerun as ``tcbf_analytic``
+none has the field), so such a ``tcbf`` record is rerun as ``tcbf_analytic`` (a
+``tcbf_planner`` one as ``tcbf_planner_analytic``)
 — under its recorded name, so its episode seed (a hash of the name) and key
 stay the record's (:func:`safefilter.eval.planners.planner_as_recorded`;
 the mapping is :data:`~safefilter.eval.planners.RENAMED_PLANNERS`). The line

@@ -150,7 +150,7 @@ class UnicycleCircleBarrier(GradientBarrier):
 
     def evaluate_next(self, obs: Any, u: np.ndarray) -> float | np.ndarray:
         if u.ndim == 2:
-            return self._batch(obs, u)[0]
+            return self._batch(obs, u, gradient=False)[0]
         x, y, th = _state3(obs)
         v, w = u.tolist()
         dt, l = self.dt, self.lookahead
@@ -161,9 +161,14 @@ class UnicycleCircleBarrier(GradientBarrier):
 
     def linearize_batch(self, obs: Any, U0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h, dv, dw = self._batch(obs, U0)
-        return h, np.stack((dv, dw), axis=-1)
+        G = np.empty((h.shape[0], 2))
+        G[:, 0], G[:, 1] = dv, dw
+        return h, G
 
-    def _batch(self, obs: Any, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _batch(
+        self, obs: Any, U: np.ndarray, *, gradient: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Values and (with ``gradient``) the two partial derivatives at the commands U (B, n)."""
         st = _states(obs)
         x, y, th = st[..., 0], st[..., 1], st[..., 2]
         v, w = U[:, 0], U[:, 1]
@@ -174,6 +179,8 @@ class UnicycleCircleBarrier(GradientBarrier):
         qx = x + dt * v * c + l * c1 - self._cx
         qy = y + dt * v * s + l * s1 - self._cy
         h = qx * qx + qy * qy - self._R2
+        if not gradient:
+            return h, None, None
         return h, 2.0 * dt * (qx * c + qy * s), 2.0 * l * dt * (qy * c1 - qx * s1)
 
 

@@ -329,8 +329,11 @@ class Barrier(ABC):
         if self.row_names is not None:
             return self._vector_begin_linearize(obs, np.asarray(u0)[None, :], single=True)
         u = self._command_tensor(u0).requires_grad_(True)
-        with torch.enable_grad():
+        if torch.is_grad_enabled():  # (entering enable_grad costs more than this check)
             h = self.h_next(obs, u)
+        else:
+            with torch.enable_grad():
+                h = self.h_next(obs, u)
         check_tensor_shape(self, "h_next", h, ())
         value = h.item()
         if not h.requires_grad:

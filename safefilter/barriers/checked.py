@@ -66,23 +66,26 @@ __all__ = [
 def check_tensor_shape(barrier: Barrier, what: str, h: Any, shape: tuple[int, ...]) -> None:
     if not isinstance(h, torch.Tensor):
         raise BarrierError(f"barrier {barrier.name!r}: {what} must return a torch tensor, got {type(h).__name__}")
-    if tuple(h.shape) != shape:
+    if h.shape != shape:  # torch.Size compares with a tuple
         raise BarrierError(f"barrier {barrier.name!r}: {what} returned shape {tuple(h.shape)}, expected {shape}")
 
 
 def _call(barrier: Barrier, what: str, fn: Callable[..., Any], *args: Any) -> Any:
-    """``fn(*args)``; any exception but a BarrierError becomes a BarrierError naming ``what``."""
+    """``fn(*args)``; any exception but a BarrierError becomes a BarrierError naming ``what``.
+
+    (The per-command calls below write this ``try`` out themselves, with :func:`_raised`:
+    one Python call less on the filter's hot path.)"""
     try:
         return fn(*args)
     except BarrierError:
         raise
     except Exception as exc:
-        raise BarrierError(f"barrier {barrier.name!r} raised in {what}: {type(exc).__name__}: {exc}") from exc
+        raise _raised(barrier, what, exc) from exc
 
 
-def _value_and_grad(barrier: Barrier, obs: Any, u0: np.ndarray) -> tuple[Any, Any]:
-    lin = barrier.linearize(obs, u0)
-    return lin.value, lin.grad
+def _raised(barrier: Barrier, what: str, exc: Exception) -> BarrierError:
+    """The BarrierError for an exception ``exc`` the barrier raised in ``what``."""
+    return BarrierError(f"barrier {barrier.name!r} raised in {what}: {type(exc).__name__}: {exc}")
 
 
 def _scalar(barrier: Barrier, what: str, v: Any) -> float:
@@ -122,13 +125,20 @@ def _vector(barrier: Barrier, what: str, v: Any, shape: tuple[int, ...], *, broa
 def _value(barrier: Barrier, what: str, v: Any, rows: int | None) -> Any:
     """A finite float (``rows`` None) or a finite (rows,) array."""
     if rows is None:
+        if type(v) is float and v - v == 0.0:  # a finite float, the common case (inf - inf, nan - nan are nan)
+            return v
         return _scalar(barrier, what, v)
     return _vector(barrier, what, v, (rows,))
 
 
 def checked_h_now(barrier: Barrier, obs: Any, rows: int | None = None) -> Any:
     """``barrier.h_now(obs)`` as a finite float (or a finite (rows,) array for a vector barrier)."""
-    v = _call(barrier, "h_now", barrier.h_now, obs)
+    try:
+        v = barrier.h_now(obs)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _raised(barrier, "h_now", exc) from exc
     return _value(barrier, "h_now", v, rows)
 
 
@@ -148,7 +158,13 @@ def checked_h_now_batch(barrier: Barrier, obs: Any, batch: int, rows: int | None
 def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | None = None) -> tuple[Any, np.ndarray]:
     """``barrier.linearize(obs, u0)`` as (finite float, finite float64 (n,) gradient);
     ((rows,), (rows, n)) for a vector barrier."""
-    value, grad = _call(barrier, "linearize", _value_and_grad, barrier, obs, u0)
+    try:
+        lin = barrier.linearize(obs, u0)
+        value, grad = lin.value, lin.grad
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _raised(barrier, "linearize", exc) from exc
     value = _value(barrier, "linearize (value)", value, rows)
     gshape = u0.shape if rows is None else (rows, u0.shape[0])
     if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != gshape:
@@ -164,8 +180,14 @@ def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | No
 def checked_begin_linearize(barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | None = None) -> LazyLinearization:
     """``barrier.begin_linearize(obs, u0)`` with a finite float value (a (rows,) array for a
     vector barrier; the gradient: :func:`checked_gradient`)."""
-    lazy = _call(barrier, "h_next (begin_linearize)", barrier.begin_linearize, obs, u0)
-    _check_lazy(barrier, lazy)
+    try:
+        lazy = barrier.begin_linearize(obs, u0)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _raised(barrier, "h_next (begin_linearize)", exc) from exc
+    if type(lazy) is not LazyLinearization:
+        _check_lazy(barrier, lazy)
     lazy.value = _value(barrier, "h_next", lazy.value, rows)
     return lazy
 
@@ -178,8 +200,14 @@ def checked_begin_linearize_with_now(
     The default :meth:`~safefilter.barriers.Barrier.begin_linearize_with_now` makes two
     checked calls itself (h_now, then the lazy linearization), so its errors name those.
     """
-    now, lazy = _call(barrier, "begin_linearize_with_now", barrier.begin_linearize_with_now, obs, u0)
-    _check_lazy(barrier, lazy)
+    try:
+        now, lazy = barrier.begin_linearize_with_now(obs, u0)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _raised(barrier, "begin_linearize_with_now", exc) from exc
+    if type(lazy) is not LazyLinearization:
+        _check_lazy(barrier, lazy)
     lazy.value = _value(barrier, "h_next", lazy.value, rows)
     return _value(barrier, "h_now", now, rows), lazy
 
@@ -200,7 +228,12 @@ def checked_begin_linearize_batch(
 
 def checked_gradient(barrier: Barrier, lazy: LazyLinearization, shape: tuple[int, ...]) -> np.ndarray:
     """The gradient of a lazy linearization as a finite float64 array of ``shape``."""
-    grad = _call(barrier, "the gradient of h_next", lazy.gradient)
+    try:
+        grad = lazy.gradient()
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _raised(barrier, "the gradient of h_next", exc) from exc
     if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != shape:
         return _vector(barrier, "gradient", grad, shape)
     if len(shape) == 1:
@@ -232,7 +265,12 @@ def checked_linearize_batch(
 
 def checked_next(barrier: Barrier, obs: Any, u: np.ndarray, rows: int | None = None) -> Any:
     """``barrier.evaluate_next(obs, u)`` for one command (n,) as a finite float ((rows,) for a vector barrier)."""
-    v = _call(barrier, "evaluate_next", barrier.evaluate_next, obs, u)
+    try:
+        v = barrier.evaluate_next(obs, u)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _raised(barrier, "evaluate_next", exc) from exc
     return _value(barrier, "evaluate_next", v, rows)
 
 
@@ -248,8 +286,21 @@ def checked_affine_rows(barrier: Any, obs: Any, rows: int, n: int) -> tuple[list
     Lists, not arrays: the exact-row path of the filter works on a few numbers and
     avoids numpy's per-call overhead.
     """
-    h, A, c = _call(barrier, "affine_rows", barrier.affine_rows, obs)
-    fast = all(type(a) is np.ndarray and a.dtype == np.float64 for a in (h, A, c))
+    try:
+        h, A, c = barrier.affine_rows(obs)
+    except BarrierError:
+        raise
+    except Exception as exc:
+        raise _raised(barrier, "affine_rows", exc) from exc
+    f64 = np.float64
+    fast = (
+        type(h) is np.ndarray
+        and type(A) is np.ndarray
+        and type(c) is np.ndarray
+        and h.dtype == f64
+        and A.dtype == f64
+        and c.dtype == f64
+    )
     if not (fast and h.shape == (rows,) and A.shape == (rows, n) and c.shape == (rows,)):
         h = _vector(barrier, "affine_rows (h_now)", h, (rows,))
         A = _vector(barrier, "affine_rows (A)", A, (rows, n))

@@ -259,6 +259,8 @@ class ControlAffineBarrier(GradientBarrier):
 
     # -- the rows -------------------------------------------------------------------------
     def _state(self, obs: Any) -> np.ndarray:
+        if type(obs) is np.ndarray and obs.dtype == np.float64 and obs.ndim == 1 and obs.shape[0]:
+            return obs  # one state, as the filter hands it (the common case)
         x = _numpy(obs)
         if x.ndim not in (1, 2) or x.shape[-1] == 0:
             raise BarrierError(f"barrier {self.name!r}: the state must have shape (d,) or (B, d), got {x.shape}")
@@ -305,7 +307,7 @@ class ControlAffineBarrier(GradientBarrier):
                     f"barrier {self.name!r}: h returned {type(h0).__name__}, not a torch tensor; write h in torch "
                     "for autograd or give grad_h="
                 )
-            psi = h0.reshape(m)
+            psi = h0 if h0.shape == (m,) else h0.reshape(m)
             fx = self._f(xt) if r > 1 else self._f(x)  # f is differentiated only below the relative degree
             if r > 1 and not isinstance(fx, torch.Tensor):
                 raise BarrierError(
@@ -339,6 +341,11 @@ class ControlAffineBarrier(GradientBarrier):
                 return torch.zeros(m, xt.shape[0], dtype=torch.float64) if gb is None else gb
             except RuntimeError:  # an operation without a batching rule: row by row
                 pass
+        if m == 1:  # one row: its gradient without the indexing op (same numbers)
+            (g1,) = torch.autograd.grad(
+                psi, xt, grad_outputs=torch.ones_like(psi), create_graph=create_graph, allow_unused=True
+            )
+            return torch.zeros(1, xt.shape[0], dtype=torch.float64) if g1 is None else g1[None]
         rows = []
         for j in range(m):
             keep = create_graph or j < m - 1

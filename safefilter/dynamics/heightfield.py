@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from safefilter.errors import InputError, TerrainError
-from safefilter.terrain.heightmap import HeightMap
+from safefilter.terrain.heightmap import HeightMap, bilinear_coefficients
 
 __all__ = ["HeightField", "as_heightfield"]
 
@@ -143,10 +143,21 @@ class HeightField:
         return self.height_xy(torch.stack([x, y], dim=-1))
 
     def height_xy(self, xy: torch.Tensor) -> torch.Tensor:
-        """:meth:`height` of points stacked as ``xy`` (..., 2) [m] (a floating tensor); returns (...)."""
-        coef = self._coefficients(xy.dtype, xy.device)
+        """:meth:`height` of points stacked as ``xy`` (..., 2) [m] (a floating tensor); returns (...).
+
+        The per-cell coefficients come from the table of every cell (built on the first lookup of
+        more than :attr:`FEW_POINTS` points in a dtype, then kept) or, for a few points while there
+        is no table yet (a barrier's four wheels on a fresh map), from those cells alone: the same
+        float64 arithmetic, so the same numbers.
+        """
         f, cell = self._locate_xy(xy)
-        c = coef.index_select(0, cell.reshape(-1)).reshape(*cell.shape, 4)
+        key = (xy.dtype, xy.device)
+        if key not in self._coef_cache and cell.numel() <= self.FEW_POINTS:
+            c = torch.as_tensor(self._cell_coefficients(cell.reshape(-1).cpu().numpy()), dtype=xy.dtype)
+            c = c.to(xy.device).reshape(*cell.shape, 4)
+        else:
+            coef = self._coefficients(xy.dtype, xy.device)
+            c = coef.index_select(0, cell.reshape(-1)).reshape(*cell.shape, 4)
         fi, fj = f.unbind(-1)
         c0, c1, c2, c3 = c.unbind(-1)
         return c0 + fi * c1 + fj * (c2 + fi * c3)
@@ -219,14 +230,20 @@ class HeightField:
             self._grid_cache[key] = consts
         return consts
 
+    FEW_POINTS = 64
+    """Lookups of at most this many points before the coefficient table exists read their cells alone."""
+
+    def _cell_coefficients(self, cells: np.ndarray) -> np.ndarray:
+        """The rows (k, 4) of the coefficient table for flat cell indices ``cells`` (k,), in float64."""
+        i, j = np.divmod(cells, self.shape[1] - 1)
+        return bilinear_coefficients(self._filled, i, j)
+
     def _coefficients(self, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
         """Per-cell bilinear coefficients (a, b, c, d): z = a + b·fi + c·fj + d·fi·fj."""
         key = (dtype, torch.device(device))
         coef = self._coef_cache.get(key)
         if coef is None:
-            h = self._filled
-            h00, h10, h01, h11 = h[:-1, :-1], h[1:, :-1], h[:-1, 1:], h[1:, 1:]
-            table = np.stack([h00, h10 - h00, h01 - h00, h11 - h10 - h01 + h00], axis=-1).reshape(-1, 4)
+            table = bilinear_coefficients(self._filled)
             coef = torch.as_tensor(table, dtype=dtype, device=device).contiguous()
             self._coef_cache[key] = coef
         return coef

@@ -9,6 +9,7 @@ import numpy as np
 
 from safefilter.barriers.base import Barrier
 from safefilter.errors import ConfigError, InputError
+from safefilter.qp.validate import clip_to_box
 
 __all__ = [
     "check_barriers",
@@ -130,11 +131,18 @@ def prepare_command(u_nom: Any, lb: list, ub: list) -> tuple[np.ndarray, np.ndar
 
 def prepare_commands(u_nom: Any, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Check B commands (B, n) and clip them into the box: (u_nom, ū, clipped per row)."""
-    a = as_real_array(u_nom, "u_nom")
+    if type(u_nom) is np.ndarray and u_nom.dtype == np.float64:
+        a = u_nom  # read only, as in prepare_command
+    else:
+        a = as_real_array(u_nom, "u_nom")
     if a.ndim != 2 or a.shape[1] != lb.shape[0]:
         raise InputError(f"u_nom must have shape (B, {lb.shape[0]}), got {a.shape}")
     if not np.isfinite(a).all():
         rows = np.flatnonzero(~np.isfinite(a).all(axis=1))
         raise InputError(f"u_nom must be finite; rows {rows[:10].tolist()} are not")
-    ubar = np.minimum(np.maximum(a, lb), ub)
-    return a, ubar, (ubar != a).any(axis=1)
+    ubar = clip_to_box(a, lb, ub)
+    changed = ubar != a
+    clipped = changed[:, 0].copy()
+    for j in range(1, changed.shape[1]):  # any() along a short axis is slower than n - 1 ORs
+        clipped |= changed[:, j]
+    return a, ubar, clipped

@@ -52,6 +52,23 @@ __all__ = ["Evaluator", "SingleEvaluator", "BatchEvaluator", "EngineSettings", "
 _INFEASIBLE = QPStatus.INFEASIBLE
 _EMPTY = np.empty((0, 0))
 _ALL = slice(None)
+_count = np.count_nonzero  # of a small bool array: cheaper than its .any() / .all() reductions
+_NO_ROWS = np.empty(0, dtype=np.intp)
+_NO_ROWS.flags.writeable = False
+_RANGE = np.arange(1024, dtype=np.intp)
+_RANGE.flags.writeable = False
+
+
+def _indices(k: int) -> np.ndarray:
+    """``arange(k)``, read-only (the engine never writes to its index arrays); a view for small k."""
+    return _RANGE[:k] if k <= _RANGE.size else np.arange(k, dtype=np.intp)
+
+
+def _filled(shape: int | tuple[int, ...], value: float, dtype: Any = np.float64) -> np.ndarray:
+    """``np.full`` without its Python-level overhead (this runs for every projected command)."""
+    a = np.empty(shape, dtype=dtype)
+    a.fill(value)
+    return a
 
 
 class Evaluator(Protocol):
@@ -92,8 +109,8 @@ class SingleEvaluator:
     def __init__(self, barriers: Sequence[Any], obs: Any, sizes: Sequence[int | None] | None = None) -> None:
         self.barriers = barriers
         self.obs = obs
-        self.sizes = tuple(sizes) if sizes is not None else (None,) * len(barriers)
-        self.vector = any(r is not None for r in self.sizes)
+        self.sizes = sizes if type(sizes) is tuple else tuple(sizes) if sizes is not None else (None,) * len(barriers)
+        self.vector = self.sizes.count(None) != len(self.sizes)
         self.seconds = 0.0
         self._kept_u: np.ndarray | None = None
         self._kept: list = []
@@ -131,14 +148,15 @@ class SingleEvaluator:
             return self.evaluate(rows, U)
         t = perf_counter()
         u = U[0]
+        obs = self.obs
         vals: list = []
         kept: list[Any] = []
         for bar, r in zip(self.barriers, self.sizes):
             if getattr(bar, "own_gradient", False):
-                vals.append(checked_next(bar, self.obs, u, r))
+                vals.append(checked_next(bar, obs, u, r))
                 kept.append(None)
             else:
-                lz = checked_begin_linearize(bar, self.obs, u, r)
+                lz = checked_begin_linearize(bar, obs, u, r)
                 vals.append(lz.value)
                 kept.append(lz)
         self._kept_u, self._kept = u.copy(), kept
@@ -185,9 +203,14 @@ class BatchEvaluator:
         self._kept_full: np.ndarray | None = None
         self._kept: list = []
 
-    def _full(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        full = self.base.copy()
+    def _full(self, rows: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | slice]:
+        """The batch with the commands U at the rows asked for, and where they sit in it (a slice
+        when they are every row in order: then no row is scattered or gathered)."""
         at = self.index[rows]
+        B = self.base.shape[0]
+        if at.size == B and (B < 2 or _count(at[1:] > at[:-1]) == B - 1):  # every row, in order
+            return U.copy(), _ALL
+        full = self.base.copy()
         full[at] = U
         return full, at
 
@@ -343,15 +366,15 @@ def run_cuts(
     run = EngineRun(
         U=U0.copy(),
         projected=np.zeros(k, dtype=bool),
-        h_next=np.full((m, k), np.nan),
+        h_next=_filled((m, k), np.nan),
         active=np.zeros((m, k), dtype=bool),
         solver_status=np.empty(k, dtype=object),  # None-filled
-        n_lin=np.ones(k, dtype=np.int64),
+        n_lin=_filled(k, 1, np.int64),
     )
     Ap, bp = cut_rows(V0, G0, thr, U0)
     lin_pt, lin_V = U0.copy(), V0.copy()
     restarted = np.zeros(k, dtype=bool)
-    pending = np.arange(k)
+    pending = _indices(k)
     whole = True  # pending is every command, in order: index with views, not copies
     n_lin = run.n_lin
 
@@ -371,7 +394,7 @@ def run_cuts(
         )
 
     while pending.size:
-        if _budget_spent(settings, t_start):
+        if budget is not None and _budget_spent(settings, t_start):
             out_of_time(pending, Ap, bp)
             break
         sel = _ALL if whole else pending
@@ -380,10 +403,10 @@ def run_cuts(
         run.qp_s += perf_counter() - t
         run.solver_status[sel] = st
         unusable = np.isnan(X[:, 0])
-        restart = pending[:0]
-        Ar, br = Ap[:0], bp[:0]  # the restarted commands' cuts
-        all_good = not unusable.any()
+        all_good = not _count(unusable)
+        restart = _NO_ROWS
         if not all_good:
+            Ar, br = Ap[:0], bp[:0]  # the restarted commands' cuts
             good = ~unusable
             bad_i = np.flatnonzero(~good)
             bad = pending[bad_i]
@@ -419,12 +442,12 @@ def run_cuts(
             whole = False
         rows = pending[good] if not all_good else pending
         rsel = _ALL if whole else rows
-        still = rows[:0]
+        still = _NO_ROWS
         Hx = _EMPTY
         if rows.size:
             run.U[rsel] = X
             same = X == lin_pt[rsel]
-            at_lin = same.all(axis=1) if same.any() else None  # the QP returned the linearization point
+            at_lin = same.all(axis=1) if _count(same) else None  # the QP returned the linearization point
             if at_lin is not None and at_lin.any():
                 Hx = lin_V[:, rsel].copy()
                 if not at_lin.all():
@@ -432,12 +455,15 @@ def run_cuts(
             else:
                 Hx = ev.verify(rows, X)
             run.h_next[:, rsel] = Hx
-            margins = Hx - thr[:, rsel]
-            if margins.min(initial=np.inf) >= ntol:  # every answer verified
-                run.projected[rsel] = True
+            holds = Hx - thr[:, rsel] >= ntol
+            if _count(holds) == holds.size:  # every answer verified
+                if whole:
+                    run.projected.fill(True)
+                else:
+                    run.projected[rows] = True
                 run.active[:, rsel] = tight_barriers(Ap, bp, X, m, tol).T
             else:
-                verified = (margins >= ntol).all(axis=0)
+                verified = holds.all(axis=0)
                 done = rows[verified]
                 if done.size:
                     run.projected[done] = True
@@ -460,7 +486,7 @@ def run_cuts(
                 still, Ap, bp = still[~exhausted], Ap[~exhausted], bp[~exhausted]
         if still.size == 0 and restart.size == 0:
             break
-        if still.size and _budget_spent(settings, t_start):
+        if still.size and budget is not None and _budget_spent(settings, t_start):
             out_of_time(still, Ap, bp)
             if restart.size:
                 out_of_time(restart, Ar, br)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from operator import mul
 from typing import Any
 
 import numpy as np
@@ -104,7 +105,7 @@ def working_rows(A: list, value: list, thr: list) -> list | None:
         return None
     dist = []
     for a, v, r in zip(A, value, thr):
-        norm = math.sqrt(sum(ai * ai for ai in a))
+        norm = math.sqrt(sum(map(mul, a, a)))  # ‖a‖, summed left to right from 0
         slack = v - r
         dist.append(slack / norm if norm > 0 else (math.inf if slack >= 0 else -math.inf))
     order = sorted(range(M), key=dist.__getitem__)

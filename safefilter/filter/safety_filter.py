@@ -94,6 +94,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from operator import mul
 from time import perf_counter
 from typing import Any
 
@@ -282,6 +283,8 @@ class SafetyFilter:
         self._at_nominal = linearize_at == "nominal"
         self._thr_factor = np.array([1.0 - g for b, g in zip(self._barriers, self._gammas) for _ in b.row_keys])
         self._thr_list = self._thr_factor.tolist()
+        self._grad_shapes = tuple(self._shape if r is None else (r, n) for r in self._rows)
+        self._clip_to_qp = self._weights_kind == "matrix"  # a clipped u_nom is not the projection then
         self._no_active = dict.fromkeys(self._names, False)
         self._W_cols = self._W.T.tolist()
         self._last_u: np.ndarray | None = None
@@ -395,17 +398,14 @@ class SafetyFilter:
         thr = [f * h for f, h in zip(self._thr_list, h_now)]
         barrier_s = perf_counter() - t
 
-        if all(h - r >= ntol for h, r in zip(h_bar, thr)) and not (clipped and self._weights_kind == "matrix"):
+        if all(h - r >= ntol for h, r in zip(h_bar, thr)) and not (clipped and self._clip_to_qp):
             return self._passed(ubar, h_now, h_bar, thr, barrier_s, t_start, clipped)
 
         # the first linearization: at ū (the lazy gradients) or at the last command
         t = perf_counter()
         m = len(self._names)
         if lazies is not None:
-            grads = [
-                checked_gradient(bar, lz, self._shape if r is None else (r, self.n))
-                for bar, lz, r in zip(barriers, lazies, rows)
-            ]
+            grads = [checked_gradient(bar, lz, shape) for bar, lz, shape in zip(barriers, lazies, self._grad_shapes)]
             U0, V0 = ubar, h_bar
         else:
             U0 = ubar if self._last_u is None else self._last_u
@@ -415,8 +415,9 @@ class SafetyFilter:
                 V0 = _flat(V0)
         G0 = np.concatenate([np.reshape(g, (-1, self.n)) for g in grads]) if self._vector and grads else np.array(grads)
         barrier_s += perf_counter() - t
-        thr_a = np.array(thr).reshape(m, 1)
-        ev = SingleEvaluator(barriers, obs, self._rows)
+        thr_v0 = np.array([thr, V0]).T  # (m, 2): the thresholds and the first values, one array
+        thr_a = thr_v0[:, :1]
+        ev = SingleEvaluator(barriers, obs, rows)
         run = run_cuts(
             ev,
             self._solver,
@@ -424,7 +425,7 @@ class SafetyFilter:
             -(unom @ self._W)[None, :],
             thr_a,
             U0[None, :],
-            np.array(V0).reshape(m, 1),
+            thr_v0[:, 1:],
             G0.reshape(m, 1, self.n),
             t_start,
             vectorized=False,
@@ -484,13 +485,13 @@ class SafetyFilter:
         barrier_s = perf_counter() - t
         ntol = -self.tol
         value = values_at(A, C, ubar.tolist())
-        if all(v - r >= ntol for v, r in zip(value, thr)) and not (clipped and self._weights_kind == "matrix"):
+        if all(v - r >= ntol for v, r in zip(value, thr)) and not (clipped and self._clip_to_qp):
             return self._passed(ubar, H, value, thr, barrier_s, t_start, clipped)
         if self.time_budget is not None and perf_counter() - t_start > self.time_budget:
             return None
         t = perf_counter()
         un = unom.tolist()
-        q = [-sum(w * v for w, v in zip(col, un)) for col in self._W_cols]  # −Wᵀ u_nom (W symmetric)
+        q = [-sum(map(mul, col, un)) for col in self._W_cols]  # −Wᵀ u_nom (W symmetric), summed from 0
         settings = self._settings
         solved = solve_rows(self._solver, settings.P, q, A, C, thr, value, settings.lb, settings.ub, self.tol)
         qp_s = perf_counter() - t
@@ -564,19 +565,19 @@ class SafetyFilter:
     ) -> FilterResult:
         names = self._names
         self._last_u = u
-        return FilterResult(
-            u=u.copy(),
-            status=status,
-            h_now=dict(zip(names, h_now)),
-            h_next=dict(zip(names, h_next)),
-            margin={k: h - r for k, h, r in zip(names, h_next, thr)},
-            active=active,
-            slack=slack,
-            n_linearizations=n_lin,
-            solver_status=solver_status,
-            timings=FilterTimings(barrier_s, qp_s, perf_counter() - t_start),
-            message=message,
-            clipped=clipped,
+        return FilterResult(  # positional, in the order of the fields (cheaper than keywords)
+            u.copy(),
+            status,
+            dict(zip(names, h_now)),
+            dict(zip(names, h_next)),
+            {k: h - r for k, h, r in zip(names, h_next, thr)},
+            active,
+            slack,
+            n_lin,
+            solver_status,
+            FilterTimings(barrier_s, qp_s, perf_counter() - t_start),
+            message,
+            clipped,
         )
 
     # -- the policy, for one command or many ---------------------------------------------
@@ -732,7 +733,8 @@ class SafetyFilter:
 
         U = Ubar.copy()
         Hnext = V.copy()
-        status = np.full(B, FilterStatus.PASSED, dtype=object)
+        code = np.zeros(B, dtype=np.intp)  # index into _FILTER_STATUSES: PASSED, or PROJECTED below
+        policy_status: np.ndarray | None = None
         solver_status = np.full(B, None, dtype=object)
         n_lin = np.zeros(B, dtype=np.int64)
         slack = np.zeros(B)
@@ -741,10 +743,12 @@ class SafetyFilter:
         conflicts: dict = {}
 
         passed = (V - Thr >= -self.tol).all(axis=0)
-        if self._weights_kind == "matrix":
+        if self._clip_to_qp:
             passed &= ~clipped
         pending = np.flatnonzero(~passed)
         if pending.size:
+            # every row pending (the usual batch of a planner near an obstacle): views, not copies
+            psel = _ALL if pending.size == B else pending
             t = perf_counter()
             G = _stack_rows(
                 [
@@ -761,29 +765,31 @@ class SafetyFilter:
                 ev,
                 self._solver,
                 self._settings,
-                -(Unom[pending] @ self._W),
-                Thr[:, pending],
-                Ubar[pending],
-                V[:, pending],
-                G[:, pending],
+                -(Unom[psel] @ self._W),
+                Thr[:, psel],
+                Ubar[psel],
+                V[:, psel],
+                G[:, psel],
                 t_start,
                 vectorized=True,
             )
             qp_s += run.qp_s
-            done = pending[run.projected]
-            U[done] = run.U[run.projected]
-            status[done] = FilterStatus.PROJECTED
-            Hnext[:, done] = run.h_next[:, run.projected]
-            active[:, done] = run.active[:, run.projected]
-            solver_status[pending] = run.solver_status
-            n_lin[pending] = run.n_lin
+            every = _count(run.projected) == pending.size
+            done = psel if every else pending[run.projected]
+            proj = _ALL if every else run.projected
+            U[done] = run.U[proj]
+            code[done] = _PROJECTED_CODE
+            Hnext[:, done] = run.h_next[:, proj]
+            active[:, done] = run.active[:, proj]
+            solver_status[psel] = run.solver_status
+            n_lin[psel] = run.n_lin
             if run.policy_rows:
                 prow = pending[np.asarray(run.policy_rows, dtype=np.int64)]
                 last = self._last_batch_u
                 last_rows = last[prow].copy() if last is not None and last.shape[0] == B else None
                 pol = self._apply_policy(ev, run, prow, Unom[prow], Thr[:, prow], last_rows, B)
                 U[prow], Hnext[:, prow], active[:, prow] = pol.U, pol.h_next, pol.active.T
-                status[prow] = pol.status
+                policy_status = pol.status
                 slack[prow] = pol.slack
                 solver_status[prow] = pol.solver_status
                 qp_s += pol.qp_s
@@ -795,8 +801,13 @@ class SafetyFilter:
             barrier_s += ev.seconds
 
         self._last_batch_u = U.copy()
-        counts = {s.value: int((status == s).sum()) for s in FilterStatus}
-        summary = ", ".join(f"{k} {v}" for k, v in counts.items() if v)
+        status = _FILTER_STATUSES[code]  # object array of FilterStatus, one per row
+        counts = np.bincount(code, minlength=len(_FILTER_STATUSES))
+        if policy_status is not None:  # the policy's rows (whatever it returned) replace their PASSED
+            status[prow] = policy_status
+            counts[0] -= prow.size
+            counts += [_count(policy_status == fs) for fs in FilterStatus]
+        summary = ", ".join(f"{fs.value} {v}" for fs, v in zip(FilterStatus, counts.tolist()) if v)
         Margin = Hnext - Thr
         return BatchFilterResult(
             u=U,
@@ -813,6 +824,14 @@ class SafetyFilter:
             clipped=clipped,
             _conflict=conflicts,
         )
+
+
+_ALL = slice(None)
+_count = np.count_nonzero
+#: Every FilterStatus as an object array (``_FILTER_STATUSES[code]`` builds a status array from codes).
+_FILTER_STATUSES = np.empty(len(FilterStatus), dtype=object)
+_FILTER_STATUSES[:] = list(FilterStatus)
+_PROJECTED_CODE = list(FilterStatus).index(FilterStatus.PROJECTED)
 
 
 def _flat(values: list) -> list:

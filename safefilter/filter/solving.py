@@ -21,12 +21,17 @@ from typing import Any
 import numpy as np
 
 from safefilter.errors import ConfigError
+from safefilter.qp.backends.batch import STATUS_CODES, BatchQPSolution
 from safefilter.qp.capabilities import capabilities_of
 from safefilter.qp.problem import QP, QPStatus
 from safefilter.qp.registry import SOLVERS, make_solver
 from safefilter.qp.validate import solve_checked, validate_points
 
 __all__ = ["FilterSolver"]
+
+#: ``_QP_STATUSES[code]``: the :class:`QPStatus` of a batch solution's status code, as an object array.
+_QP_STATUSES = np.empty(len(STATUS_CODES), dtype=object)
+_QP_STATUSES[:] = list(STATUS_CODES)
 
 
 class FilterSolver:
@@ -99,7 +104,7 @@ class FilterSolver:
         ub: np.ndarray,
         *,
         vectorized: bool = True,
-    ) -> tuple[np.ndarray, list, list]:
+    ) -> tuple[np.ndarray, list | np.ndarray, list]:
         """Solve k QPs with shared ``P`` and box: ``min ½xᵀPx + q_iᵀx  s.t.  A_i x ≥ b_i, lb ≤ x ≤ ub``.
 
         Parameters
@@ -112,7 +117,7 @@ class FilterSolver:
         -------
         X : ndarray, shape (k, nv)
             Solutions clipped into the box; NaN rows where unusable.
-        statuses : list of QPStatus
+        statuses : list (one command) or object array (a batch) of QPStatus
         reasons : list of str
             "" for a usable row, else why not.
         """
@@ -166,11 +171,14 @@ class FilterSolver:
         x = X[0].tolist()
         return (None if x[0] != x[0] else x), statuses[0]
 
-    def _solve_batch(self, backend: Any, name: str, P, q, A, b, lb, ub) -> tuple[np.ndarray, list, list]:
+    def _solve_batch(self, backend: Any, name: str, P, q, A, b, lb, ub) -> tuple[np.ndarray, list | np.ndarray, list]:
         k, nv = q.shape
         try:
             sol = backend.solve_batch(P, q, A, b, lb, ub)
-            statuses = sol.statuses()
+            if isinstance(sol, BatchQPSolution):  # its int codes: one fancy index, not k objects
+                statuses = _QP_STATUSES[np.asarray(sol.status, dtype=np.intp)]
+            else:
+                statuses = np.fromiter(sol.statuses(), dtype=object, count=k)
             X = np.array(sol.x, dtype=np.float64).reshape(k, nv)
         except (KeyboardInterrupt, SystemExit):
             raise
@@ -178,7 +186,8 @@ class FilterSolver:
             why = f"QP solver {name!r} raised {type(exc).__name__}: {exc}"
             return np.full((k, nv), np.nan), [QPStatus.SOLVER_ERROR] * k, [why] * k
         optimal = np.asarray(sol.ok, dtype=bool).reshape(k)
-        X[~optimal] = np.nan
+        if np.count_nonzero(optimal) != k:
+            X[~optimal] = np.nan
         X, bad = validate_points(X, A, b, lb, ub)
         reasons = [""] * k
         for i in np.flatnonzero(~optimal).tolist():
@@ -186,7 +195,7 @@ class FilterSolver:
         for i, w in bad.items():
             if optimal[i]:
                 reasons[i] = f"QP solver {name!r} returned optimal with an unusable solution {w}"
-        return X, list(statuses), reasons
+        return X, statuses, reasons
 
     def callback(self, *, vectorized: bool):
         """``solve`` as a policy's callback ``(P, q, A, b, lb, ub) -> (X, statuses)``."""
@@ -201,6 +210,6 @@ class FilterSolver:
                 np.asarray(ub, dtype=np.float64),
                 vectorized=vectorized,
             )
-            return X, statuses
+            return X, list(statuses)
 
         return solve

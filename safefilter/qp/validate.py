@@ -17,7 +17,7 @@ import numpy as np
 
 from safefilter.qp.problem import QP, QPSolution, QPStatus
 
-__all__ = ["ROW_TOL", "BOX_TOL", "solve_checked", "validate_points"]
+__all__ = ["ROW_TOL", "BOX_TOL", "solve_checked", "validate_points", "clip_to_box"]
 
 ROW_TOL = 1e-6
 """Relative tolerance of the check that an OPTIMAL point satisfies its own rows."""
@@ -25,6 +25,12 @@ BOX_TOL = 1e-6
 """Relative tolerance of the check that an OPTIMAL point lies in the box."""
 
 _OPTIMAL = QPStatus.OPTIMAL
+_count = np.count_nonzero
+
+#: :func:`validate_points` and :func:`clip_to_box` work on a batch of at least ``_COLUMNS_FROM``
+#: points with at most ``_COLUMNS_UP_TO`` variables (and rows) one column at a time.
+_COLUMNS_FROM = 16
+_COLUMNS_UP_TO = 4
 
 
 def solve_checked(backend: Any, qp: QP, *, name: str | None = None) -> tuple[np.ndarray | None, QPStatus, str]:
@@ -97,16 +103,19 @@ def validate_points(
         Why each unusable row is unusable (the wording of :func:`solve_checked`); usable rows are absent.
     """
     X = np.asarray(X, dtype=np.float64)
-    k = X.shape[0]
-    ok = np.isfinite(X).all(axis=1)
-    ok &= (X >= lb - BOX_TOL * (1 + np.abs(lb))).all(axis=1) & (X <= ub + BOX_TOL * (1 + np.abs(ub))).all(axis=1)
-    rows_ok = np.ones(k, dtype=bool)
-    res = None
-    if k and A.shape[1]:
-        Xs = np.where(np.isfinite(X), X, 0.0)
-        res = (A * Xs[:, None, :]).sum(axis=2) - b
-        scale = 1.0 + np.abs(b) + (np.abs(A) * np.abs(Xs)[:, None, :]).sum(axis=2)
-        rows_ok = (res + ROW_TOL * scale >= 0).all(axis=1)
+    k, n = X.shape
+    if k >= _COLUMNS_FROM and n <= _COLUMNS_UP_TO and A.shape[1] <= _COLUMNS_UP_TO:
+        ok, rows_ok, res = _check_by_columns(X, A, b, lb, ub)
+    else:
+        ok = np.isfinite(X).all(axis=1)
+        ok &= (X >= lb - BOX_TOL * (1 + np.abs(lb))).all(axis=1) & (X <= ub + BOX_TOL * (1 + np.abs(ub))).all(axis=1)
+        rows_ok = np.ones(k, dtype=bool)
+        res = None
+        if k and A.shape[1]:
+            Xs = np.where(np.isfinite(X), X, 0.0)
+            res = (A * Xs[:, None, :]).sum(axis=2) - b
+            scale = 1.0 + np.abs(b) + (np.abs(A) * np.abs(Xs)[:, None, :]).sum(axis=2)
+            rows_ok = (res + ROW_TOL * scale >= 0).all(axis=1)
     usable = ok & rows_ok
     reasons: dict[int, str] = {}
     for i in np.flatnonzero(~usable).tolist():
@@ -115,6 +124,56 @@ def validate_points(
         else:
             assert res is not None
             reasons[i] = f"that violates its linearized rows (by {-float(res[i].min()):.3g})"
-    X = np.minimum(np.maximum(X, lb), ub)
-    X[~usable] = np.nan
+    X = clip_to_box(X, lb, ub)
+    if _count(usable) != k:
+        X[~usable] = np.nan
     return X, reasons
+
+
+def clip_to_box(X: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    """``minimum(maximum(X, lb), ub)`` for points X (k, n) and a box lb, ub (n,), as a new array.
+
+    Many points with a few variables are clipped one variable at a time (the same numbers:
+    numpy broadcasting a box of 2 or 3 over the short last axis is several times slower)."""
+    k, n = X.shape
+    if k < _COLUMNS_FROM or n > _COLUMNS_UP_TO or np.ndim(lb) != 1 or np.ndim(ub) != 1:
+        return np.minimum(np.maximum(X, lb), ub)
+    out = np.empty((k, n))
+    for j in range(n):
+        np.minimum(np.maximum(X[:, j], lb[j]), ub[j], out=out[:, j])
+    return out
+
+
+def _check_by_columns(
+    X: np.ndarray, A: np.ndarray, b: np.ndarray, lb: np.ndarray, ub: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The checks of :func:`validate_points` (``ok``, ``rows_ok``, the residuals) one variable and
+    one row at a time: for a few variables numpy's reductions over such a short axis cost more
+    than the arithmetic. The sums run left to right, as those reductions do for up to
+    ``_COLUMNS_UP_TO`` terms, so every number and flag is the same."""
+    k, n = X.shape
+    lo = lb - BOX_TOL * (1 + np.abs(lb))
+    hi = ub + BOX_TOL * (1 + np.abs(ub))
+    ok = np.ones(k, dtype=bool)
+    Xs = np.empty_like(X)
+    for j in range(n):
+        xj = X[:, j]
+        fin = np.isfinite(xj)
+        ok &= fin
+        ok &= xj >= lo[j]
+        ok &= xj <= hi[j]
+        Xs[:, j] = np.where(fin, xj, 0.0)
+    m = A.shape[1]
+    if not (k and m):
+        return ok, np.ones(k, dtype=bool), None
+    ax = A[:, :, 0] * Xs[:, None, 0]
+    mag = np.abs(A[:, :, 0]) * np.abs(Xs[:, None, 0])
+    for j in range(1, n):
+        ax = ax + A[:, :, j] * Xs[:, None, j]
+        mag = mag + np.abs(A[:, :, j]) * np.abs(Xs[:, None, j])
+    res = ax - b
+    holds = res + ROW_TOL * (1.0 + np.abs(b) + mag) >= 0
+    rows_ok = holds[:, 0].copy()
+    for i in range(1, m):
+        rows_ok &= holds[:, i]
+    return ok, rows_ok, res

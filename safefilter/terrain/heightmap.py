@@ -27,7 +27,30 @@ import numpy as np
 
 from safefilter.errors import TerrainError
 
-__all__ = ["HeightMap", "bilinear"]
+__all__ = ["HeightMap", "bilinear", "bilinear_coefficients"]
+
+
+def bilinear_coefficients(grid: np.ndarray, i: np.ndarray | None = None, j: np.ndarray | None = None) -> np.ndarray:
+    """Per-cell bilinear coefficients (a, b, c, d), with ``z = a + b·fi + c·fj + d·fi·fj`` inside the
+    cell whose lower corner is (i, j).
+
+    Parameters
+    ----------
+    grid : ndarray, shape (nx, ny)
+        Heights (finite: unknown cells filled).
+    i, j : int arrays of one shape, optional
+        The cells wanted; None: every cell, as a table ((nx − 1)·(ny − 1), 4), row ``i·(ny − 1) + j``.
+
+    Returns
+    -------
+    ndarray, shape i.shape + (4,) or ((nx − 1)·(ny − 1), 4)
+        The same numbers either way (the same operations, cell by cell).
+    """
+    if i is None or j is None:
+        h00, h10, h01, h11 = grid[:-1, :-1], grid[1:, :-1], grid[:-1, 1:], grid[1:, 1:]
+        return np.stack([h00, h10 - h00, h01 - h00, h11 - h10 - h01 + h00], axis=-1).reshape(-1, 4)
+    h00, h10, h01, h11 = grid[i, j], grid[i + 1, j], grid[i, j + 1], grid[i + 1, j + 1]
+    return np.stack([h00, h10 - h00, h01 - h00, h11 - h10 - h01 + h00], axis=-1)
 
 
 def bilinear(grid: np.ndarray, i, j) -> np.ndarray:

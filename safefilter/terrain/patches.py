@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 from safefilter.errors import ConfigError, InputError
-from safefilter.terrain.heightmap import HeightMap
+from safefilter.terrain.heightmap import HeightMap, bilinear_coefficients
 
 __all__ = [
     "PatchSpec",
@@ -228,9 +228,7 @@ class _FilledGrid:
     def coef(self) -> np.ndarray:
         """((nx-1)·(ny-1), 4): bilinear a + b·fi + c·fj + d·fi·fj per cell block."""
         if self._coef is None:
-            H = self.heights
-            h00, h10, h01, h11 = H[:-1, :-1], H[1:, :-1], H[:-1, 1:], H[1:, 1:]
-            coef = np.stack([h00, h10 - h00, h01 - h00, h11 - h10 - h01 + h00], axis=-1).reshape(-1, 4)
+            coef = bilinear_coefficients(self.heights)
             coef.flags.writeable = False
             self._coef = coef
         return self._coef
@@ -392,6 +390,7 @@ class MapTensor:
             torch.from_numpy(np.array(grid.heights)).to(dtype=dtype, device=device).reshape(1, 1, *self.shape)
         )
         self.known = torch.from_numpy(np.array(grid.known)).to(device=device)
+        self._known_np = grid.known
         self.all_known = grid.all_known
         self._block_known_np = grid.block_known
         self._cache: dict[tuple, tuple[Any, Any]] = {(dtype, self.heights.device): (self.heights, self.known)}
@@ -411,20 +410,12 @@ class MapTensor:
             self._cache[key] = (h, self.known.to(device))
         return self._cache[key]
 
-    def _block_known(self, device):
-        import torch
-
-        key = ("block_known", torch.device(device))
-        if key not in self._cache:
-            self._cache[key] = torch.from_numpy(np.array(self._block_known_np)).to(device=device)
-        return self._cache[key]
-
     def _sample(self, X, Y):
         """Bilinear heights and validity at world points X, Y (same shape (N, M)); differentiable in X, Y."""
         import torch
         import torch.nn.functional as F
 
-        H, K = self.tensors(X.dtype, X.device)
+        H = self.tensors(X.dtype, X.device)[0]
         nx, ny = self.shape
         i = (X - self.origin[0]) / self.resolution
         j = (Y - self.origin[1]) / self.resolution
@@ -433,26 +424,40 @@ class MapTensor:
         grid = torch.stack((2.0 * j / (ny - 1) - 1.0, 2.0 * i / (nx - 1) - 1.0), dim=-1)
         out = F.grid_sample(H, grid.reshape(1, *X.shape, 2), mode="bilinear", padding_mode="border", align_corners=True)
         vals = out.reshape(X.shape)
-        with torch.no_grad():
-            inside = (i >= 0) & (i <= nx - 1) & (j >= 0) & (j <= ny - 1)
-            if self.all_known:
-                return vals, inside
-            ic, jc = i.clamp(0, nx - 1), j.clamp(0, ny - 1)
-            i0 = torch.clamp(torch.floor(ic), max=nx - 2)
-            j0 = torch.clamp(torch.floor(jc), max=ny - 2)
+        # validity: no gradient, many small gathers, so in NumPy (the same float ops as above, in the
+        # same dtype, so every comparison decides as torch would)
+        i_np = (X.detach().cpu().numpy() - self.origin[0]) / self.resolution
+        j_np = (Y.detach().cpu().numpy() - self.origin[1]) / self.resolution
+        valid = (i_np >= 0) & (i_np <= nx - 1) & (j_np >= 0) & (j_np <= ny - 1)
+        if not self.all_known:
+            ic, jc = np.clip(i_np, 0, nx - 1), np.clip(j_np, 0, ny - 1)
+            i0, j0 = np.minimum(np.floor(ic), nx - 2), np.minimum(np.floor(jc), ny - 2)
             fi, fj = ic - i0, jc - j0
-            i0, j0 = i0.long(), j0.long()
-            valid = inside & self._block_known(X.device)[i0 * (ny - 1) + j0]
+            a, b = i0.astype(np.intp), j0.astype(np.intp)
+            inside = valid
+            valid = inside & self._block_known_np[a * (ny - 1) + b]
             redo = inside & ~valid  # a corner is unknown: known only if its weight is zero
-            if bool(redo.any()):
-                a, b, u, v = i0[redo], j0[redo], fi[redo], fj[redo]
-                valid[redo] = (
-                    (K[a, b] | (u == 1) | (v == 1))
-                    & (K[a + 1, b] | (u == 0) | (v == 1))
-                    & (K[a, b + 1] | (u == 1) | (v == 0))
-                    & (K[a + 1, b + 1] | (u == 0) | (v == 0))
-                )
-        return vals, valid
+            if redo.any():
+                valid[redo] = _known_np(self._known_np, a[redo], b[redo], fi[redo], fj[redo])
+        return vals, torch.from_numpy(valid).to(X.device)
+
+    def sample_patches(self, poses, along, across):
+        """Bilinear heights and validity (B, rows, cols) at the patch samples of poses (B, 3), unchecked.
+
+        The core of :func:`extract_patches_torch` for callers that have checked their inputs
+        (finite poses in the dtype they want) and keep the sample offsets as tensors:
+        ``along`` (1, rows, 1) and ``across`` (1, 1, cols) [m] (``spec.along()`` / ``spec.across()``).
+        Differentiable in the poses.
+        """
+        import torch
+
+        x, y, yaw = poses[:, 0, None, None], poses[:, 1, None, None], poses[:, 2, None, None]
+        c, sn = torch.cos(yaw), torch.sin(yaw)
+        X = x + c * along - sn * across  # (B, rows, cols)
+        Y = y + sn * along + c * across
+        B, R, C = X.shape
+        vals, valid = self._sample(X.reshape(B * R, C), Y.reshape(B * R, C))
+        return vals.reshape(B, R, C), valid.reshape(B, R, C)
 
     def height_at(self, x, y):
         """Bilinear height [m] of the filled map and validity at world points (tensors of one shape).
@@ -532,14 +537,8 @@ def extract_patches_torch(
     dt, dev = p.dtype, p.device
     s = torch.as_tensor(spec.along(), dtype=dt, device=dev)[None, :, None]
     lat = torch.as_tensor(spec.across(), dtype=dt, device=dev)[None, None, :]
-    x, y, yaw = p[:, 0, None, None], p[:, 1, None, None], p[:, 2, None, None]
-    c, sn = torch.cos(yaw), torch.sin(yaw)
-    X = x + c * s - sn * lat  # (B, rows, cols)
-    Y = y + sn * s + c * lat
-    B, R, C = X.shape
-    vals, valid = terrain._sample(X.reshape(B * R, C), Y.reshape(B * R, C))
-    vals = vals.reshape(B, R, C)
-    valid = valid.reshape(B, R, C)
+    vals, valid = terrain.sample_patches(p, s, lat)
+    B = p.shape[0]
     if z_ref is None:
         zr, _ = terrain._sample(p[None, :, 0], p[None, :, 1])
         zr = zr.reshape(B)

@@ -393,3 +393,20 @@ def test_many_rows_working_set_gives_the_full_qp_answer(monkeypatch):
         np.testing.assert_allclose(got.u, want.u, atol=1e-9)
         n_proj += got.status is FilterStatus.PROJECTED
     assert n_proj >= 30
+
+
+@pytest.mark.parametrize("create_graph", [False, True])
+def test_one_row_jacobian_is_the_row_by_row_gradient(create_graph):
+    """A scalar h's Jacobian is taken without indexing its one row: the same numbers as the
+    gradient of that row (also as a graph for the next HOCBF level)."""
+    bar = unicycle_disc(grad=False)
+    x = torch.tensor([0.7, -0.2, 0.4], dtype=torch.float64, requires_grad=True)
+    psi = (((x[:2] - torch.as_tensor(C)) ** 2).sum() - R**2).reshape(1) * torch.sin(x[2] + 1.0)
+    (ref,) = torch.autograd.grad(psi[0], x, retain_graph=True, create_graph=create_graph)
+    J = bar._jacobian(psi, x, create_graph=create_graph)
+    assert J.shape == (1, 3) and torch.equal(J[0], ref)
+    assert J.requires_grad == create_graph
+    if create_graph:  # the second derivative through it is the one through the row
+        (h1,) = torch.autograd.grad(J.sum(), x, retain_graph=True)
+        (h2,) = torch.autograd.grad(ref.sum(), x, retain_graph=True)
+        assert torch.equal(h1, h2)

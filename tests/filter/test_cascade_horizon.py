@@ -47,10 +47,7 @@ def test_horizon_one_is_the_one_step_barrier_and_more_steps_are_never_above_it()
                 prep.map_tensor, s[:, [0, 1, 5]], bar.patch_spec, z_ref=prep.z + (s[:, 2] - prep.z_stay), nan_unknown=True
             ).heights
             vals.append(net(p, U, s[:, 3:5]))
-    # the poses' values lie ≥ 0.05 apart here; under pytest about one process in five gets a value up to
-    # 5e-3 off the recomputation (batch 12 against 3 × 4 through the network; root cause not found), so the
-    # check is that h3 is the least of the three, not bitwise equality
-    torch.testing.assert_close(h3, torch.stack(vals).amin(0), rtol=0, atol=1e-2)
+    torch.testing.assert_close(h3, torch.stack(vals).amin(0), rtol=0, atol=1e-6)
     # its gradient exists (the filter linearizes it)
     u = torch.tensor([0.5, 0.0], requires_grad=True)
     (g,) = torch.autograd.grad(bar.h_next(obs, u), u)

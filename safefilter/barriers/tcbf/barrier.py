@@ -8,8 +8,10 @@ It plugs into :class:`~safefilter.filter.SafetyFilter` unchanged, with a
   for u after obs.dt, u)``.
 
 Both patches come from ``obs.heightmap`` (NaN = unknown, handled by the
-network's mask) through the differentiable
-:func:`~safefilter.terrain.extract_patches_torch`, so ∇_u h_next has both
+network's mask) through the differentiable patch sampling of
+:func:`~safefilter.terrain.extract_patches_torch` (:meth:`MapTensor.sample_patches
+<safefilter.terrain.MapTensor.sample_patches>`, its core, without the input checks:
+the barrier checks the predicted pose once), so ∇_u h_next has both
 paths the network was built for: through the predicted pose (where the
 command drives the robot) and through the command input itself.
 
@@ -38,7 +40,8 @@ value. The torch copy of that crop (:class:`~safefilter.terrain.MapTensor`),
 its :class:`~safefilter.dynamics.HeightField`, the state tensor, ẑ(0) and
 ``h_now`` are computed once and cached in ``obs.cache``; every ``h_next``
 call then costs one batched dynamics step, one batched patch extraction and
-one network pass (forward, plus backward in ``linearize``). The network is
+one network pass (forward, plus backward in ``linearize``); its numbers are those of
+the public functions, bit for bit (``tests/barriers/tcbf/test_fast_paths.py``). The network is
 put in eval mode with ``requires_grad_(False)`` (gradients flow to u only)
 and runs in its own dtype (float32 for the shipped model; the barrier's
 command dtype follows it).
@@ -59,7 +62,7 @@ training terrain looks like is called unsafe: ``h = min(h, −guard.unsafe_value
 At the current pose all of the guard's checks run, with the measured attitude (and
 the observation's own record: ``obs.map_age`` and ``obs.pose_jump``, :meth:`PatchGuard.rejects`), and a
 flag there marks the whole observation (``h_now`` and every ``h_next``); at a predicted pose only the
-impulse and plateau checks run. :meth:`TCBFBarrier.from_file` loads the
+impulse, plateau and clipped checks run (the patch alone). :meth:`TCBFBarrier.from_file` loads the
 guard written beside the model (``<model>.guard.json``) when there is one.
 
 γ and the control period
@@ -92,7 +95,7 @@ from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
 from safefilter.errors import ConfigError, InputError
 from safefilter.robot import V4W
-from safefilter.terrain.patches import MapTensor, PatchSpec, extract_patches_torch
+from safefilter.terrain.patches import MapTensor, PatchSpec
 
 __all__ = ["TCBFBarrier"]
 
@@ -189,9 +192,16 @@ class TCBFBarrier(Barrier):
         along, across = patch_spec.along(), patch_spec.across()
         self._patch_reach = float(math.hypot(np.abs(along).max(), np.abs(across).max()))
         self._wheels_only = isinstance(dynamics, KinodynamicModel)
+        # per-call constants: the patch's sample offsets and the pose columns the patch reads
+        self._along = torch.as_tensor(along, dtype=dtype)[None, :, None]
+        self._across = torch.as_tensor(across, dtype=dtype)[None, None, :]
+        self._pose_cols = torch.tensor([0, 1, 5])
+        self._nan = torch.tensor(float("nan"), dtype=dtype)
         r = getattr(dynamics, "robot", V4W)
         self._wheel_reach = 0.5 * math.hypot(r.wheelbase, r.track)
-        self._key = ("safefilter.tcbf", id(self), dtype)
+        # this instance's entries in obs.cache: a sentinel object, not id(self) — a barrier created after
+        # another one was freed may get its id and would read the other's entries of a live observation
+        self._key = ("safefilter.tcbf", object(), dtype)
 
     @classmethod
     def from_file(cls, path: str | os.PathLike | None = None, **kwargs: Any) -> TCBFBarrier:
@@ -238,12 +248,13 @@ class TCBFBarrier(Barrier):
         map_tensor, hf = maps
         state = torch.tensor(obs.state, dtype=dtype)
         with torch.no_grad():
-            stay = self.dynamics.next_pose(state[None], torch.zeros(1, 2, dtype=dtype), hf, obs.dt)
+            stay = self._step(state[None], torch.zeros(1, 2, dtype=dtype), hf, obs.dt)
             z_stay = stay.reshape(-1, 6)[0, 2]
             u_last = torch.tensor(obs.last_command, dtype=dtype)[None]
-            patch = extract_patches_torch(
-                map_tensor, state[[0, 1, 5]][None], self.patch_spec, z_ref=state[2:3], nan_unknown=True
-            ).heights
+            vals, valid = map_tensor.sample_patches(
+                state.index_select(0, self._pose_cols)[None], self._along, self._across
+            )
+            patch = torch.where(valid, vals - state[2], self._nan)  # the observation's state is finite
             h_now = float(self.model(patch, u_last, state[3:5][None])[0])
             guard = self.guard
             flagged = guard is not None and (
@@ -269,16 +280,18 @@ class TCBFBarrier(Barrier):
         U = u.reshape(-1, 2).to(self.dtype)
         B = U.shape[0]
         N = self.horizon
-        nxt = self.dynamics.next_pose(prep.state.expand(B, 6), U, prep.heightfield, obs.dt).reshape(B, 6)
+        nxt = self._step(prep.state.expand(B, 6), U, prep.heightfield, obs.dt).reshape(B, 6)
         if N > 1:  # u held for N periods: every pose on the way, one batched patch and network pass
             poses = [nxt]
             for _ in range(N - 1):
-                poses.append(self.dynamics.next_pose(poses[-1], U, prep.heightfield, obs.dt).reshape(B, 6))
+                poses.append(self._step(poses[-1], U, prep.heightfield, obs.dt).reshape(B, 6))
             nxt, U = torch.cat(poses), U.repeat(N, 1)
+        if not bool(torch.isfinite(nxt).all()):
+            raise InputError(f"barrier {self.name!r}: the dynamics model predicted a non-finite pose")
+        # extract_patches_torch(nan_unknown=True) without its checks: the poses are finite, z_ref too
         z_ref = prep.z + (nxt[:, 2] - prep.z_stay)
-        patches = extract_patches_torch(
-            prep.map_tensor, nxt[:, [0, 1, 5]], self.patch_spec, z_ref=z_ref, nan_unknown=True
-        ).heights
+        vals, valid = prep.map_tensor.sample_patches(nxt.index_select(1, self._pose_cols), self._along, self._across)
+        patches = torch.where(valid, vals - z_ref[:, None, None], self._nan)
         h = self.model(patches, U, nxt[:, 3:5])
         if self.guard is not None:
             flags = self.guard.flags(patches, None, self.patch_spec, at_pose=False)
@@ -289,6 +302,12 @@ class TCBFBarrier(Barrier):
         if N > 1:
             h = h.reshape(N, B).amin(dim=0)
         return h.reshape(batch)
+
+    def _step(self, state: torch.Tensor, U: torch.Tensor, hf: HeightField, dt: float) -> torch.Tensor:
+        """The dynamics model's next states (B, 6) for states (B, 6) and commands (B, 2) of the barrier's dtype."""
+        if self._wheels_only:  # KinodynamicModel: these inputs pass its checks, so skip them
+            return self.dynamics._step(state, U, hf, float(dt))
+        return self.dynamics.next_pose(state, U, hf, dt)
 
     def predicted_poses(self, obs: TerrainObservation, u: Any) -> np.ndarray:
         """The dynamics model's next states (..., 6) for commands ``u`` (..., 2) (for plots and checks)."""

@@ -69,6 +69,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from safefilter.errors import ConfigError, InputError
@@ -258,6 +259,19 @@ class TCBFConfig:
         return cls.from_dict(data)
 
 
+def _apply(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``seq(x)`` for a stack of ``Conv2d`` / ``Linear`` / activation modules, each applied as its
+    function (the same operations; no module-call overhead, so no module hooks either)."""
+    for module in seq:
+        if isinstance(module, nn.Conv2d) and module.padding_mode == "zeros":
+            x = F.conv2d(x, module.weight, module.bias, module.stride, module.padding, module.dilation, module.groups)
+        elif isinstance(module, nn.Linear):
+            x = F.linear(x, module.weight, module.bias)
+        else:
+            x = module.forward(x)
+    return x
+
+
 def _mlp(sizes: list[int], activation: str, *, last_activation: bool) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -283,8 +297,8 @@ class FiLMHead(nn.Module):
         self.mlp = _mlp([config.feature_dim, *config.head_hidden, 1], config.activation, last_activation=False)
 
     def forward(self, features: torch.Tensor, u_enc: torch.Tensor) -> torch.Tensor:
-        scale, shift = self.film(u_enc).chunk(2, dim=-1)
-        return self.mlp(self.act(torch.addcmul(shift, features, scale))).squeeze(-1)
+        scale, shift = F.linear(u_enc, self.film.weight, self.film.bias).chunk(2, dim=-1)
+        return _apply(self.mlp, self.act.forward(torch.addcmul(shift, features, scale))).squeeze(-1)
 
 
 class ConcatHead(nn.Module):
@@ -298,7 +312,7 @@ class ConcatHead(nn.Module):
         )
 
     def forward(self, features: torch.Tensor, u_enc: torch.Tensor) -> torch.Tensor:
-        return self.mlp(torch.cat([self.act(features), u_enc], dim=-1)).squeeze(-1)
+        return _apply(self.mlp, torch.cat([self.act.forward(features), u_enc], dim=-1)).squeeze(-1)
 
 
 HEADS: dict[str, type[nn.Module]] = {"film": FiLMHead, "concat": ConcatHead}
@@ -372,7 +386,7 @@ class TCBF(nn.Module):
         if self.config.attitude_inputs:
             assert attitude is not None  # forward checks it
             x = torch.cat([x, attitude / self.config.attitude_scale], dim=1)
-        return self.encoder(x)
+        return _apply(self.encoder, x)
 
     def forward(self, patch: torch.Tensor, u: torch.Tensor, attitude: torch.Tensor | None = None) -> torch.Tensor:
         """Barrier value.
@@ -414,7 +428,10 @@ class TCBF(nn.Module):
         h = self._h(patch, u, attitude)
         if cfg.conservative_unknown:
             partly_unknown = torch.isnan(patch).flatten(1).any(dim=1)
-            if bool(partly_unknown.any()):
+            if patch.shape[0] == 1:  # one patch (the filter's case): no indexing
+                if bool(partly_unknown[0]):
+                    h = torch.minimum(h, self._h(torch.nan_to_num(patch, nan=cfg.ground_fill), u, attitude))
+            elif bool(partly_unknown.any()):
                 idx = partly_unknown.nonzero().squeeze(1)
                 att = None if attitude is None else attitude[idx]
                 h_flat = self._h(torch.nan_to_num(patch[idx], nan=cfg.ground_fill), u[idx], att)
@@ -424,7 +441,11 @@ class TCBF(nn.Module):
         return h
 
     def _h(self, patch: torch.Tensor, u: torch.Tensor, attitude: torch.Tensor | None = None) -> torch.Tensor:
-        """The network itself: (B, rows, cols) relative heights (NaN allowed), (B, 2) commands → (B,)."""
-        x = self.cnn(self.normalize(patch))
-        features = self.features(x.flatten(1))
+        """The network itself: (B, rows, cols) relative heights (NaN allowed), (B, 2) commands → (B,).
+
+        The layers are applied as functions (:func:`_apply`): the same operations as calling the
+        modules, without the module-call overhead, which at batch 1 is a sixth of the pass.
+        """
+        x = _apply(self.cnn, self.normalize(patch))
+        features = F.linear(x.flatten(1), self.features.weight, self.features.bias)
         return self.head(features, self.encode_command(u, attitude))

@@ -103,6 +103,9 @@ class ClosedFormSolver(Backend):
         self.feas_tol = float(feas_tol)
         self.dual_tol = float(dual_tol)
         self.degen_tol = float(degen_tol)
+        # the n = 2 search's pieces that depend on P and the box only, for the last (P, lb, ub)
+        # seen (compared by value): a filter solves every QP with the same P and box
+        self._frame_2: tuple | None = None
 
     def __repr__(self) -> str:
         return f"ClosedFormSolver(feas_tol={self.feas_tol}, dual_tol={self.dual_tol}, degen_tol={self.degen_tol})"
@@ -141,12 +144,22 @@ class ClosedFormSolver(Backend):
         if _INF in lb or -_INF in ub:  # only a QP built by hand gets here (QP.build rejects it)
             return QPSolution(x=None, status=QPStatus.INFEASIBLE, info={"message": "lb = +inf or ub = -inf"})
         if n == 2:
-            res = _enumerate_2(P, q, A, b, lb, ub, self.feas_tol, self.dual_tol, self.degen_tol)
+            res = _enumerate_2(self._frame_for(P, lb, ub), q, A, b, self.feas_tol, self.dual_tol, self.degen_tol)
         else:
             res = _enumerate(P, q, A, b, lb, ub, n, self.feas_tol, self.dual_tol, self.degen_tol)
         if res is _NOT_PD:
             return _error("P is not positive definite (closed_form needs a strictly convex QP)")
         return res
+
+    def _frame_for(self, P: list, lb: list, ub: list) -> tuple | str:
+        """:func:`_frame_2` of (P, lb, ub), kept for the next call with equal values (the numbers
+        are the same as computed anew: the cache changes no result)."""
+        kept = self._frame_2
+        if kept is not None and kept[0] == P and kept[1] == lb and kept[2] == ub:
+            return kept[3]
+        frame = _frame_2(P, lb, ub, self.feas_tol, self.degen_tol)
+        self._frame_2 = ([row[:] for row in P], lb[:], ub[:], frame)
+        return frame
 
     def solve_lists(self, P: list, q: list, A: list, b: list, lb: list, ub: list) -> tuple[list | None, QPStatus, str]:
         """:meth:`solve` on plain-Python data, without building numpy arrays (the filter's fast path).
@@ -253,9 +266,10 @@ def _box_constraints(lb, ub, n):
 # ----------------------------------------------------------------------------- n = 2
 
 
-def _enumerate_2(P, q, A, b, lb, ub, ft, dt, gt):
-    """Fast path for two variables; returns ``(x, active, box_map, tried)``, ``x`` None
-    when infeasible, or ``_NOT_PD``."""
+def _frame_2(P, lb, ub, ft, gt):
+    """What the n = 2 search needs of ``P`` and the box alone: ``(i00, i01, i11, box, W0, W1, G,
+    box_map)`` — ``P⁻¹``, the finite box bounds as constraints ``(a0, a1, b, negative tolerance)``
+    with their ``wₖ = P⁻¹aₖ`` and ``Gₖₖ`` — or ``_NOT_PD``."""
     (p00, p01), (_, p11) = P
     det = p00 * p11 - p01 * p01
     if not (p00 > 0.0 and p11 > 0.0 and det > gt * p00 * p11):
@@ -263,27 +277,41 @@ def _enumerate_2(P, q, A, b, lb, ub, ft, dt, gt):
     i00 = p11 / det
     i01 = -p01 / det
     i11 = p00 / det
-    q0, q1 = q
-    x0 = -(i00 * q0 + i01 * q1)
-    x1 = -(i01 * q0 + i11 * q1)
-
-    # constraints (a0, a1, b, negative tolerance)
-    cons = [(a0, a1, bk, -ft * (1.0 + abs(bk))) for (a0, a1), bk in zip(A, b)]
+    box = []
     box_map = []
     l0, l1 = lb
     u0, u1 = ub
     if l0 > -_INF:
-        cons.append((1.0, 0.0, l0, -ft * (1.0 + abs(l0))))
+        box.append((1.0, 0.0, l0, -ft * (1.0 + abs(l0))))
         box_map.append((0, -1.0))
     if u0 < _INF:
-        cons.append((-1.0, 0.0, -u0, -ft * (1.0 + abs(u0))))
+        box.append((-1.0, 0.0, -u0, -ft * (1.0 + abs(u0))))
         box_map.append((0, 1.0))
     if l1 > -_INF:
-        cons.append((0.0, 1.0, l1, -ft * (1.0 + abs(l1))))
+        box.append((0.0, 1.0, l1, -ft * (1.0 + abs(l1))))
         box_map.append((1, -1.0))
     if u1 < _INF:
-        cons.append((0.0, -1.0, -u1, -ft * (1.0 + abs(u1))))
+        box.append((0.0, -1.0, -u1, -ft * (1.0 + abs(u1))))
         box_map.append((1, 1.0))
+    W0 = [i00 * c[0] + i01 * c[1] for c in box]
+    W1 = [i01 * c[0] + i11 * c[1] for c in box]
+    G = [c[0] * w0 + c[1] * w1 for c, w0, w1 in zip(box, W0, W1)]
+    return i00, i01, i11, box, W0, W1, G, box_map
+
+
+def _enumerate_2(frame, q, A, b, ft, dt, gt):
+    """Fast path for two variables, on the :func:`_frame_2` of P and the box; returns
+    ``(x, active, box_map, tried)``, ``x`` None when infeasible, or ``_NOT_PD``."""
+    if frame is _NOT_PD:
+        return _NOT_PD
+    i00, i01, i11, box, box_W0, box_W1, box_G, box_map = frame
+    q0, q1 = q
+    x0 = -(i00 * q0 + i01 * q1)
+    x1 = -(i01 * q0 + i11 * q1)
+
+    # constraints (a0, a1, b, negative tolerance): the rows, then the box
+    rows = [(a0, a1, bk, -ft * (1.0 + abs(bk))) for (a0, a1), bk in zip(A, b)]
+    cons = rows + box if box else rows
 
     # size 0: the unconstrained minimizer
     R = [bk - a0 * x0 - a1 * x1 for a0, a1, bk, _ in cons]
@@ -297,9 +325,9 @@ def _enumerate_2(P, q, A, b, lb, ub, ft, dt, gt):
     if feasible0:
         return (x0, x1), (), box_map, 1
 
-    W0 = [i00 * c[0] + i01 * c[1] for c in cons]
-    W1 = [i01 * c[0] + i11 * c[1] for c in cons]
-    G = [c[0] * w0 + c[1] * w1 for c, w0, w1 in zip(cons, W0, W1)]
+    W0 = [i00 * c[0] + i01 * c[1] for c in rows] + box_W0
+    W1 = [i01 * c[0] + i11 * c[1] for c in rows] + box_W1
+    G = [c[0] * w0 + c[1] * w1 for c, w0, w1 in zip(rows, W0, W1)] + box_G
     viol = [k for k in viol if G[k] > 0.0]  # a zero row can never be active
     if len(viol) > 1:
         viol.sort(key=lambda k: -R[k] * R[k] / G[k])
