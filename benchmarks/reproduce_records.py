@@ -48,6 +48,8 @@ from safefilter.eval.benchmark import (  # the names every version of the packag
 )
 
 _SKIP = {"trace"}
+_NEWER_FIELDS = {"plan_checked_steps", "dynamics_weights_sha256"}
+"""Record fields added after records were first committed (2026-12-22): compared only where a record has them."""
 
 
 def _as_recorded(record: dict):
@@ -99,7 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--planners", default="", help="comma-separated planners to rerun (default: all)")
     ap.add_argument("--limit", type=int, default=0, help="at most this many episodes per planner (0: all)")
     ap.add_argument("--save", type=Path, default=None, help="append the reruns' records to this file")
-    ap.add_argument("--tcbf-model", default=None, help="the T-CBF model to rerun with: a .json or a shipped name (records made before 2026-12-17: tcbf_v1)")
+    ap.add_argument(
+        "--tcbf-model",
+        default=None,
+        help="the T-CBF model to rerun with: a .json or a shipped name (records made before 2026-12-17: tcbf_v1)",
+    )
     args = ap.parse_args(argv)
     tcbf_model = args.tcbf_model
     if tcbf_model is not None and not Path(tcbf_model).exists():
@@ -126,13 +132,21 @@ def main(argv: list[str] | None = None) -> int:
             if spec is None:
                 print(f"{label:>22} {rec['testbed']:<14} skipped (not a generated testbed)")
                 continue
-            if spec.key != rec["key"] and args.tcbf_model is None:  # with --tcbf-model the model is the caller's word
+            recorded_key = spec.key if "dynamics_weights_sha256" in rec else (spec.legacy_key or spec.key)
+            if (
+                recorded_key != rec["key"] and args.tcbf_model is None
+            ):  # with --tcbf-model the model is the caller's word
                 print(f"{label:>22} {rec['testbed']:<14} skipped (the spec's key differs: model or policy changed)")
                 continue
             new = run_episode_spec(spec)
         if args.save is not None:
             append_record(args.save, new)
         a, b = _version_view(rec), _version_view(new)
+        if "dynamics_weights_sha256" not in rec:  # made before the learned model entered the keys (checked above)
+            b.pop("key", None)
+            a.pop("key", None)
+        for k in _NEWER_FIELDS - rec.keys():  # fields records gained later: nothing recorded to compare
+            b.pop(k, None)
         diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
         differs += bool(diff)
         what = "same" if not diff else "DIFFERS in " + ", ".join(diff[:6])

@@ -140,6 +140,7 @@ __all__ = [
     "PLANNER_ORDER",
     "QUICK_PLANNERS",
     "TCBF_PLANNERS",
+    "LEARNED_DYNAMICS_PLANNERS",
     "TCBF_PLANNER_SAMPLES",
     "TAL_SAMPLES",
     "TAL_HORIZON",
@@ -356,6 +357,13 @@ TCBF_PLANNERS: frozenset[str] = frozenset(
     }
 )
 """Planners that read :attr:`PlannerContext.tcbf_model`."""
+
+LEARNED_DYNAMICS_PLANNERS: frozenset[str] = frozenset(
+    {"tal", "tcbf", "tcbf_planner", "tcbf_learned_dynamics", "tcbf_known"}
+)
+"""Planners that load the shipped learned forward model (:func:`~safefilter.dynamics.load_default_dynamics`):
+their episode keys hash its weights (``tests/eval/test_episode_keys.py`` builds every registered planner and
+checks this set against the loads it sees)."""
 
 # ---------------------------------------------------------------------- planner versions (old records)
 PLANNER_VERSIONS: dict[str, int] = {"tcbf": 2, "tcbf_planner": 2}

@@ -83,6 +83,7 @@ import numpy as np
 from safefilter.errors import ConfigError, InputError, SafeFilterError
 from safefilter.eval.planners import (
     FILTER_POLICY,
+    LEARNED_DYNAMICS_PLANNERS,
     PLANNERS,
     TCBF_PLANNERS,
     PlannerContext,
@@ -98,6 +99,8 @@ __all__ = [
     "EpisodeSpec",
     "episode_seed",
     "episode_specs",
+    "find_record",
+    "LEGACY_DYNAMICS_SHA256",
     "run_episode_spec",
     "trace_episode_spec",
     "error_record",
@@ -176,17 +179,57 @@ class EpisodeSpec:
         Besides the spec's fields: the filters' :data:`FILTER_POLICY`, the planner's
         version where its configuration changed under the same name
         (:func:`~safefilter.eval.planners.planner_version` > 1; other keys stay as they
-        were) and, for the T-CBF planners, the sha256 of the model's weights, so
-        replacing the shipped model (or the file a path names) never reuses stale records.
+        were), for the T-CBF planners the sha256 of the model's weights and, for the
+        planners that load the learned forward model
+        (:data:`~safefilter.eval.planners.LEARNED_DYNAMICS_PLANNERS`), the sha256 of its
+        weights, so replacing a shipped model (or the file a path names) never reuses
+        stale records.
         """
+        return _hash(self._key_fields(dynamics=True))
+
+    @property
+    def legacy_key(self) -> str | None:
+        """The key of this spec in records made before the learned model's weights entered the keys.
+
+        Those records (no ``dynamics_weights_sha256`` field) were made with the learned forward
+        model of :data:`LEGACY_DYNAMICS_SHA256`, the only one shipped from 2026-12-12 until the
+        keys changed (2026-12-22); their key is this spec's fields without it. None for planners
+        that do not load the learned model (their key never changed) and once the shipped learned
+        model is another one (then no old record matches: they are rerun).
+        """
+        if self.planner not in LEARNED_DYNAMICS_PLANNERS or _dynamics_weights_sha256() != LEGACY_DYNAMICS_SHA256:
+            return None
+        return _hash(self._key_fields(dynamics=False))
+
+    def _key_fields(self, *, dynamics: bool) -> dict[str, Any]:
         d = self.to_dict()
         d["filter_policy"] = FILTER_POLICY
         if planner_version(self.planner) > 1:  # a changed configuration under the same name: a new key
             d["planner_version"] = planner_version(self.planner)
         if self.planner in TCBF_PLANNERS:
             d["tcbf_weights_sha256"] = _model_weights_sha256(self.tcbf_model)
-        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
-        return hashlib.sha1(blob.encode("utf-8")).hexdigest()[:16]
+        if dynamics and self.planner in LEARNED_DYNAMICS_PLANNERS:
+            d["dynamics_weights_sha256"] = _dynamics_weights_sha256()
+        return d
+
+    @property
+    def dynamics_weights_sha256(self) -> str | None:
+        """sha256 of the learned forward model's weights this episode loads (None: it loads none)."""
+        return _dynamics_weights_sha256() if self.planner in LEARNED_DYNAMICS_PLANNERS else None
+
+
+LEGACY_DYNAMICS_SHA256 = "b1a5e41642c1999f585c7544b0caa83c088bfbdb5fcb1fb05539df55d831b9ee"
+"""sha256 of ``dynamics_default.safetensors`` as shipped on 2026-12-12 (commit 0fa39ab) and unchanged
+until the episode keys included it: what every record without a ``dynamics_weights_sha256`` was made with."""
+
+
+def _hash(fields: dict[str, Any]) -> str:
+    blob = json.dumps(fields, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha1(blob.encode("utf-8")).hexdigest()[:16]
+
+
+def _file_sha256(path: Path) -> str | None:
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
 
 
 def _model_weights_sha256(model: str | None) -> str | None:
@@ -194,10 +237,28 @@ def _model_weights_sha256(model: str | None) -> str | None:
     from safefilter.barriers.tcbf.io import default_model_path
 
     path = default_model_path() if model is None else Path(model)
-    weights = path if path.suffix == ".safetensors" else path.with_suffix(".safetensors")
-    if not weights.is_file():
-        return None
-    return hashlib.sha256(weights.read_bytes()).hexdigest()
+    return _file_sha256(path if path.suffix == ".safetensors" else path.with_suffix(".safetensors"))
+
+
+def _dynamics_weights_sha256() -> str | None:
+    """sha256 of the shipped learned forward model's ``.safetensors`` (None when it is missing)."""
+    from safefilter.dynamics.learned.io import default_dynamics_path
+
+    path = default_dynamics_path()
+    return _file_sha256(path if path.suffix == ".safetensors" else path.with_suffix(".safetensors"))
+
+
+def find_record(done: dict[str, dict[str, Any]], spec: EpisodeSpec) -> dict[str, Any] | None:
+    """The record of ``spec`` among ``done`` (key → last record of that key): by its key, or by its
+    :attr:`~EpisodeSpec.legacy_key` for a record made before the learned model entered the keys."""
+    rec = done.get(spec.key)
+    if rec is None:
+        legacy = spec.legacy_key
+        if legacy is not None:
+            old = done.get(legacy)
+            if old is not None and "dynamics_weights_sha256" not in old:
+                rec = old
+    return rec
 
 
 def episode_specs(
@@ -325,6 +386,7 @@ def trace_episode_spec(spec: EpisodeSpec | dict) -> tuple[dict[str, Any], Any]:
             "timeout_s": float(spec.timeout_s),
             "map": spec.map,
             "tcbf_model": spec.tcbf_model,
+            "dynamics_weights_sha256": spec.dynamics_weights_sha256,
             "start": [float(v) for v in start],
             "goal": [float(v) for v in goal],
             "event": event,
@@ -380,6 +442,7 @@ def error_record(spec: EpisodeSpec, error: BaseException, *, wall_s: float | Non
         "timeout_s": float(spec.timeout_s),
         "map": spec.map,
         "tcbf_model": spec.tcbf_model,
+        "dynamics_weights_sha256": spec.dynamics_weights_sha256,
         "start": None if tb.start is None else [float(v) for v in tb.start],
         "goal": None if tb.goal is None else [float(v) for v in tb.goal],
         "event": ERROR_EVENT,
@@ -501,7 +564,8 @@ def run_benchmark(
     t0 = time.perf_counter()
     path = Path(results_path)
     done = {r["key"]: r for r in load_records(path)}  # the last record of a key counts
-    todo = [s for s in specs if s.key not in done or done[s.key].get("event") == ERROR_EVENT]
+    found = {s.key: find_record(done, s) for s in specs}
+    todo = [s for s in specs if (found[s.key] or {}).get("event", ERROR_EVENT) == ERROR_EVENT]
     skipped = len(specs) - len(todo)
     errors: dict[str, str] = {}
     bar = None
@@ -553,5 +617,6 @@ def run_benchmark(
     finally:
         if bar is not None:
             bar.close()
-    records = [done[k] for k in keys if k in done]
+    latest = (done.get(s.key) or found[s.key] for s in specs)  # a record made before the keys changed: found
+    records = [r for r in latest if r is not None]
     return BenchmarkRun(records, len(todo), skipped, errors, time.perf_counter() - t0)
