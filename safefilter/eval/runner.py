@@ -191,9 +191,9 @@ class EpisodeSpec:
     def legacy_key(self) -> str | None:
         """The key of this spec in records made before the learned model's weights entered the keys.
 
-        Those records (no ``dynamics_weights_sha256`` field) were made with the learned forward
-        model of :data:`LEGACY_DYNAMICS_SHA256`, the only one shipped from 2026-12-12 until the
-        keys changed (2026-12-22); their key is this spec's fields without it. None for planners
+        Those records (no ``dynamics_weights_sha256`` field) are taken as made with the learned
+        forward model of :data:`LEGACY_DYNAMICS_SHA256`, the only one shipped from 2026-12-12 until
+        the keys changed (2026-12-22); their key is this spec's fields without it. None for planners
         that do not load the learned model (their key never changed) and once the shipped learned
         model is another one (then no old record matches: they are rerun).
         """
@@ -220,7 +220,8 @@ class EpisodeSpec:
 
 LEGACY_DYNAMICS_SHA256 = "b1a5e41642c1999f585c7544b0caa83c088bfbdb5fcb1fb05539df55d831b9ee"
 """sha256 of ``dynamics_default.safetensors`` as shipped on 2026-12-12 (commit 0fa39ab) and unchanged
-until the episode keys included it: what every record without a ``dynamics_weights_sha256`` was made with."""
+until the episode keys included it: what a record without a ``dynamics_weights_sha256`` is taken to be
+made with (the oldest were committed after it shipped; they do not name their model)."""
 
 
 def _hash(fields: dict[str, Any]) -> str:
