@@ -693,6 +693,9 @@ def main(argv: list[str] | None = None) -> None:
         "--sections", default="1,2,3,4,5,6,7,8,9", help="comma-separated section numbers to run (default: all)"
     )
     parser.add_argument("--onnx-dir", default=None, help="section 9: an existing `safefilter export --onnx` folder")
+    parser.add_argument(
+        "--tcbf-testbeds", type=int, default=2, help="sections 8 and 9: medium training testbeds driven (120 steps each)"
+    )
     args = parser.parse_args(argv)
     wanted = {int(k) for k in args.sections.split(",") if k.strip()}
     torch.set_num_threads(1)
@@ -723,7 +726,7 @@ def main(argv: list[str] | None = None) -> None:
             results["many_rows"] = bench_many_rows(n, args.seed)
         elif step in ("tcbf", "onnx"):
             if tcbf_cases is None:
-                tcbf_cases = tcbf_episode_cases(seed=args.seed)
+                tcbf_cases = tcbf_episode_cases(testbeds=args.tcbf_testbeds, seed=args.seed)
             if step == "tcbf":
                 results["tcbf"] = bench_tcbf(tcbf_cases, reps=max(1, n // 2000))
             else:
