@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -416,8 +417,14 @@ def bench_control_affine(n_iter: int, seed: int) -> dict:
         h = ((xt[None, :2] - ct) ** 2).sum(1) - 0.25
         torch.autograd.grad(h[0], xt)
 
-    own = SafetyFilter([disc_barrier(centre, 0.5, grad=True)], [0.0, -2.0], [1.0, 2.0])
+    own_bar = disc_barrier(centre, 0.5, grad=True)
+    own = SafetyFilter([own_bar], [0.0, -2.0], [1.0, 2.0])
     auto = SafetyFilter([disc_barrier(centre, 0.5, grad=False)], [0.0, -2.0], [1.0, 2.0])
+
+    def callables(i: int) -> None:
+        """What the user's h, grad_h, f and g cost at one state (every filter call makes these calls)."""
+        x = proj[i % 200][0]
+        own_bar._h(x), own_bar._grad_h(x), own_bar._f(x), own_bar._g(x)
     t = time_interleaved(
         dict(
             qp=lambda i: qp.solve_lists(P, rows[i % 200][2], rows[i % 200][0], rows[i % 200][1], lb, ub),
@@ -426,6 +433,7 @@ def bench_control_affine(n_iter: int, seed: int) -> dict:
             autograd_projected=lambda i: auto.filter(proj[i % 200][1], proj[i % 200][0]),
             autograd_passed=lambda i: auto.filter(passing[i % 200][1], passing[i % 200][0]),
             h_fwd_bwd=h_fwd_bwd,
+            callables=callables,
         ),
         max(500, n_iter // 2),
     )
@@ -451,7 +459,10 @@ def bench_many_rows(n_iter: int, seed: int) -> dict:
             share = float(np.mean([r.status is FilterStatus.PROJECTED for r in res]))
             fallbacks = sum(r.status not in (FilterStatus.PASSED, FilterStatus.PROJECTED) for r in res)
             t = time_each(lambda i: flt.filter(cases[i % 200][1], cases[i % 200][0]), count)
-            table[(m, solver)] = dict(t=stats(t), projected=share, fallbacks=fallbacks)
+            # the solver's own time inside those calls (the calls that solved a QP)
+            qp_s = [r.timings.qp_s for r in (flt.filter(u, x) for x, u in cases) if r.timings.qp_s > 0]
+            qp = stats(qp_s) if qp_s else (math.nan, math.nan)
+            table[(m, solver)] = dict(t=stats(t), projected=share, fallbacks=fallbacks, qp=qp)
     # 50 discs the old way: 50 scalar discrete-time FunctionBarriers (one unicycle step, autograd), and one vector
     centres = torch.as_tensor(all_centres[:50])
     cases = disc_cases(all_centres[:50], radius, 200, seed + 50)
@@ -790,6 +801,8 @@ def _report(results: dict) -> None:
         print("\n6. filter(), control-affine CBF (unicycle and a disc, one exact row; closed_form), interleaved")
         print(f"   closed-form QP alone:              {ca['qp'][0]:8.2f} / {ca['qp'][1]:8.2f}")
         print(f"   h forward + backward (torch):      {ca['h_fwd_bwd'][0]:8.2f} / {ca['h_fwd_bwd'][1]:8.2f}")
+        print(f"   the user's h, grad_h, f, g alone:  {ca['callables'][0]:8.2f} / {ca['callables'][1]:8.2f}   "
+              f"(QP + these: {qp + ca['callables'][0]:.1f} µs, the floor of a projecting call with grad_h)")
         for label, target in (("grad_h", 20), ("autograd", 80)):
             for case in ("projected", "passed"):
                 r = ca[f"{label}_{case}"]
@@ -806,7 +819,8 @@ def _report(results: dict) -> None:
                 r = mr["table"][(m, solver)]
                 cells.append(f"{r['t'][0]:8.1f} / {r['t'][1]:7.1f} ({r['projected']:.0%}; {r['fallbacks']})")
             print("   " + f"{solver:<20}" + "".join(f"{c:>24}" for c in cells))
-        print("   target: m = 50 ≤ 150 µs on osqp or clarabel")
+        print("   target: m = 50 ≤ 150 µs on osqp or clarabel; the solver's own time in those calls (median):")
+        print("   " + "".join(f"{s}: {mr['table'][(50, s)]['qp'][0]:.1f} µs   " for s in mr["solvers"][:3]))
         for k, label in (("scalar_50", "50 scalar FunctionBarriers (autograd, osqp)"),
                          ("vector_50", "one 50-row FunctionBarrier (autograd, osqp)")):
             r = mr["table"][k]
