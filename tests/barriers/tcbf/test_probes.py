@@ -44,12 +44,10 @@ def test_run_probes_judges_each_command_by_its_expectation():
 
 
 # --------------------------------------------------------------- the shipped model
-SHIPPED_FAILS: dict[str, str] = {
-    "ledge_15cm v=0.5 w=0": "v2 on all branch logs (2026-12-22) calls driving into the 15 cm ledge at 0.5 m/s "
-    "barely safe (h = +0.024; at 1 m/s it is unsafe): its zero level was calibrated on the selection testbeds, "
-    "not on the probes (MODEL_CARD.md)",
-}
-"""(probe, command) cases the shipped model is known to get wrong, with why; see MODEL_CARD.md."""
+SHIPPED_FAILS: dict[str, str] = {}
+"""(probe, command) cases the shipped model is known to get wrong, with why (a strict xfail each); see
+MODEL_CARD.md. Empty since 2026-12-22 (weight decay 1e-5): its predecessor, now ``tcbf_v2_all``, called
+driving into the 15 cm ledge at 0.5 m/s barely safe (h = +0.024)."""
 
 
 def _key(probe: str, v: float, omega: float) -> str:
