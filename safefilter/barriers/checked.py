@@ -71,10 +71,7 @@ def check_tensor_shape(barrier: Barrier, what: str, h: Any, shape: tuple[int, ..
 
 
 def _call(barrier: Barrier, what: str, fn: Callable[..., Any], *args: Any) -> Any:
-    """``fn(*args)``; any exception but a BarrierError becomes a BarrierError naming ``what``.
-
-    (The per-command calls below write this ``try`` out themselves, with :func:`_raised`:
-    one Python call less on the filter's hot path.)"""
+    """``fn(*args)``; any exception but a BarrierError becomes a BarrierError naming ``what``."""
     try:
         return fn(*args)
     except BarrierError:
@@ -133,12 +130,7 @@ def _value(barrier: Barrier, what: str, v: Any, rows: int | None) -> Any:
 
 def checked_h_now(barrier: Barrier, obs: Any, rows: int | None = None) -> Any:
     """``barrier.h_now(obs)`` as a finite float (or a finite (rows,) array for a vector barrier)."""
-    try:
-        v = barrier.h_now(obs)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _raised(barrier, "h_now", exc) from exc
+    v = _call(barrier, "h_now", barrier.h_now, obs)
     return _value(barrier, "h_now", v, rows)
 
 
@@ -158,13 +150,8 @@ def checked_h_now_batch(barrier: Barrier, obs: Any, batch: int, rows: int | None
 def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | None = None) -> tuple[Any, np.ndarray]:
     """``barrier.linearize(obs, u0)`` as (finite float, finite float64 (n,) gradient);
     ((rows,), (rows, n)) for a vector barrier."""
-    try:
-        lin = barrier.linearize(obs, u0)
-        value, grad = lin.value, lin.grad
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _raised(barrier, "linearize", exc) from exc
+    lin = _call(barrier, "linearize", barrier.linearize, obs, u0)
+    value, grad = lin.value, lin.grad
     value = _value(barrier, "linearize (value)", value, rows)
     gshape = u0.shape if rows is None else (rows, u0.shape[0])
     if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != gshape:
@@ -180,12 +167,7 @@ def checked_linearize(barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | No
 def checked_begin_linearize(barrier: Barrier, obs: Any, u0: np.ndarray, rows: int | None = None) -> LazyLinearization:
     """``barrier.begin_linearize(obs, u0)`` with a finite float value (a (rows,) array for a
     vector barrier; the gradient: :func:`checked_gradient`)."""
-    try:
-        lazy = barrier.begin_linearize(obs, u0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _raised(barrier, "h_next (begin_linearize)", exc) from exc
+    lazy = _call(barrier, "h_next (begin_linearize)", barrier.begin_linearize, obs, u0)
     if type(lazy) is not LazyLinearization:
         _check_lazy(barrier, lazy)
     lazy.value = _value(barrier, "h_next", lazy.value, rows)
@@ -200,12 +182,7 @@ def checked_begin_linearize_with_now(
     The default :meth:`~safefilter.barriers.Barrier.begin_linearize_with_now` makes two
     checked calls itself (h_now, then the lazy linearization), so its errors name those.
     """
-    try:
-        now, lazy = barrier.begin_linearize_with_now(obs, u0)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _raised(barrier, "begin_linearize_with_now", exc) from exc
+    now, lazy = _call(barrier, "begin_linearize_with_now", barrier.begin_linearize_with_now, obs, u0)
     if type(lazy) is not LazyLinearization:
         _check_lazy(barrier, lazy)
     lazy.value = _value(barrier, "h_next", lazy.value, rows)
@@ -228,12 +205,7 @@ def checked_begin_linearize_batch(
 
 def checked_gradient(barrier: Barrier, lazy: LazyLinearization, shape: tuple[int, ...]) -> np.ndarray:
     """The gradient of a lazy linearization as a finite float64 array of ``shape``."""
-    try:
-        grad = lazy.gradient()
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _raised(barrier, "the gradient of h_next", exc) from exc
+    grad = _call(barrier, "the gradient of h_next", lazy.gradient)
     if type(grad) is not np.ndarray or grad.dtype != np.float64 or grad.shape != shape:
         return _vector(barrier, "gradient", grad, shape)
     if len(shape) == 1:
@@ -265,13 +237,7 @@ def checked_linearize_batch(
 
 def checked_next(barrier: Barrier, obs: Any, u: np.ndarray, rows: int | None = None) -> Any:
     """``barrier.evaluate_next(obs, u)`` for one command (n,) as a finite float ((rows,) for a vector barrier)."""
-    try:
-        v = barrier.evaluate_next(obs, u)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _raised(barrier, "evaluate_next", exc) from exc
-    return _value(barrier, "evaluate_next", v, rows)
+    return _value(barrier, "evaluate_next", _call(barrier, "evaluate_next", barrier.evaluate_next, obs, u), rows)
 
 
 def checked_next_batch(barrier: Barrier, obs: Any, U: np.ndarray, rows: int | None = None) -> np.ndarray:
@@ -286,12 +252,7 @@ def checked_affine_rows(barrier: Any, obs: Any, rows: int, n: int) -> tuple[list
     Lists, not arrays: the exact-row path of the filter works on a few numbers and
     avoids numpy's per-call overhead.
     """
-    try:
-        h, A, c = barrier.affine_rows(obs)
-    except BarrierError:
-        raise
-    except Exception as exc:
-        raise _raised(barrier, "affine_rows", exc) from exc
+    h, A, c = _call(barrier, "affine_rows", barrier.affine_rows, obs)
     f64 = np.float64
     fast = (
         type(h) is np.ndarray

@@ -249,10 +249,11 @@ def _dynamics_weights_sha256() -> str | None:
     return _file_sha256(path if path.suffix == ".safetensors" else path.with_suffix(".safetensors"))
 
 
-def find_record(done: dict[str, dict[str, Any]], spec: EpisodeSpec) -> dict[str, Any] | None:
-    """The record of ``spec`` among ``done`` (key → last record of that key): by its key, or by its
-    :attr:`~EpisodeSpec.legacy_key` for a record made before the learned model entered the keys."""
-    rec = done.get(spec.key)
+def find_record(done: dict[str, dict[str, Any]], spec: EpisodeSpec, key: str | None = None) -> dict[str, Any] | None:
+    """The record of ``spec`` among ``done`` (key → last record of that key): by its key (``key``, when
+    the caller has computed ``spec.key`` already), or by its :attr:`~EpisodeSpec.legacy_key` for a
+    record made before the learned model entered the keys."""
+    rec = done.get(spec.key if key is None else key)
     if rec is None:
         legacy = spec.legacy_key
         if legacy is not None:
@@ -565,8 +566,8 @@ def run_benchmark(
     t0 = time.perf_counter()
     path = Path(results_path)
     done = {r["key"]: r for r in load_records(path)}  # the last record of a key counts
-    found = {s.key: find_record(done, s) for s in specs}
-    todo = [s for s in specs if (found[s.key] or {}).get("event", ERROR_EVENT) == ERROR_EVENT]
+    found = [find_record(done, s, k) for s, k in zip(specs, keys)]  # each key (two file hashes) computed once
+    todo = [s for s, r in zip(specs, found) if (r or {}).get("event", ERROR_EVENT) == ERROR_EVENT]
     skipped = len(specs) - len(todo)
     errors: dict[str, str] = {}
     bar = None
@@ -618,6 +619,6 @@ def run_benchmark(
     finally:
         if bar is not None:
             bar.close()
-    latest = (done.get(s.key) or found[s.key] for s in specs)  # a record made before the keys changed: found
+    latest = (done.get(k) or r for k, r in zip(keys, found))  # a record made before the keys changed: found
     records = [r for r in latest if r is not None]
     return BenchmarkRun(records, len(todo), skipped, errors, time.perf_counter() - t0)
