@@ -430,7 +430,11 @@ class TCBF(nn.Module):
             partly_unknown = torch.isnan(patch).flatten(1).any(dim=1)
             if patch.shape[0] == 1:  # one patch (the filter's case): no indexing
                 if bool(partly_unknown[0]):
-                    h = torch.minimum(h, self._h(torch.nan_to_num(patch, nan=cfg.ground_fill), u, attitude))
+                    h_flat = self._h(torch.nan_to_num(patch, nan=cfg.ground_fill), u, attitude)
+                    # the smaller of the two, as torch.minimum, but only its graph is kept: a gradient
+                    # then runs back through one network, not two (at an exact tie: through h alone)
+                    if bool(h_flat[0] < h[0]):
+                        h = h_flat
             elif bool(partly_unknown.any()):
                 idx = partly_unknown.nonzero().squeeze(1)
                 att = None if attitude is None else attitude[idx]

@@ -137,6 +137,25 @@ def test_unknown_cells_are_never_judged_safer_than_known_flat_for_any_weights(se
     assert torch.equal(raw(patch, u), m._h(patch, u))
 
 
+
+@pytest.mark.parametrize("seed", range(4))
+def test_one_partly_unknown_patch_takes_the_smaller_branch_with_its_value_and_gradient(seed):
+    # batch 1 (the filter's case) keeps only the chosen branch's graph; value and gradient must be
+    # torch.minimum's exactly (ties, where torch.minimum splits the gradient, have measure zero)
+    m = _model(seed)
+    patch, u = _inputs(m.config, 1, seed=seed + 10)
+    patch[:, 60:, :] = float("nan")
+    flat = torch.nan_to_num(patch, nan=m.config.ground_fill)
+    p1, u1 = patch.clone().requires_grad_(True), u.clone().requires_grad_(True)
+    g1 = torch.autograd.grad(m(p1, u1).sum(), (p1, u1))
+    p2, u2 = patch.clone().requires_grad_(True), u.clone().requires_grad_(True)
+    f2 = torch.nan_to_num(p2, nan=m.config.ground_fill)
+    ref = torch.minimum(m._h(p2, u2), m._h(f2, u2))
+    g2 = torch.autograd.grad(ref.sum(), (p2, u2))
+    assert torch.equal(m(patch, u), ref.detach())
+    assert torch.equal(m(patch, u), torch.minimum(m._h(patch, u), m._h(flat, u)))
+    assert torch.equal(g1[0], g2[0]) and torch.equal(g1[1], g2[1])
+
 @pytest.mark.parametrize("head", sorted(HEADS))
 def test_command_changes_h(head):
     m = _model(6, head=head)
