@@ -2,7 +2,8 @@
 
 Reads the records that ``benchmarks/results/table1_v2/run_eval.sh`` wrote (``set1``, ``set2``,
 ``set3``: eval seeds 10000-10009, 10010-10019, 10020-10029 of low, medium and high) and writes
-``benchmarks/results/table1_v2/results.md`` (every figure of the Table I v2 sections of README.md
+``benchmarks/results/table1_v2/results.md`` (with the sets' ``diagnosis.json`` from ``safefilter
+diagnose``, summed; every figure of the Table I v2 sections of README.md
 and docs/benchmarks.md) and ``success_by_set.png``. Nothing is run: the numbers are the records'.
 
 Run ``python benchmarks/table1_v2.py [--dir benchmarks/results/table1_v2]``.
@@ -11,11 +12,13 @@ Run ``python benchmarks/table1_v2.py [--dir benchmarks/results/table1_v2]``.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from safefilter.eval.diagnose import EpisodeDiagnosis, cause_table, closed_loop_table
 from safefilter.eval.metrics import OVERALL, GroupStats, aggregate
 from safefilter.eval.planners import PLANNER_ORDER
 from safefilter.eval.records import load_records
@@ -41,6 +44,17 @@ def load_sets(root: Path) -> dict[str, list[dict[str, Any]]]:
         path = root / name / "episodes.jsonl"
         if path.exists():
             out[name] = list({r["key"]: r for r in load_records(path)}.values())
+    return out
+
+
+def load_diagnoses(root: Path, sets: Sequence[str]) -> list[EpisodeDiagnosis] | None:
+    """The diagnoses ``safefilter diagnose`` wrote for every set (None unless every set has them)."""
+    out = []
+    for name in sets:
+        path = root / name / "diagnosis.json"
+        if not path.exists():
+            return None
+        out += [EpisodeDiagnosis(**d) for d in json.loads(path.read_text())]
     return out
 
 
@@ -110,6 +124,9 @@ def targets(
     worse = []
     for name, s in by_set.items():
         for d in ("medium", "high"):
+            if any((q, d) not in s for q in ("tcbf", "tal", "mppi")):
+                worse.append(f"{name} {d}: not run yet")
+                continue
             mine = s[("tcbf", d)].successes
             for other in ("tal", "mppi"):
                 if mine < s[(other, d)].successes:
@@ -209,6 +226,18 @@ def main(argv: list[str] | None = None) -> None:
         lines += ["## The targets", "", "| target | reached | met |", "|---|---|---|"]
         lines += [f"| {what} | {got} | {'yes' if ok else 'no'} |" for what, got, ok in targets(stats, by_set)]
         lines.append("")
+    diagnoses = load_diagnoses(args.dir, list(sets))
+    if diagnoses is not None:
+        lines += [
+            "## Why the episodes ended (`safefilter diagnose` on each set, summed)",
+            "",
+            cause_table(diagnoses, planners),
+            "",
+            "Barrier verdicts against the episodes' own look-ahead labels:",
+            "",
+            closed_loop_table(diagnoses, planners),
+            "",
+        ]
     text = "\n".join(lines)
     (args.dir / "results.md").write_text(text)
     if not args.no_plot:
