@@ -27,6 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DIR = ROOT / "benchmarks" / "results" / "table1_v2"
 SETS = ("set1", "set2", "set3")
 DIFFICULTIES = ("low", "medium", "high")
+NATURAL = "natural"  # run_natural.sh: hills, side_slope, ridges, eval seeds 10000-10009 of each
+NATURAL_FAMILIES = ("hills", "side_slope", "ridges")
 
 # The paper's Table I (simulation rows; real world, high difficulty), from ../shared/seed: success,
 # traversal time [s], mean roll, mean pitch [rad]. The paper's TAL is the role of `tal` here.
@@ -66,27 +68,37 @@ def _time(g: GroupStats) -> str:
     return "—" if g.time_mean is None else f"{g.time_mean:.2f} ± {g.time_std:.2f}"
 
 
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
 def _f3(x: float | None) -> str:
     return "—" if x is None else f"{x:.3f}"
 
 
-def combined_table(stats: Mapping[tuple[str, str], GroupStats], planners: Sequence[str]) -> list[str]:
-    """Success per difficulty and overall over every set, events, time, attitude; the paper's beside."""
-    lines = [
-        "| planner | low | medium | high | **overall** | rollover | immobilized | timeout | off-map | error "
-        "| time to goal [s] | mean roll / pitch [rad] | paper: success | paper: time [s] | paper: roll / pitch "
-        "| paper: real world, high |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+def combined_table(
+    stats: Mapping[tuple[str, str], GroupStats],
+    planners: Sequence[str],
+    difficulties: Sequence[str] = DIFFICULTIES,
+    paper: bool = True,
+) -> list[str]:
+    """Success per difficulty and overall, events, time, attitude; the paper's Table I beside (``paper``)."""
+    head = ["planner", *difficulties, "**overall**", "rollover", "immobilized", "timeout", "off-map", "error"]
+    head += ["time to goal [s]", "mean roll / pitch [rad]"]
+    if paper:
+        head += ["paper: success", "paper: time [s]", "paper: roll / pitch", "paper: real world, high"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for p in planners:
         g = stats[(p, OVERALL)]
-        per = [_frac(stats[(p, d)]) if (p, d) in stats else "—" for d in DIFFICULTIES]
-        paper = PAPER.get(p, ("—",) * 5)
-        lines.append(
-            f"| `{p}` | {' | '.join(per)} | **{g.success_rate:.1%}** ({_frac(g)}) | {g.rollovers} | {g.immobilized} "
-            f"| {g.timeouts} | {g.off_map} | {g.errors} | {_time(g)} | {_f3(g.roll_mean)} / {_f3(g.pitch_mean)} "
-            f"| {paper[0]} | {paper[1]} | {paper[2]} / {paper[3]} | {paper[4]} |"
+        per = [_frac(stats[(p, d)]) if (p, d) in stats else "—" for d in difficulties]
+        row = (
+            f"| `{p}` | {' | '.join(per)} | **{_pct(g.success_rate)}** ({_frac(g)}) | {g.rollovers} | {g.immobilized} "
+            f"| {g.timeouts} | {g.off_map} | {g.errors} | {_time(g)} | {_f3(g.roll_mean)} / {_f3(g.pitch_mean)} |"
         )
+        if paper:
+            ref = PAPER.get(p, ("—",) * 5)
+            row += f" {ref[0]} | {ref[1]} | {ref[2]} / {ref[3]} | {ref[4]} |"
+        lines.append(row)
     return lines
 
 
@@ -106,14 +118,20 @@ def per_set_table(by_set: Mapping[str, Mapping[tuple[str, str], GroupStats]], pl
 
 
 def targets(
-    stats: Mapping[tuple[str, str], GroupStats], by_set: Mapping[str, Mapping[tuple[str, str], GroupStats]]
+    stats: Mapping[tuple[str, str], GroupStats],
+    by_set: Mapping[str, Mapping[tuple[str, str], GroupStats]],
+    hard: Sequence[str] = ("medium", "high"),
 ) -> list[tuple[str, str, bool]]:
-    """(target, what was reached, met) for the Table I v2 issue's targets over the sets."""
+    """(target, what was reached, met) for the Table I v2 issue's targets over the sets.
+
+    ``hard`` are the difficulties on which `tcbf` must match both `tal` and `mppi` in every set
+    (medium and high for the rock sets, every family for the natural set).
+    """
     t = stats[("tcbf", OVERALL)]
     out = [
         (
             "`tcbf` ≥ 85 % success, 0 rollovers, 0 off-map ends",
-            f"{t.success_rate:.1%}, {t.rollovers} rollover(s), {t.off_map} off-map",
+            f"{_pct(t.success_rate)}, {t.rollovers} rollover(s), {t.off_map} off-map",
             t.success_rate >= 0.85 and t.rollovers == 0 and t.off_map == 0,
         )
     ]
@@ -123,7 +141,7 @@ def targets(
         out.append((f"`tcbf` ≥ +15 points over `{other}` overall", f"{gap:+.1f} points", gap >= 15 - 1e-9))
     worse = []
     for name, s in by_set.items():
-        for d in ("medium", "high"):
+        for d in hard:
             if any((q, d) not in s for q in ("tcbf", "tal", "mppi")):
                 worse.append(f"{name} {d}: not run yet")
                 continue
@@ -133,7 +151,7 @@ def targets(
                     worse.append(f"{name} {d} vs `{other}` ({mine} < {s[(other, d)].successes})")
     out.append(
         (
-            "`tcbf` ≥ both `tal` and `mppi` on medium and on high in every set",
+            f"`tcbf` ≥ both `tal` and `mppi` on {' and on '.join(hard)} in every set",
             "every set" if not worse else "behind on " + "; ".join(worse),
             not worse,
         )
@@ -152,11 +170,40 @@ def targets(
     out.append(
         (
             "`tcbf_planner` ≥ `tal`",
-            f"{tp.success_rate:.1%} vs {tal.success_rate:.1%}",
+            f"{_pct(tp.success_rate)} vs {_pct(tal.success_rate)}",
             tp.success_rate >= tal.success_rate,
         )
     )
     return out
+
+
+def natural_section(root: Path) -> list[str]:
+    """The natural-terrain set's table and targets (nothing when ``root/natural`` has no records yet)."""
+    path = root / NATURAL / "episodes.jsonl"
+    if not path.exists():
+        return []
+    recs = list({r["key"]: r for r in load_records(path)}.values())
+    planners = [p for p in PLANNER_ORDER if any(r["planner"] == p for r in recs)]
+    planners += sorted({r["planner"] for r in recs} - set(planners))
+    stats = aggregate(recs, planners=planners)
+    lines = [
+        "## Natural terrain (hills, side slopes, ridges; eval seeds 10000-10009 of each; `run_natural.sh`)",
+        "",
+        f"{len(recs)} episodes, the same planners and models as the rock sets.",
+        "",
+        *combined_table(stats, planners, NATURAL_FAMILIES, paper=False),
+        "",
+    ]
+    needed = [(p, OVERALL) for p in ("tcbf", "tal", "mppi", "tcbf_planner")]
+    if all(k in stats for k in needed):
+        lines += ["Targets on the natural set:", "", "| target | reached | met |", "|---|---|---|"]
+        got = targets(stats, {NATURAL: stats}, hard=NATURAL_FAMILIES)
+        lines += [f"| {what} | {reached} | {'yes' if ok else 'no'} |" for what, reached, ok in got]
+        lines.append("")
+    diag = load_diagnoses(root, [NATURAL])
+    if diag is not None:
+        lines += ["Why the natural episodes ended (`safefilter diagnose`):", "", cause_table(diag, planners), ""]
+    return lines
 
 
 def plot(by_set: Mapping[str, Mapping[tuple[str, str], GroupStats]], planners: Sequence[str], path: Path) -> None:
@@ -238,6 +285,7 @@ def main(argv: list[str] | None = None) -> None:
             closed_loop_table(diagnoses, planners),
             "",
         ]
+    lines += natural_section(args.dir)
     text = "\n".join(lines)
     (args.dir / "results.md").write_text(text)
     if not args.no_plot:
