@@ -1,8 +1,9 @@
 """How the shipped T-CBF's value changes with speed on planar side slopes, and what the one-step
 condition would allow.
 
-A diagnostic for the natural-terrain timeouts of Table I v2 (docs/benchmarks.md, "Natural terrain"):
-the filter held the robot at a crawl on side slopes it called safe. For planar cross slopes (the
+A contrast for the natural-terrain timeouts of Table I v2 (docs/benchmarks.md, "Natural terrain"),
+where the barrier called driving at speed unsafe on the testbeds' slopes (see
+``benchmarks/replay_filter_step.py``). For planar cross slopes (the
 probes' patch geometry, :mod:`safefilter.barriers.tcbf.probes`; the shipped model has no attitude
 input) it prints h(patch, (v, 0)) over v, then the ramp the *true* one-step condition
 ``h(v_next) ≥ (1 − γ)·h(v_prev)`` allows from a crawl (each step the fastest v on a 0.01 m/s grid that
