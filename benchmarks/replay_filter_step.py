@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 import safefilter.eval.runner as runner
-from safefilter.eval.testbeds import generated_testbeds
+from safefilter.eval.testbeds import TestbedSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "benchmarks" / "results" / "table1_v2" / "natural" / "episodes.jsonl"
@@ -65,8 +65,8 @@ def replay(record: dict[str, Any], steps: list[int]) -> tuple[dict[str, Any], di
         holder["filter"] = safety_filter
         return controller, safety_filter
 
-    difficulty, seed = record["testbed"].rsplit("-", 1)
-    tb = next(t for t in generated_testbeds(int(seed) - 10_000 + 1, (difficulty,)) if t.seed == int(seed))
+    difficulty, seed = record["difficulty"], int(record["seed"])
+    tb = TestbedSpec(record["testbed"], difficulty, seed, {"kind": "generated", "difficulty": difficulty, "seed": seed})
     spec = runner.EpisodeSpec(record["planner"], tb, max(steps) / 10.0 + 0.5, record["map"], record["tcbf_model"])
     runner.build_planner = capturing_build
     try:
@@ -86,9 +86,11 @@ def main(argv: list[str] | None = None) -> None:
     steps = sorted(int(s) for s in args.steps.split(","))
     record = find_record(args.records, args.planner, args.testbed)
     out, captured, safety_filter = replay(record, steps)
-    n = len(out["trace"]["command"])
+    n = min(len(out["trace"]["command"]), len(record["trace"]["command"]))
     same = all(np.allclose(out["trace"]["command"][i], record["trace"]["command"][i], atol=1e-3) for i in range(n))
     print(f"{args.planner} on {args.testbed}: replayed {n} steps; commands equal to the record's: {same}")
+    if not captured:
+        raise SystemExit(f"the episode ended after {len(out['trace']['command'])} steps, before steps {steps}")
     barrier = safety_filter.barriers[0]
 
     def h_next(obs: Any, u: Any) -> float:
