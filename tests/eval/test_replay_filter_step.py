@@ -2,23 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
 
-
-def _module():
-    spec = importlib.util.spec_from_file_location("replay_filter_step", REPO / "benchmarks" / "replay_filter_step.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_a_recorded_tcbf_episode_replays_exactly_and_reports_its_steps(tmp_path, capsys):
+def test_a_recorded_tcbf_episode_replays_exactly_and_reports_its_steps(tmp_path, capsys, benchmark_script):
     pytest.importorskip("mujoco")
     pytest.importorskip("gymnasium")
     from safefilter.barriers.tcbf.io import default_model_path
@@ -31,7 +20,7 @@ def test_a_recorded_tcbf_episode_replays_exactly_and_reports_its_steps(tmp_path,
     record = run_episode_spec(EpisodeSpec("tcbf", tb, timeout_s=0.6))
     path = tmp_path / "episodes.jsonl"
     path.write_text(json.dumps(record) + "\n")
-    mod = _module()
+    mod = benchmark_script("replay_filter_step")
 
     out, captured, safety_filter = mod.replay(record, [1, 3])
     n = len(record["trace"]["command"])

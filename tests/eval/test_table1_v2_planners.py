@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -107,14 +106,7 @@ def test_planner_as_recorded_builds_the_old_configuration_under_the_old_name():
     assert pl.PLANNERS["tcbf"] is original and pl.planner_version("tcbf") == 2
 
 
-def _reproduce_module():
-    spec = importlib.util.spec_from_file_location("reproduce_records", REPO / "benchmarks" / "reproduce_records.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_reproduce_records_reruns_an_old_tcbf_record_as_tcbf_analytic(tmp_path, capsys):
+def test_reproduce_records_reruns_an_old_tcbf_record_as_tcbf_analytic(tmp_path, capsys, benchmark_script):
     pytest.importorskip("mujoco")
     pytest.importorskip("gymnasium")
     from safefilter.eval.benchmark import deterministic_view
@@ -130,7 +122,7 @@ def test_reproduce_records_reruns_an_old_tcbf_record_as_tcbf_analytic(tmp_path, 
     assert "planner_version" not in old or old["planner_version"] == 1
     path = tmp_path / "episodes.jsonl"
     path.write_text(json.dumps(old) + "\n")
-    mod = _reproduce_module()
+    mod = benchmark_script("reproduce_records")
     assert mod.current_planner(old) == "tcbf_analytic"
     assert mod.main([str(path), "--planners", "tcbf_analytic"]) == 0
     out = capsys.readouterr().out
