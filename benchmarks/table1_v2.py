@@ -39,14 +39,22 @@ PAPER = {
 }
 
 
+def _records(path: Path) -> list[dict[str, Any]]:
+    """The records of one ``episodes.jsonl`` (the last record of a key counts)."""
+    return list({r["key"]: r for r in load_records(path)}.values())
+
+
+def _planners(records: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The records' planners, Table I's order first."""
+    names = {r["planner"] for r in records}
+    return [p for p in PLANNER_ORDER if p in names] + sorted(names - set(PLANNER_ORDER))
+
+
 def load_sets(root: Path) -> dict[str, list[dict[str, Any]]]:
-    """The records of each set folder that exists (the last record of a key counts)."""
-    out = {}
-    for name in SETS:
-        path = root / name / "episodes.jsonl"
-        if path.exists():
-            out[name] = list({r["key"]: r for r in load_records(path)}.values())
-    return out
+    """The records of each set folder that exists."""
+    return {
+        name: _records(root / name / "episodes.jsonl") for name in SETS if (root / name / "episodes.jsonl").exists()
+    }
 
 
 def load_diagnoses(root: Path, sets: Sequence[str]) -> list[EpisodeDiagnosis] | None:
@@ -182,9 +190,8 @@ def natural_section(root: Path) -> list[str]:
     path = root / NATURAL / "episodes.jsonl"
     if not path.exists():
         return []
-    recs = list({r["key"]: r for r in load_records(path)}.values())
-    planners = [p for p in PLANNER_ORDER if any(r["planner"] == p for r in recs)]
-    planners += sorted({r["planner"] for r in recs} - set(planners))
+    recs = _records(path)
+    planners = _planners(recs)
     stats = aggregate(recs, planners=planners)
     lines = [
         "## Natural terrain (hills, side slopes, ridges; eval seeds 10000-10009 of each; `run_natural.sh`)",
@@ -244,8 +251,7 @@ def main(argv: list[str] | None = None) -> None:
     if not sets:
         raise SystemExit(f"no set folders with episodes.jsonl in {args.dir}")
     every = [r for recs in sets.values() for r in recs]
-    planners = [p for p in PLANNER_ORDER if any(r["planner"] == p for r in every)]
-    planners += sorted({r["planner"] for r in every} - set(planners))
+    planners = _planners(every)
     stats = aggregate(every, planners=planners)
     by_set = {name: aggregate(recs, planners=planners) for name, recs in sets.items()}
     n_tb = len({r["testbed"] for r in every})
