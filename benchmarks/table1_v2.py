@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -185,6 +186,40 @@ def targets(
     return out
 
 
+def failure_table(sets: Mapping[str, Sequence[Mapping[str, Any]]], planner: str = "tcbf") -> list[str]:
+    """One row per failed episode of ``planner``: what its nominal planner and its filter did (from the traces).
+
+    "changed": the episode's interventions over its steps; "last 10 s": the last 100 control steps;
+    medians over the whole episode; "last 3 s": the last 30 steps.
+    """
+    lines = [
+        "| set | testbed | event | `tal` alone | changed | last 10 s: nominal \\|v\\| < 0.05 / projected or relaxed "
+        "| median nominal v / \\|v\\| sent [m/s] | median h_now | last 3 s: h_now < 0 / sent ≥ 0.99 m/s (relaxed) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, recs in sets.items():
+        tal = {r["testbed"]: r["event"] for r in recs if r["planner"] == "tal"}
+        for r in recs:
+            if r["planner"] != planner or r["success"]:
+                continue
+            t = r["trace"]
+            nominal, sent, status = t["nominal"], t["command"], t["status"]
+            h = next(iter(t["h_now"].values()))
+            n = len(sent)
+            last, end = range(max(0, n - 100), n), range(max(0, n - 30), n)
+            stopped = sum(abs(nominal[i][0]) < 0.05 for i in last)
+            changed = sum(status[i] in ("projected", "relaxed") for i in last)
+            fast = [i for i in end if sent[i][0] >= 0.99]
+            lines.append(
+                f"| {name} | {r['testbed']} | {r['event']} | {tal.get(r['testbed'], '—')} "
+                f"| {r['interventions'] / max(1, r['steps']):.0%} | {stopped}/{len(last)} / {changed}/{len(last)} "
+                f"| {statistics.median(u[0] for u in nominal):.2f} / {statistics.median(abs(u[0]) for u in sent):.3f} "
+                f"| {statistics.median(h):+.2f} | {sum(h[i] < 0 for i in end)}/{len(end)} / {len(fast)} "
+                f"({sum(status[i] == 'relaxed' for i in fast)}) |"
+            )
+    return lines
+
+
 def natural_section(root: Path) -> list[str]:
     """The natural-terrain set's table and targets (nothing when ``root/natural`` has no records yet)."""
     path = root / NATURAL / "episodes.jsonl"
@@ -210,6 +245,12 @@ def natural_section(root: Path) -> list[str]:
     diag = load_diagnoses(root, [NATURAL])
     if diag is not None:
         lines += ["Why the natural episodes ended (`safefilter diagnose`):", "", cause_table(diag, planners), ""]
+    lines += [
+        "`tcbf`'s failed episodes on the natural set (see `failure_table`):",
+        "",
+        *failure_table({NATURAL: recs}),
+        "",
+    ]
     return lines
 
 
@@ -291,6 +332,7 @@ def main(argv: list[str] | None = None) -> None:
             closed_loop_table(diagnoses, planners),
             "",
         ]
+    lines += ["## `tcbf`'s failed episodes (see `failure_table`)", "", *failure_table(sets), ""]
     lines += natural_section(args.dir)
     text = "\n".join(lines)
     (args.dir / "results.md").write_text(text)
