@@ -546,6 +546,7 @@ def bench_tcbf(cases: list[tuple], reps: int) -> dict:
     box = ((-0.8, -1.5), (1.0, 1.5))
     bar = TCBFBarrier(load_default())
     flt = SafetyFilter([bar], *box, on_infeasible="slack")
+    guarded = SafetyFilter([TCBFBarrier.from_file()], *box, on_infeasible="slack")  # as shipped: with its guard
     obs = [TerrainObservation(state=s, heightmap=hm, last_command=lc, dt=dt) for _, s, hm, lc, dt in cases]
     inputs = []
     for o in obs:
@@ -579,6 +580,15 @@ def bench_tcbf(cases: list[tuple], reps: int) -> dict:
 
         return fn
 
+    def call_guarded(numpy_guard: bool) -> Callable[[int], object]:
+        def fn(i: int) -> None:
+            k = i % len(obs)
+            obs[k].cache.clear()
+            TCBFBarrier.numpy_guard = numpy_guard
+            guarded.filter(cases[k][0], obs[k])
+
+        return fn
+
     def net_fwd_bwd(i: int) -> None:
         patch, u, att = inputs[i % len(inputs)]
         p, uu = patch.clone().requires_grad_(True), u.clone().requires_grad_(True)
@@ -603,11 +613,19 @@ def bench_tcbf(cases: list[tuple], reps: int) -> dict:
         torch.autograd.grad = real_grad  # type: ignore[assignment]
     statuses.clear()
     times = time_interleaved(
-        {"reuse": call(True), "plain": call(False), "net_fwd_bwd": net_fwd_bwd, "net_fwd": net_fwd},
+        {
+            "reuse": call(True),
+            "plain": call(False),
+            "guard_numpy": call_guarded(True),
+            "guard_torch": call_guarded(False),
+            "net_fwd_bwd": net_fwd_bwd,
+            "net_fwd": net_fwd,
+        },
         count=reps * len(obs),
         warmup=10,
     )
     SingleEvaluator.reuse_verify = True
+    TCBFBarrier.numpy_guard = True
     share = {k: {s: v.count(s) / len(v) for s in set(v)} for k, v in statuses.items()}
     return {k: stats(v) for k, v in times.items()} | {"passes": count_of, "n_obs": len(obs), "statuses": share}
 
@@ -837,6 +855,9 @@ def _report(results: dict) -> None:
             hn, bw = t["passes"][key == "reuse"]
             print(f"   filter(), {label:<27} {t[key][0]:9.1f} / {t[key][1]:9.1f}   ({t[key][0] / ref:5.2f}× the network's "
                   f"fwd+bwd; h_next {hn:.2f}, backward {bw:.2f} per call, h_now besides)")
+        for key, label in (("guard_torch", "with its guard, checked in torch"), ("guard_numpy", "with its guard (NumPy twin)")):
+            print(f"   filter(), {label:<33} {t[key][0]:9.1f} / {t[key][1]:9.1f}   ({t[key][0] / ref:5.2f}× the network's "
+                  "fwd+bwd; TCBFBarrier.from_file(), as the benchmarks run it)")
         print("   targets: ≤ 2000 µs and ≤ 2.5× the network's fwd+bwd")
     if "onnx" in results:
         o = results["onnx"]

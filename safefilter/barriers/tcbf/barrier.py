@@ -79,7 +79,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -90,7 +90,7 @@ from safefilter.barriers.base import Barrier
 from safefilter.barriers.observation import TerrainObservation
 from safefilter.barriers.tcbf.guard import PatchGuard
 from safefilter.barriers.tcbf.network import TCBF
-from safefilter.barriers.tcbf.onnx_geometry import reachable_crop
+from safefilter.barriers.tcbf.onnx_geometry import guard_flags, reachable_crop
 from safefilter.dynamics.heightfield import HeightField
 from safefilter.dynamics.kinodynamic import KinodynamicModel
 from safefilter.errors import ConfigError, InputError
@@ -186,6 +186,7 @@ class TCBFBarrier(Barrier):
         if guard is not None and not isinstance(guard, PatchGuard):
             raise ConfigError(f"guard must be a PatchGuard or None, got {type(guard).__name__}")
         self.guard = guard
+        self._guard_limits: tuple[Any, dict] | None = None  # (the guard, its limits for the NumPy twin)
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ConfigError(f"horizon must be an integer ≥ 1, got {horizon!r}")
         self.horizon = horizon
@@ -257,9 +258,7 @@ class TCBFBarrier(Barrier):
             patch = torch.where(valid, vals - state[2], self._nan)  # the observation's state is finite
             h_now = float(self.model(patch, u_last, state[3:5][None])[0])
             guard = self.guard
-            flagged = guard is not None and (
-                guard.rejects(obs) or bool(guard.flags(patch, state[3:5][None], self.patch_spec)[0])
-            )
+            flagged = guard is not None and (guard.rejects(obs) or bool(self._flags(patch, state[3:5][None])[0]))
         if flagged:
             h_now = min(h_now, -self.guard.unsafe_value)  # type: ignore[union-attr]
         prep = _Prepared(map_tensor, hf, state, state[2], z_stay, h_now, flagged)
@@ -294,14 +293,33 @@ class TCBFBarrier(Barrier):
         patches = torch.where(valid, vals - z_ref[:, None, None], self._nan)
         h = self.model(patches, U, nxt[:, 3:5])
         if self.guard is not None:
-            flags = self.guard.flags(patches, None, self.patch_spec, at_pose=False)
             if prep.flagged:
-                flags = torch.ones_like(flags)
+                flags = torch.ones(h.shape, dtype=torch.bool)
+            else:
+                flags = self._flags(patches.detach(), None)
             if bool(flags.any()):
                 h = torch.where(flags, torch.minimum(h, torch.full_like(h, -self.guard.unsafe_value)), h)
         if N > 1:
             h = h.reshape(N, B).amin(dim=0)
         return h.reshape(batch)
+
+    numpy_guard = True
+    """Class switch: a float32 barrier checks its guard with the NumPy twin of :meth:`PatchGuard.flags`
+    (:func:`~safefilter.barriers.tcbf.onnx_geometry.guard_flags`: the same float32 arithmetic, the same
+    flags, a fraction of the time at batch 1); False uses the torch guard (tests compare both ways)."""
+
+    def _flags(self, patches: torch.Tensor, attitude: torch.Tensor | None) -> torch.Tensor:
+        """(B,) bool: the guard flags the patches (B, rows, cols) without graph; ``attitude`` (B, 2) at the
+        current pose (every check), None at predicted poses (impulse, plateau, clipped)."""
+        guard, at_pose = self.guard, attitude is not None
+        assert guard is not None
+        if self.numpy_guard and self.dtype == torch.float32:
+            if self._guard_limits is None or self._guard_limits[0] is not guard:
+                self._guard_limits = (guard, asdict(guard))
+            att = None if attitude is None else attitude.numpy()
+            limits = self._guard_limits[1]
+            return torch.from_numpy(guard_flags(limits, patches.numpy(), att, self.patch_spec, at_pose=at_pose))
+        return guard.flags(patches, attitude, self.patch_spec, at_pose=at_pose)
 
     def _step(self, state: torch.Tensor, U: torch.Tensor, hf: HeightField, dt: float) -> torch.Tensor:
         """The dynamics model's next states (B, 6) for states (B, 6) and commands (B, 2) of the barrier's dtype."""

@@ -249,44 +249,48 @@ def patches_dot(
 
 
 # ---------------------------------------------------------------------- the input guard
-def _impulse_share(P: np.ndarray, tol: float) -> np.ndarray:
-    known = ~np.isnan(P)
+# guard.py's statistics with the same float32 arithmetic (shares: int counts divided in float32), written
+# for batch 1 (the barrier's case): every 8-neighbour max/min as 3-wide maxima of rows, the plateau once
+# for both of its checks, counts without an axis for one patch, the lower median by partition.
+
+
+def _count_rows(a: np.ndarray) -> np.ndarray:
+    """(B,) int64: True cells per patch of a (B, ...) bool array."""
+    if a.shape[0] == 1:
+        return np.array([np.count_nonzero(a)], dtype=np.int64)
+    return np.count_nonzero(a.reshape(a.shape[0], -1), axis=1).astype(np.int64)
+
+
+def _impulse_share(P: np.ndarray, tol: float, known: np.ndarray, n_known: np.ndarray) -> np.ndarray:
     B, R, C = P.shape
     hi = np.full((B, R + 2, C + 2), -np.inf, dtype=P.dtype)
     lo = np.full((B, R + 2, C + 2), np.inf, dtype=P.dtype)
-    hi[:, 1:-1, 1:-1] = np.where(known, P, -np.inf)
-    lo[:, 1:-1, 1:-1] = np.where(known, P, np.inf)
-    nb_max = np.full(P.shape, -np.inf, dtype=P.dtype)
-    nb_min = np.full(P.shape, np.inf, dtype=P.dtype)
-    for dr in (0, 1, 2):
-        for dc in (0, 1, 2):
-            if (dr, dc) != (1, 1):
-                np.maximum(nb_max, hi[:, dr : dr + R, dc : dc + C], out=nb_max)
-                np.minimum(nb_min, lo[:, dr : dr + R, dc : dc + C], out=nb_min)
-    with np.errstate(invalid="ignore"):
-        spike = ((P - nb_max > F32(tol)) | (nb_min - P > F32(tol))) & known
-    return spike.reshape(B, -1).sum(1).astype(F32) / np.maximum(known.reshape(B, -1).sum(1), 1).astype(F32)
+    np.copyto(hi[:, 1:-1, 1:-1], P, where=known)
+    np.copyto(lo[:, 1:-1, 1:-1], P, where=known)
+    # the 8 neighbours: the rows above and below (3 wide) and the left and right cells
+    h3 = np.maximum(np.maximum(hi[:, :, :-2], hi[:, :, 1:-1]), hi[:, :, 2:])
+    l3 = np.minimum(np.minimum(lo[:, :, :-2], lo[:, :, 1:-1]), lo[:, :, 2:])
+    nb_max = np.maximum(np.maximum(h3[:, :-2], h3[:, 2:]), np.maximum(hi[:, 1:-1, :-2], hi[:, 1:-1, 2:]))
+    nb_min = np.minimum(np.minimum(l3[:, :-2], l3[:, 2:]), np.minimum(lo[:, 1:-1, :-2], lo[:, 1:-1, 2:]))
+    spike = ((P - nb_max > F32(tol)) | (nb_min - P > F32(tol))) & known
+    return _count_rows(spike).astype(F32) / np.maximum(n_known, 1).astype(F32)
 
 
-def _top_plateau(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _top_plateau(
+    P: np.ndarray, known: np.ndarray, n_known: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """guard.py's ``_top_plateau``: plateau mask (B, R, C), top (B,), use (B,), plateau share (B,)."""
     B = P.shape[0]
-    flat = P.reshape(B, -1)
-    known = ~np.isnan(flat)
-    n = known.sum(1)
-    top = np.where(known, flat, -np.inf).max(1)
-    srt = np.sort(flat, axis=1)  # NaN last
-    med = np.where(n > 0, srt[np.arange(B), np.maximum(n - 1, 0) // 2], np.nan)  # torch: the lower median
-    with np.errstate(invalid="ignore"):
-        plateau = (P >= (top - F32(1e-4))[:, None, None]) & ~np.isnan(P)
-        at_top = plateau.reshape(B, -1).sum(1).astype(F32) / np.maximum(n, 1).astype(F32)
-        use = np.isfinite(top) & (top - med > F32(0.01))
+    top = np.where(known, P, -np.inf).reshape(B, -1).max(1)
+    med = np.full(B, np.nan, dtype=P.dtype)  # torch's nanmedian: the lower of the two middle values
+    for i in range(B):
+        k = int(n_known[i])
+        if k:
+            med[i] = np.partition(P[i][known[i]], (k - 1) // 2)[(k - 1) // 2]
+    plateau = (P >= (top - F32(1e-4))[:, None, None]) & known
+    at_top = _count_rows(plateau).astype(F32) / np.maximum(n_known, 1).astype(F32)
+    use = np.isfinite(top) & (top - med > F32(0.01))
     return plateau, top, use, at_top
-
-
-def _plateau_share(P: np.ndarray) -> np.ndarray:
-    _, _, use, at_top = _top_plateau(P)
-    return np.where(use, at_top, F32(0.0))
 
 
 _EDGES = (  # (this cell, its 4-neighbour): below, above, right, left (as in guard.py)
@@ -297,19 +301,19 @@ _EDGES = (  # (this cell, its 4-neighbour): below, above, right, left (as in gua
 )
 
 
-def _clipped_share(P: np.ndarray, edge_tol: float) -> np.ndarray:
-    plateau, top, use, at_top = _top_plateau(P)
-    known = ~np.isnan(P)
+def _clipped_share(
+    P: np.ndarray, edge_tol: float, known: np.ndarray, plateau: np.ndarray, top: np.ndarray, at_top: np.ndarray
+) -> np.ndarray:
     B = P.shape[0]
     edges = np.zeros(B, dtype=np.int64)
     steep = np.zeros(B, dtype=np.int64)
+    off = ~plateau & known  # known cells off the plateau
+    low = top[:, None, None] - P > F32(edge_tol)  # more than edge_tol below the top
     for a, b in _EDGES:
-        pair = plateau[a] & ~plateau[b] & known[b]
-        edges += pair.reshape(B, -1).sum(1)
-        with np.errstate(invalid="ignore"):
-            steep += (pair & (top[:, None, None] - P[b] > F32(edge_tol))).reshape(B, -1).sum(1)
-    share = at_top * (steep.astype(F32) / np.maximum(edges, 1).astype(F32))
-    return np.where(use, share, F32(0.0))
+        pair = plateau[a] & off[b]
+        edges += _count_rows(pair)
+        steep += _count_rows(pair & low[b])
+    return at_top * (steep.astype(F32) / np.maximum(edges, 1).astype(F32))
 
 
 def _footprint(P: np.ndarray, attitude: np.ndarray, spec: PatchSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -345,11 +349,15 @@ def guard_flags(
     given and not None; ``clip_edge_tol`` defaults to 3 mm); at the pose, ``attitude`` (B, 2)
     (roll, pitch) [rad] is the measured attitude."""
     P = np.asarray(patches, dtype=F32)
-    flags = (_impulse_share(P, limits["impulse_tol"]) > F32(limits["max_impulse"])) | (
-        _plateau_share(P) > F32(limits["max_plateau"])
-    )
-    if limits.get("max_clipped") is not None:
-        flags = flags | (_clipped_share(P, limits.get("clip_edge_tol", 0.003)) > F32(limits["max_clipped"]))
+    with np.errstate(invalid="ignore"):
+        known = P == P
+        n_known = _count_rows(known)
+        flags = _impulse_share(P, limits["impulse_tol"], known, n_known) > F32(limits["max_impulse"])
+        plateau, top, use, at_top = _top_plateau(P, known, n_known)
+        flags |= np.where(use, at_top, F32(0.0)) > F32(limits["max_plateau"])
+        if limits.get("max_clipped") is not None:
+            clipped = _clipped_share(P, limits.get("clip_edge_tol", 0.003), known, plateau, top, at_top)
+            flags |= np.where(use, clipped, F32(0.0)) > F32(limits["max_clipped"])
     if at_pose:
         assert attitude is not None
         tilt, h = _footprint(P, attitude, spec)

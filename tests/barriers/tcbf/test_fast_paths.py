@@ -197,3 +197,41 @@ def test_a_new_barrier_never_reads_a_freed_barriers_cache_entries():
         assert torch.equal(second.h_next(obs, U), expected)
         obs.cache.clear()
     assert reused > 0  # the case the test is about did happen
+
+
+def test_the_numpy_guard_gives_the_torch_guards_values_and_gradients(monkeypatch):
+    """``TCBFBarrier.numpy_guard``: the guard checked by its NumPy twin gives the torch guard's flags, so
+    the same h_now, h_next and gradients, bit for bit; on a map with speckle ahead of the robot both a
+    flagged current patch and flagged predicted patches (of an unflagged current one) occur."""
+    from safefilter.barriers.tcbf.barrier import guard_path
+    from safefilter.barriers.tcbf.guard import PatchGuard
+    from safefilter.barriers.tcbf.io import default_model_path
+
+    rng = np.random.default_rng(3)
+    h = 0.03 * np.sin(np.arange(300) * 0.05)[:, None] * np.ones((1, 200)) + 0.002 * rng.standard_normal((300, 200))
+    h[150:, :] += rng.uniform(-0.2, 0.2, (150, 200)) * (rng.random((150, 200)) < 0.02)  # speckle beyond x = 1.2 m
+    h[60:80, 90:110] = np.nan
+    hm = HeightMap(h, 0.008)
+    guard = PatchGuard.load(guard_path(default_model_path()))
+    commands = torch.tensor([[1.0, 0.0], [0.5, 1.0], [0.0, 0.0], [-0.8, -1.5], [1.0, 1.5]], dtype=torch.float32)
+    seen = {"now": 0, "clean": 0, "next": 0, "next clean": 0}
+    for x in np.linspace(0.2, 1.3, 12):
+        out = {}
+        for fast in (True, False):
+            monkeypatch.setattr(TCBFBarrier, "numpy_guard", fast)
+            bar = TCBFBarrier(load_default(), guard=guard)
+            obs = TerrainObservation(
+                state=np.array([x, 0.8, 0.0, 0.0, 0.0, 0.05]), heightmap=hm, last_command=np.array([0.5, 0.0]), dt=0.1
+            )
+            u = commands.clone().requires_grad_(True)
+            hn = bar.h_next(obs, u)
+            (g,) = torch.autograd.grad(hn.sum(), u)
+            out[fast] = (bar.h_now(obs), hn.detach(), g, bar._prepare(obs).flagged)
+        (a_now, a_next, a_g, a_flag), (b_now, b_next, b_g, b_flag) = out[True], out[False]
+        assert a_now == b_now and a_flag == b_flag, x
+        assert torch.equal(a_next, b_next) and torch.equal(a_g, b_g), x
+        seen["now" if a_flag else "clean"] += 1
+        if not a_flag:
+            seen["next"] += int((a_next <= -guard.unsafe_value).sum())
+            seen["next clean"] += int((a_next > -guard.unsafe_value).sum())
+    assert all(v > 0 for v in seen.values()), seen
