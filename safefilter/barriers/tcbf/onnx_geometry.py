@@ -27,7 +27,7 @@ last bit); the agreement is measured in ``tests/barriers/tcbf/test_onnx_export.p
 from __future__ import annotations
 
 import math
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -316,13 +316,22 @@ def _clipped_share(
     return at_top * (steep.astype(F32) / np.maximum(edges, 1).astype(F32))
 
 
-def _footprint(P: np.ndarray, attitude: np.ndarray, spec: PatchSpec) -> tuple[np.ndarray, np.ndarray]:
+@lru_cache(maxsize=8)
+def _footprint_design(spec: PatchSpec) -> tuple[slice, slice, np.ndarray]:
+    """Rows and columns of the cells under the robot and their design matrix (cells, 3) of (1, s, l) [m]
+    (read-only; guard.py's ``_footprint``)."""
     s, lat = spec.along(), spec.across()
     rows = np.flatnonzero(np.abs(s) <= 0.5 * V4W.wheelbase)
     cols = np.flatnonzero(np.abs(lat) <= 0.5 * V4W.track)
     rs, cs = slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
     S, L = np.meshgrid(s[rs], lat[cs], indexing="ij")
     X = np.stack([np.ones(S.size), S.ravel(), L.ravel()], axis=1).astype(F32)
+    X.flags.writeable = False
+    return rs, cs, X
+
+
+def _footprint(P: np.ndarray, attitude: np.ndarray, spec: PatchSpec) -> tuple[np.ndarray, np.ndarray]:
+    rs, cs, X = _footprint_design(spec)
     B = P.shape[0]
     Z = P[:, rs, cs].reshape(B, -1)
     w = (~np.isnan(Z)).astype(F32)
