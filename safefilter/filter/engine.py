@@ -99,12 +99,20 @@ class SingleEvaluator:
     command, the kept graph gives the gradient with one backward pass and the point
     is not evaluated a second time. Own-gradient barriers are evaluated without
     gradient there (their linearization is eager, so keeping it would cost more).
+
+    Every value column it computed (and the one the filter gives it with :meth:`remember`,
+    h_next at ū) is kept for the call: :meth:`verify` and :meth:`evaluate` at a command
+    already evaluated return it without calling the barriers (the slack policy's answer is
+    often ū itself, the QP's answer after a restart sometimes too).
     """
 
-    __slots__ = ("barriers", "obs", "sizes", "vector", "seconds", "_kept_u", "_kept")
+    __slots__ = ("barriers", "obs", "sizes", "vector", "seconds", "_kept_u", "_kept", "_memo")
 
     reuse_verify = True
     """Class switch of the kept verify graph (tests compare both ways)."""
+
+    reuse_values = True
+    """Class switch of the per-call value memo (tests compare both ways)."""
 
     def __init__(self, barriers: Sequence[Any], obs: Any, sizes: Sequence[int | None] | None = None) -> None:
         self.barriers = barriers
@@ -114,6 +122,17 @@ class SingleEvaluator:
         self.seconds = 0.0
         self._kept_u: np.ndarray | None = None
         self._kept: list = []
+        self._memo: dict[bytes, np.ndarray] = {}
+
+    def remember(self, u: np.ndarray, column: np.ndarray) -> None:
+        """Keep the values (m, 1) of every barrier at the command u (n,), evaluated by the caller."""
+        if self.reuse_values:
+            self._memo[np.asarray(u, dtype=np.float64).tobytes()] = column.copy()
+
+    def _known(self, u: np.ndarray) -> np.ndarray | None:
+        """A copy of the kept values (m, 1) at u (callers may write to it), or None."""
+        known = self._memo.get(u.tobytes()) if self.reuse_values else None
+        return None if known is None else known.copy()
 
     def _column(self, vals: list) -> np.ndarray:
         """Per-barrier values (floats, or (r,) arrays of vector barriers) as one (m, 1) column."""
@@ -139,15 +158,21 @@ class SingleEvaluator:
             n = U.shape[1]
             V = np.concatenate([np.reshape(v, -1) for v, _ in lins]) if lins else np.empty(0)
             G = np.concatenate([np.reshape(g, (-1, n)) for _, g in lins]) if lins else np.empty((0, n))
-            return V[:, None], G[:, None, :]
-        return np.array([[v] for v, _ in lins]), np.array([[g] for _, g in lins])
+            V, G = V[:, None], G[:, None, :]
+        else:
+            V, G = np.array([[v] for v, _ in lins]), np.array([[g] for _, g in lins])
+        self.remember(u, V)
+        return V, G
 
     def verify(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Values (m, 1) at U (1, n), keeping the autograd barriers' graphs for a linearization there."""
         if not self.reuse_verify:
             return self.evaluate(rows, U)
-        t = perf_counter()
         u = U[0]
+        known = self._known(u)
+        if known is not None:
+            return known
+        t = perf_counter()
         obs = self.obs
         vals: list = []
         kept: list[Any] = []
@@ -161,13 +186,18 @@ class SingleEvaluator:
                 kept.append(lz)
         self._kept_u, self._kept = u.copy(), kept
         out = self._column(vals)
+        self.remember(u, out)
         self.seconds += perf_counter() - t
         return out
 
     def evaluate(self, rows: np.ndarray, U: np.ndarray) -> np.ndarray:
+        known = self._known(U[0])
+        if known is not None:
+            return known
         t = perf_counter()
         vals = [checked_next(bar, self.obs, U[0], r) for bar, r in zip(self.barriers, self.sizes)]
         out = self._column(vals)
+        self.remember(U[0], out)
         self.seconds += perf_counter() - t
         return out
 

@@ -418,6 +418,8 @@ class SafetyFilter:
         thr_v0 = np.array([thr, V0]).T  # (m, 2): the thresholds and the first values, one array
         thr_a = thr_v0[:, :1]
         ev = SingleEvaluator(barriers, obs, rows)
+        if lazies is not None:  # h_next(ū) is known: no pass evaluates it again
+            ev.remember(ubar, thr_v0[:, 1:])
         run = run_cuts(
             ev,
             self._solver,

@@ -106,3 +106,35 @@ def test_own_gradient_barriers_are_not_linearized_at_the_check(monkeypatch):
         projected += res.status is FilterStatus.PROJECTED
         state = unicycle_step(state, res.u, 0.05)
     assert projected > 10
+
+
+@pytest.mark.parametrize("policy", ["brake", "slack"])
+def test_values_kept_for_the_call_give_the_same_answers_with_fewer_evaluations(monkeypatch, policy):
+    """``SingleEvaluator.reuse_values``: a command evaluated once in a call (ū, a linearization point, a
+    verified answer) is not evaluated again. A barrier that asks for more speed than the box allows
+    makes the slack policy's answer ū itself (v on its bound, ω untouched): its h_next is known."""
+    rng = np.random.default_rng(5)
+    cases = [(float(rng.uniform(-0.6, 0.6)), np.array([rng.uniform(-1, 1), rng.uniform(-1.5, 1.5)])) for _ in range(80)]
+    cases += [(0.0, np.array([1.0, w])) for w in rng.uniform(-1.5, 1.5, 10)]
+    out, calls = {}, {}
+    for reuse in (False, True):
+        monkeypatch.setattr(SingleEvaluator, "reuse_values", reuse)
+        flt, counted = _filters(policy)
+        fast = _Counted(lambda obs, u: u[..., 0] - 1.2)
+        demanding = SafetyFilter(
+            [FunctionBarrier(h_now=lambda o: -0.1, h_next=fast, gamma=0.1, name="fast")],
+            [-1.0, -1.5],
+            [1.0, 1.5],
+            on_infeasible=policy,
+        )
+        out[reuse] = [flt.filter(u, off) for off, u in cases] + [demanding.filter(u, 0.0) for _, u in cases[-10:]]
+        calls[reuse] = sum(c.calls for c in counted) + fast.calls
+    for plain, fast in zip(out[False], out[True]):
+        assert fast.status is plain.status and fast.n_linearizations == plain.n_linearizations
+        np.testing.assert_array_equal(fast.u, plain.u)
+        assert fast.h_next == plain.h_next and fast.active == plain.active and fast.slack == plain.slack
+    if policy == "slack":
+        assert all(np.array_equal(r.u, u) for r, (_, u) in zip(out[True][-10:], cases[-10:]))  # the answer is ū
+        assert calls[True] <= calls[False] - 10  # ... and it was not evaluated again
+    else:
+        assert calls[True] <= calls[False]
