@@ -535,9 +535,11 @@ def tcbf_episode_cases(steps: int = 120, testbeds: int = 2, seed: int = 0) -> li
 
 def bench_tcbf(cases: list[tuple], reps: int) -> dict:
     """filter() of the shipped T-CBF on fresh observations (the cache emptied before each call), with
-    the verify pass keeping its graph (today) and without (every evaluation anew), interleaved with
-    the network's own forward + backward at batch 1 (gradients w.r.t. the patch and u, as in the
-    filter, where the patch depends on u) on the patches of the same observations."""
+    the verify pass keeping its graph and the call's values kept (today) and without either (every
+    evaluation anew), and as ``TCBFBarrier.from_file()`` builds it (with the guard file beside the
+    model; its guard checked by the NumPy twin, today, and in torch), interleaved with the network's
+    own forward + backward at batch 1 (gradients w.r.t. the patch and u, as in the filter, where the
+    patch depends on u) on the patches of the same observations."""
     from safefilter.barriers.observation import TerrainObservation
     from safefilter.barriers.tcbf import TCBFBarrier, load_default
     from safefilter.filter.engine import SingleEvaluator
@@ -574,7 +576,7 @@ def bench_tcbf(cases: list[tuple], reps: int) -> dict:
         def fn(i: int) -> None:
             k = i % len(obs)
             obs[k].cache.clear()
-            SingleEvaluator.reuse_verify = reuse
+            SingleEvaluator.reuse_verify = SingleEvaluator.reuse_values = reuse
             r = flt.filter(cases[k][0], obs[k])
             statuses.setdefault(reuse, []).append(r.status.value)
 
@@ -624,7 +626,7 @@ def bench_tcbf(cases: list[tuple], reps: int) -> dict:
         count=reps * len(obs),
         warmup=10,
     )
-    SingleEvaluator.reuse_verify = True
+    SingleEvaluator.reuse_verify = SingleEvaluator.reuse_values = True
     TCBFBarrier.numpy_guard = True
     share = {k: {s: v.count(s) / len(v) for s in set(v)} for k, v in statuses.items()}
     return {k: stats(v) for k, v in times.items()} | {"passes": count_of, "n_obs": len(obs), "statuses": share}
@@ -851,7 +853,7 @@ def _report(results: dict) -> None:
               f"testbeds; slack policy; {shares}), interleaved, µs median / p99")
         print(f"   network forward, batch 1:            {t['net_fwd'][0]:9.1f} / {t['net_fwd'][1]:9.1f}")
         print(f"   network forward + backward (patch, u): {ref:7.1f} / {t['net_fwd_bwd'][1]:9.1f}")
-        for key, label in (("plain", "every evaluation anew"), ("reuse", "verify pass keeps its graph")):
+        for key, label in (("plain", "every evaluation anew"), ("reuse", "verify graph and values kept")):
             hn, bw = t["passes"][key == "reuse"]
             print(f"   filter(), {label:<27} {t[key][0]:9.1f} / {t[key][1]:9.1f}   ({t[key][0] / ref:5.2f}× the network's "
                   f"fwd+bwd; h_next {hn:.2f}, backward {bw:.2f} per call, h_now besides)")
