@@ -9,7 +9,7 @@ across machines.
 
 Run ``python benchmarks/performance_table.py [--n-iter N] [--no-docs] [--keep-tcbf]`` (a few
 minutes on one core; ``--n-iter 1000`` for a quick look). ``--keep-tcbf`` measures every row but
-the T-CBF one, which it copies from the table it replaces (the header then gives that row's date).
+the T-CBF ones, which it copies from the table it replaces (the header then gives their date).
 """
 
 from __future__ import annotations
@@ -32,17 +32,17 @@ DOCS = ROOT / "docs" / "benchmarks.md"
 START, END = "<!-- performance-table:start -->", "<!-- performance-table:end -->"
 
 
-TCBF_ROW = "| `filter()`, shipped T-CBF"
+TCBF_ROWS = ("| `filter()`, shipped T-CBF", "| `filter()`, the same with its input guard")
 
 
 def kept_tcbf_row(path: Path = OUT) -> tuple[str, str]:
-    """The T-CBF row of the table in ``path`` and the date it was measured (``--keep-tcbf``)."""
+    """The T-CBF rows of the table in ``path`` (one text) and the date they were measured (``--keep-tcbf``)."""
     text = path.read_text() if path.exists() else ""
-    row = next((line for line in text.splitlines() if line.startswith(TCBF_ROW)), None)
+    rows = [line for line in text.splitlines() if line.startswith(TCBF_ROWS)]
     date = re.search(r" on (\d{4}-\d{2}-\d{2}),", text)
-    if row is None or date is None:
+    if not rows or date is None:
         raise SystemExit(f"--keep-tcbf: no T-CBF row (and date) in {path}; run without --keep-tcbf")
-    return row, date.group(1)
+    return "\n".join(rows), date.group(1)
 
 
 def rows(n_iter: int, seed: int, *, tcbf: bool = True) -> list[tuple[str, float, str, float | None, str]]:
@@ -77,13 +77,18 @@ def rows(n_iter: int, seed: int, *, tcbf: bool = True) -> list[tuple[str, float,
              f"backward {h_now_next[1]:.2f} per call)", tc["reuse"][0],
              f"the network's fwd + bwd at batch 1 ({net:.0f} µs)", tc["reuse"][0] / net, "≤ 2000 µs and ≤ 2.5×")
         )
+        out.append(
+            ("`filter()`, the same with its input guard (`TCBFBarrier.from_file()`, as the benchmarks run it)",
+             tc["guard_numpy"][0], f"the network's fwd + bwd at batch 1 ({net:.0f} µs)", tc["guard_numpy"][0] / net,
+             "≤ 2000 µs and ≤ 2.5×")
+        )
     return out
 
 
 def table(data: list[tuple[str, float, str, float | None, str]], n_iter: int, kept: tuple[str, str] | None = None) -> str:
-    """The markdown table; ``kept``: a T-CBF row (and its date) copied from an earlier run."""
+    """The markdown table; ``kept``: the T-CBF rows (and their date) copied from an earlier run."""
     flag = " --keep-tcbf" if kept else ""
-    also = f"; the T-CBF row is kept from the run of {kept[1]}" if kept else ""
+    also = f"; the T-CBF rows are kept from the run of {kept[1]}" if kept else ""
     head = [
         f"Measured by `python benchmarks/performance_table.py --n-iter {n_iter}{flag}` on "
         f"{time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, {torch.get_num_threads()} "
