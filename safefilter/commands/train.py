@@ -52,6 +52,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rank-weight", type=float, default=0.0, help="weight of the command-ranking term over commands branched from one state (default 0: off)")
     p.add_argument("--rank-margin", type=float, default=0.1, help="margin of the ranking term (default 0.1)")
     p.add_argument("--next-weight", type=float, default=0.0, help="weight of the safe/unsafe terms on the t+1 pair (default 0: off)")
+    p.add_argument("--repeat", default="", metavar="NAME=K,...", help="oversample training samples by difficulty: each sample of NAME counts K times per epoch (e.g. medium=2,high=2; default: every sample once)")
     p.add_argument("--workers", type=int, default=1, help="processes rebuilding patches from branch logs (default 1)")
     p.add_argument("--baseline-model", type=Path, default=None, help="a saved T-CBF (.json) scored on the same held-out and test samples, for comparison (e.g. the shipped model)")
     p.add_argument("--name", default="tcbf", help="file name of the T-CBF model (default tcbf)")
@@ -148,6 +149,23 @@ def _sources(full, sample_source, held: list[int]) -> dict:
     return out
 
 
+def _repeat_arg(text: str) -> dict[str, int]:
+    """``--repeat`` as a dict: ``"medium=2,high=2"`` -> ``{"medium": 2, "high": 2}`` (ConfigError on bad text)."""
+    from safefilter.errors import ConfigError
+
+    out: dict[str, int] = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        name, sep, k = part.partition("=")
+        try:
+            times = int(k)
+        except ValueError:
+            times = 0
+        if not sep or not name.strip() or times < 1:
+            raise ConfigError(f"--repeat takes NAME=K pairs with integer K >= 1, got {part!r}")
+        out[name.strip()] = times
+    return out
+
+
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
@@ -215,6 +233,7 @@ def _run(args: argparse.Namespace) -> int:
         rank_weight=args.rank_weight,
         rank_margin=args.rank_margin,
         next_weight=args.next_weight,
+        repeat=_repeat_arg(args.repeat),
     )
     result = train_tcbf(train_ds, select_ds if select_ds is not None else val_ds, config, progress=not args.no_progress)
     model = result.model

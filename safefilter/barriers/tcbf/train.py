@@ -103,6 +103,11 @@ class TrainConfig:
     next_weight : float
         Weight of safe / unsafe hinge terms on the t+1 pair ``(patch_next, u_next)`` with
         ``next_unsafe`` (the pair the filter evaluates as ``h_next``; ≥ 0, 0 leaves them out).
+    repeat : dict of str to int
+        Oversampling by difficulty: each training sample of a difficulty named here appears that
+        many times per epoch (whole branched states together; ≥ 1; not named: once). Nothing is
+        copied; the epoch's order runs over the repeated indices. Empty (default): every sample
+        once, the same order as without the option.
     """
 
     epochs: int = 150
@@ -119,8 +124,14 @@ class TrainConfig:
     rank_weight: float = 0.0
     rank_margin: float = 0.1
     next_weight: float = 0.0
+    repeat: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.repeat, dict) or not all(
+            isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v >= 1
+            for k, v in self.repeat.items()
+        ):
+            raise ConfigError(f"TrainConfig.repeat must map difficulty names to integers ≥ 1, got {self.repeat!r}")
         if self.select not in SELECTIONS:
             raise ConfigError(f"TrainConfig.select must be one of {sorted(SELECTIONS)}, got {self.select!r}")
         for name in ("epochs", "batch_size"):
@@ -442,6 +453,36 @@ def _hinge(x: torch.Tensor) -> torch.Tensor:
     return torch.relu(x).mean() if x.numel() else x.sum()
 
 
+def repeated_samples(
+    ds: TransitionDataset, group: torch.Tensor, repeat: dict[str, int]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The epoch's sample indices (N',) and their group ids (N',) with ``repeat`` (TrainConfig):
+    the k-th copy of a state is a group of its own (ids offset by k · groups). Without repeats:
+    ``arange(n)`` and ``group`` itself."""
+    n = len(ds)
+    if not repeat:
+        return torch.arange(n), group
+    names = ds.metadata.difficulty_names
+    unknown = sorted(set(repeat) - set(names))
+    if unknown:
+        raise ConfigError(
+            f"TrainConfig.repeat names difficulties the data does not have: {unknown} (it has {list(names)})"
+        )
+    per_code = np.ones(len(names), dtype=np.int64)
+    for name, k in repeat.items():
+        per_code[names.index(name)] = k
+    times = per_code[np.asarray(ds.difficulty, dtype=np.int64)]
+    n_groups = int(group.max()) + 1 if n else 0
+    index, groups = [], []
+    for k in range(int(times.max()) if n else 0):
+        sel = np.flatnonzero(times > k)
+        index.append(sel)
+        groups.append(group.numpy()[sel] + k * n_groups)
+    if not index:
+        return torch.arange(0), group[:0]
+    return torch.from_numpy(np.concatenate(index)), torch.from_numpy(np.concatenate(groups))
+
+
 def _order(n: int, group: torch.Tensor, by_group: bool, gen: torch.Generator) -> torch.Tensor:
     """An epoch's sample order: a permutation, or whole groups in a random order (for the ranking term)."""
     perm = torch.randperm(n, generator=gen)
@@ -709,20 +750,23 @@ def _train(
         val = _Tensors.of(val_ds, device, dtype) if val_ds is not None and len(val_ds) else None
         opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
         best_score, best_epoch, best_state = -math.inf, 0, None
-        n = len(train_ds)
+        index, group = repeated_samples(train_ds, train.group.cpu(), config.repeat)
+        index = index.to(device)
+        n = len(index)
         bar = tqdm(range(1, config.epochs + 1), desc="train T-CBF", unit="epoch", disable=not progress)
         for epoch in bar:
             t0 = time.perf_counter()
             model.train()
-            perm = _order(n, train.group, config.rank_weight > 0, gen).to(device)
+            perm = _order(n, group, config.rank_weight > 0, gen).to(device)
             if config.rank_weight > 0:
-                group_flip = torch.rand(int(train.group.max()) + 1, generator=gen) < 0.5
+                group_flip = torch.rand(int(group.max()) + 1, generator=gen) < 0.5
             sums: dict[str, float] = {}
             for start in range(0, n, config.batch_size):
-                idx = perm[start : start + config.batch_size]
+                pos = perm[start : start + config.batch_size]
+                idx = index[pos]
                 flip = None
                 if config.mirror and config.rank_weight > 0:  # a whole state is mirrored or not: pairs stay pairs
-                    flip = group_flip[train.group[idx].cpu()].to(device)
+                    flip = group_flip[group[pos.cpu()]].to(device)
                 elif config.mirror:
                     flip = (torch.rand(len(idx), generator=gen) < 0.5).to(device)
                 total, parts = _batch_loss(model, train, idx, config, flip)

@@ -259,3 +259,53 @@ def test_tradeoff_curve_is_exact_for_a_constant_barrier():
     assert curve.at_false_safe(0.05) == (0.31, 0.5)
     with pytest.raises(InputError):
         tradeoff_curve(_constant_model(0.3), ds.subset(~ds.label_unsafe))
+
+
+def test_repeat_oversamples_a_difficulty_by_whole_states():
+    from dataclasses import replace
+
+    from safefilter.barriers.tcbf.train import repeated_samples
+
+    ds = _branched(12)
+    names = ds.metadata.difficulty_names
+    ds = replace(ds, difficulty=np.where(np.arange(len(ds)) < 16, 1, 2).astype(np.int8))  # 4 states each of two
+    group = torch.from_numpy(state_groups(ds))
+    index, g = repeated_samples(ds, group, {})
+    assert torch.equal(index, torch.arange(len(ds))) and torch.equal(g, group)
+    index, g = repeated_samples(ds, group, {names[1]: 3})
+    counts = np.bincount(index.numpy(), minlength=len(ds))
+    assert counts[:16].tolist() == [3] * 16 and counts[16:].tolist() == [1] * (len(ds) - 16)
+    # every copy of a state is a state of its own, and keeps the state's samples together
+    pairs = {(int(i), int(k)) for i, k in zip(index, g)}
+    assert len({k for _, k in pairs}) == 4 * 3 + (len(ds) - 16) // 4
+    for k in {k for _, k in pairs}:
+        members = sorted(i for i, kk in pairs if kk == k)
+        assert len(members) == 4 and len({int(group[i]) for i in members}) == 1
+    with pytest.raises(ConfigError, match="does not have"):
+        repeated_samples(ds, group, {"moon": 2})
+    for bad in ({"medium": 0}, {"medium": 1.5}, {"medium": True}, ["medium"]):
+        with pytest.raises(ConfigError, match="repeat"):
+            TrainConfig(repeat=bad)
+
+
+def test_training_with_repeats_of_one_is_training_without_and_repeats_change_it():
+    train = _branched(24, seed=0)
+    names = train.metadata.difficulty_names
+    cfg = TrainConfig(epochs=2, lr=3e-3, batch_size=16, seed=0, num_threads=1, rank_weight=1.0)
+    plain = train_tcbf(train, None, cfg, progress=False).model.state_dict()
+    ones = TrainConfig(**{**cfg.__dict__, "repeat": {n: 1 for n in names}})
+    same = train_tcbf(train, None, ones, progress=False).model.state_dict()
+    assert all(torch.equal(plain[k], same[k]) for k in plain)
+    twice = TrainConfig(**{**cfg.__dict__, "repeat": {names[int(train.difficulty[0])]: 2}})
+    other = train_tcbf(train, None, twice, progress=False).model.state_dict()
+    assert not all(torch.equal(plain[k], other[k]) for k in plain)
+    assert TrainConfig.from_dict(twice.to_dict()) == twice
+
+
+def test_the_repeat_option_of_safefilter_train_parses_name_k_pairs():
+    from safefilter.commands.train import _repeat_arg
+
+    assert _repeat_arg("") == {} and _repeat_arg("medium=2, high=3") == {"medium": 2, "high": 3}
+    for bad in ("medium", "medium=0", "=2", "medium=x"):
+        with pytest.raises(ConfigError, match="--repeat"):
+            _repeat_arg(bad)
