@@ -63,7 +63,10 @@ At the current pose all of the guard's checks run, with the measured attitude (a
 the observation's own record: ``obs.map_age`` and ``obs.pose_jump``, :meth:`PatchGuard.rejects`), and a
 flag there marks the whole observation (``h_now`` and every ``h_next``); at a predicted pose only the
 impulse, plateau and clipped checks run (the patch alone). :meth:`TCBFBarrier.from_file` loads the
-guard written beside the model (``<model>.guard.json``) when there is one.
+guard written beside the model (``<model>.guard.json``) when there is one. The checks read the patch
+values without graph; a float32 barrier runs them with the guard's NumPy twin
+(:func:`~safefilter.barriers.tcbf.onnx_geometry.guard_flags`, the same flags as
+:meth:`PatchGuard.flags`, about a quarter of its time at batch 1).
 
 γ and the control period
 ------------------------
