@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -362,7 +363,11 @@ class _Tensors:
     @classmethod
     def of(cls, ds: TransitionDataset, device: torch.device, dtype: torch.dtype) -> _Tensors:
         def t(a: np.ndarray, dt: torch.dtype | None = dtype) -> torch.Tensor:
-            return torch.tensor(np.asarray(a), dtype=dt, device=device)
+            # the dataset's own (read-only) memory where dtype and device allow: training never writes to
+            # these tensors, and a copy of the patches would double the largest allocation of a run
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+                return torch.as_tensor(np.asarray(a), dtype=dt, device=device)
 
         return cls(
             patch_t=t(ds.patch_t),
