@@ -66,7 +66,7 @@ impulse, plateau and clipped checks run (the patch alone). :meth:`TCBFBarrier.fr
 guard written beside the model (``<model>.guard.json``) when there is one. The checks read the patch
 values without graph; a float32 barrier runs them with the guard's NumPy twin
 (:func:`~safefilter.barriers.tcbf.onnx_geometry.guard_flags`, the same flags as
-:meth:`PatchGuard.flags`, about a quarter of its time at batch 1).
+:meth:`PatchGuard.flags`, in a fraction of its time at batch 1).
 
 γ and the control period
 ------------------------
