@@ -100,8 +100,8 @@ class SingleEvaluator:
     is not evaluated a second time. Own-gradient barriers are evaluated without
     gradient there (their linearization is eager, so keeping it would cost more).
 
-    Every value column it computed (and the one the filter gives it with :meth:`remember`,
-    h_next at ū) is kept for the call: :meth:`verify` and :meth:`evaluate` at a command
+    With an autograd barrier among them, every value column it computed (and the one the
+    filter gives it with :meth:`remember`, h_next at ū) is kept for the call: :meth:`verify` and :meth:`evaluate` at a command
     already evaluated return it without calling the barriers (the slack policy's answer is
     often ū itself, the QP's answer after a restart sometimes too).
     """
@@ -122,16 +122,18 @@ class SingleEvaluator:
         self.seconds = 0.0
         self._kept_u: np.ndarray | None = None
         self._kept: list = []
-        self._memo: dict[bytes, np.ndarray] = {}
+        # own-gradient barriers are re-evaluated in microseconds: a memo would cost more than it saves
+        autograd = any(not getattr(b, "own_gradient", False) for b in barriers)
+        self._memo: dict[bytes, np.ndarray] | None = {} if self.reuse_values and autograd else None
 
     def remember(self, u: np.ndarray, column: np.ndarray) -> None:
         """Keep the values (m, 1) of every barrier at the command u (n,), evaluated by the caller."""
-        if self.reuse_values:
+        if self._memo is not None:
             self._memo[np.asarray(u, dtype=np.float64).tobytes()] = column.copy()
 
     def _known(self, u: np.ndarray) -> np.ndarray | None:
         """A copy of the kept values (m, 1) at u (callers may write to it), or None."""
-        known = self._memo.get(u.tobytes()) if self.reuse_values else None
+        known = self._memo.get(u.tobytes()) if self._memo is not None else None
         return None if known is None else known.copy()
 
     def _column(self, vals: list) -> np.ndarray:
