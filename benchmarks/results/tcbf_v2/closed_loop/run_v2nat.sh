@@ -1,14 +1,5 @@
 #!/bin/bash
-# Session 11: the candidate tcbf_v2_nat (train_v2nat.sh) on the shipping gate's 34 training-split testbeds
-# (run_candidate.sh's: rocks offset 100 x4, natural offset 100 x2, medium/high offset 104 x8), planner tcbf,
-# records s11_v2nat_{rocks,natural,more}; the shipped model's records on the same testbeds are s9_wd5_*.
-# Also the 18 natural testbeds of run_natural_more.sh: s11_natural_more_v2nat. Resumable.
+# Session 11: the candidate tcbf_v2_nat (train_v2nat.sh) through gate.sh: records s11_v2nat_{more,rocks,natural} and s11_natural_more_v2nat
+# (the shipped model's records on the same testbeds: s9_wd5_* and s11_natural_more). Resumable.
 set -euo pipefail
-. .venv/bin/activate
-m=benchmarks/results/tcbf_v2/models/tcbf_v2_nat.json
-out=${OUT:-benchmarks/results/tcbf_v2/closed_loop}
-common=(--planners tcbf --tcbf-model "$m" --no-plots --no-progress --workers 2 --split train)
-safefilter evaluate "${common[@]}" --testbed-offset 102 --testbeds 6 --difficulties hills,side_slope,ridges --out "$out/s11_natural_more_v2nat"
-safefilter evaluate "${common[@]}" --testbed-offset 100 --testbeds 4 --difficulties low,medium,high --out "$out/s11_v2nat_rocks"
-safefilter evaluate "${common[@]}" --testbed-offset 100 --testbeds 2 --difficulties hills,side_slope,ridges --out "$out/s11_v2nat_natural"
-safefilter evaluate "${common[@]}" --testbed-offset 104 --testbeds 8 --difficulties medium,high --out "$out/s11_v2nat_more"
+exec bash benchmarks/results/tcbf_v2/closed_loop/gate.sh benchmarks/results/tcbf_v2/models/tcbf_v2_nat.json s11 v2nat
