@@ -51,7 +51,8 @@ from safefilter.terrain.patches import PatchSpec
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = [
     *(f"datasets/tcbf_v2/train_rocks/chunk_{i:06d}.npz" for i in range(0, 55, 6)),
-    "datasets/tcbf_v2/train_natural",
+    # the natural chunks that existed when the guard was calibrated and this record made (chunks 5-39 came later)
+    *(f"datasets/tcbf_v2/train_natural/chunk_{i:06d}.npz" for i in range(5)),
 ]
 OUT = ROOT / "benchmarks" / "results" / "sensor_faults"
 
