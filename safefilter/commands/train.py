@@ -44,6 +44,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--test-data", type=Path, nargs="*", default=[], help="dataset file(s) on testbeds no training run saw, scored at the end (all samples and balanced)")
     p.add_argument("--epochs", type=int, default=150, help="T-CBF epochs (default 150)")
     p.add_argument("--seed", type=int, default=0, help="seed of the balance, the split and the training (default 0)")
+    p.add_argument("--split-seed", type=int, default=None, help="seed of the held-out and selection split alone (default: --seed): several training seeds on one split give comparable held-out scores")
     p.add_argument("--holdout", type=float, default=0.2, help="share held out by testbed (default 0.2)")
     p.add_argument("--val-fraction", type=float, default=0.0, help="share of the training testbeds set aside (by testbed) to choose the epoch by; " "0: none, the last epoch is kept (default 0)")
     p.add_argument("--select", default=None, help="epoch selection on that validation set: last, val_loss or val_score " "(default val_score with --val-fraction, else last)")
@@ -204,12 +205,13 @@ def _run(args: argparse.Namespace) -> int:
     full, sample_source = join_sources(parts)  # without a robot log: concat, as always
     source_of_drive = dict(zip(full.drive_id.tolist(), sample_source.tolist()))
     by_source = len(set(sample_source.tolist())) > 1 or "robot_log" in sample_source  # per-source scores
-    train_full, held_full = split_by_testbed(full, args.holdout, seed=args.seed)
+    split_seed = args.seed if args.split_seed is None else args.split_seed
+    train_full, held_full = split_by_testbed(full, args.holdout, seed=split_seed)
     held = sorted(set(held_full.testbed_id.tolist()))
     select_ds = None
     if args.val_fraction > 0:
         # the selection set comes from the training testbeds: the held-out ones stay unseen
-        train_full, select_full = split_by_testbed(train_full, args.val_fraction, seed=args.seed + 1)
+        train_full, select_full = split_by_testbed(train_full, args.val_fraction, seed=split_seed + 1)
         select_ds = _balance(select_full, args.balance, args.seed)
     train_ds = _balance(train_full, args.balance, args.seed)
     val_ds = _balance(held_full, args.balance, args.seed)
@@ -297,7 +299,7 @@ def _run(args: argparse.Namespace) -> int:
             baseline["test"] = {"all": evaluate_tcbf(base, test, gamma=args.gamma).to_dict()}
     seconds = time.perf_counter() - t0
     split = {
-        "seed": args.seed,
+        "seed": split_seed,
         "holdout": args.holdout,
         "held_out_testbeds": held,
         "n_full": len(full),

@@ -34,6 +34,22 @@ def test_train_with_selection_and_calibration_writes_a_calibrated_model(data, tm
     assert model.config.output_offset == pytest.approx(split["output_offset"]) and split["output_offset"] >= 0.0
 
 
+def test_split_seed_fixes_the_split_while_the_training_seed_changes(data, tmp_path):
+    def run(name, *extra):
+        assert main(["train", "--data", str(data), "--out", str(tmp_path), "--epochs", "1", "--batch-size", "32",
+                     "--val-fraction", "0.25", "--model-config", TINY, "--name", name, "--no-progress", *extra]) == 0
+        m = json.loads((tmp_path / f"{name}.metrics.json").read_text())["metrics"]["split"]
+        w = load_model(tmp_path / f"{name}.json").features.weight.detach().clone()
+        return (m["held_out_testbeds"], m["selection_testbeds"], m["seed"]), w
+
+    (split0, w0) = run("s0", "--seed", "0")
+    (split1, w1) = run("s1", "--seed", "1")
+    (split1f, w1f) = run("s1f", "--seed", "1", "--split-seed", "0")
+    assert split1[:2] != split0[:2]  # --seed alone moves the split
+    assert split1f == split0  # --split-seed keeps seed 0's split (and records it)
+    assert not w1f.equal(w0)  # on seed 0's split, training seed 1 gives other weights
+
+
 @pytest.mark.parametrize(
     "extra",
     [
