@@ -9,6 +9,7 @@ them (the ``onnx`` extra; ``docs/deploy.md``).
 """
 
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
+from safefilter.barriers.tcbf.ensemble import TCBFEnsemble, save_ensemble
 from safefilter.barriers.tcbf.guard import PatchGuard
 from safefilter.barriers.tcbf.io import (
     DEFAULT_MODEL_NAME,
@@ -49,6 +50,8 @@ __all__ = [
     "ExportedGraph",
     "TCBF",
     "TCBFConfig",
+    "TCBFEnsemble",
+    "save_ensemble",
     "LossConfig",
     "LossTerms",
     "tcbf_loss",

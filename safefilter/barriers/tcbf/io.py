@@ -238,6 +238,8 @@ def read_model_info(path: str | os.PathLike) -> ModelInfo:
     doc = read_json(json_path, "model file")
     if not isinstance(doc, dict):
         raise FileFormatError(f"model file {json_path} must hold a JSON object")
+    if _is_ensemble(doc):
+        return _ensemble_info(doc, json_path)
     check_format(doc, MODEL_FORMAT, MODEL_SCHEMA_VERSION, where=f"model file {json_path}", kind="T-CBF model file")
     required = {"config", "weights_file", "weights_sha256", "tensors", "metrics_file", "provenance"}
     missing = sorted(required - set(doc))
@@ -278,6 +280,53 @@ def read_model_info(path: str | os.PathLike) -> ModelInfo:
     )
 
 
+def _is_ensemble(doc: dict[str, Any]) -> bool:
+    from safefilter.barriers.tcbf.ensemble import ENSEMBLE_FORMAT
+
+    return doc.get("format") == ENSEMBLE_FORMAT
+
+
+def _ensemble_info(doc: dict[str, Any], json_path: Path) -> ModelInfo:
+    """The :class:`ModelInfo` of an ensemble file (:mod:`safefilter.barriers.tcbf.ensemble`): the first member's
+    config with the ensemble's offset, no tensors of its own, the identity digest of its members."""
+    from dataclasses import replace
+
+    from safefilter.barriers.tcbf.ensemble import ENSEMBLE_FORMAT, ENSEMBLE_SCHEMA_VERSION, _ensemble_sha, _members
+
+    check_format(
+        doc, ENSEMBLE_FORMAT, ENSEMBLE_SCHEMA_VERSION, where=f"ensemble file {json_path}", kind="T-CBF ensemble file"
+    )
+    members = _members(doc, json_path)
+    first = read_model_info(members[0][0])
+    if not first.tensors:
+        raise FileFormatError(f"ensemble file {json_path}: member {members[0][0]} is an ensemble itself")
+    provenance = doc.get("provenance")
+    if provenance is not None and not isinstance(provenance, dict):
+        raise FileFormatError(f"ensemble file {json_path}: 'provenance' must be an object or null")
+    sha = _ensemble_sha(doc)
+    metrics = metrics_path = None
+    if doc.get("metrics_file") is not None:
+        metrics_path = json_path.parent / _plain_name(doc["metrics_file"], json_path, "metrics_file")
+        mdoc = read_json(metrics_path, "metrics file")
+        if (
+            not isinstance(mdoc, dict)
+            or mdoc.get("format") != ENSEMBLE_FORMAT + ".metrics"
+            or not isinstance(mdoc.get("metrics"), dict)
+        ):
+            raise FileFormatError(f"metrics file {metrics_path} is not a T-CBF ensemble metrics file")
+        if mdoc.get("weights_sha256") != sha:
+            raise FileFormatError(f"metrics file {metrics_path} belongs to another ensemble (sha256 mismatch)")
+        metrics = mdoc["metrics"]
+    return ModelInfo(
+        config=replace(first.config, output_offset=float(doc["output_offset"])),
+        weights_sha256=sha,
+        tensors={},
+        provenance=provenance,
+        metrics=metrics,
+        files=ModelFiles(weights=first.files.weights, config=json_path, metrics=metrics_path),
+    )
+
+
 def _safetensors_metadata(blob: bytes, path: Path) -> dict[str, str]:
     """The ``__metadata__`` of a safetensors blob (8-byte little-endian header size, then JSON)."""
     if len(blob) < 8:
@@ -307,6 +356,13 @@ def load_model(path: str | os.PathLike) -> TCBF:
         mismatch, config mismatch between JSON and weights, missing / extra
         tensors, wrong shapes or dtypes, non-finite weights.
     """
+    json_path = _json_path(path)
+    doc = read_json(json_path, "model file")
+    if isinstance(doc, dict) and _is_ensemble(doc):
+        from safefilter.barriers.tcbf.ensemble import load_ensemble
+
+        _ensemble_info(doc, json_path)  # its checks
+        return load_ensemble(doc, json_path)
     info = read_model_info(path)
     wpath = info.files.weights
     try:

@@ -337,10 +337,14 @@ def export_tcbf(
     FileFormatError
         An unreadable model, or onnxruntime off torch by more than :data:`CHECK_TOLERANCE`.
     ConfigError
-        The onnx extra is missing, the export fails, or the model is not float32.
+        The onnx extra is missing, the export fails, the model is not float32, or it is an ensemble.
     """
     info = read_model_info(model_path)
     model = load_model(model_path)
+    from safefilter.barriers.tcbf.ensemble import TCBFEnsemble
+
+    if isinstance(model, TCBFEnsemble):
+        raise ConfigError(f"{model_path} is an ensemble: export its members one by one (an ensemble has no layers)")
     if model.features.weight.dtype != torch.float32:
         raise ConfigError(f"only float32 T-CBF models are exported; {model_path} is {model.features.weight.dtype}")
     reference = TCBFBarrier.from_file(info.files.config)  # γ, guard and patch as the torch barrier reads them

@@ -683,6 +683,10 @@ def with_offset(model: TCBF, delta: float) -> TCBF:
         raise InputError(f"model must be a TCBF, got {type(model).__name__}")
     if not (isinstance(delta, (int, float)) and math.isfinite(delta)):
         raise ConfigError(f"delta must be a finite number, got {delta!r}")
+    from safefilter.barriers.tcbf.ensemble import TCBFEnsemble
+
+    if isinstance(model, TCBFEnsemble):
+        return model.with_offset(float(delta))
     from dataclasses import replace
 
     out = TCBF(replace(model.config, output_offset=model.config.output_offset + float(delta)))
