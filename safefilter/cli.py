@@ -50,6 +50,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "safefilter.commands.diagnose",
     "safefilter.commands.collect",
     "safefilter.commands.train",
+    "safefilter.commands.ensemble",
     "safefilter.commands.safe_region",
     "safefilter.commands.model_card",
     "safefilter.commands.export",

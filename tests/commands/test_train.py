@@ -93,3 +93,30 @@ def test_collect_branches_then_train_on_the_folder_then_model_card(tmp_path, cap
     assert (out / "v2b.tradeoff.png").exists() == (metrics["tradeoff_held_out"] is not None)
     text = card.read_text()
     assert "### Probes" in text and "ledge_15cm" in text and "baseline `v2.json`" in text
+
+
+def test_ensemble_of_two_seeds_on_one_split_is_scored_there_and_loads(data, tmp_path, capsys):
+    for seed in (0, 1):
+        assert main(["train", "--data", str(data), "--out", str(tmp_path), "--epochs", "1", "--batch-size", "32",
+                     "--val-fraction", "0.25", "--model-config", TINY, "--name", f"m{seed}", "--no-progress",
+                     "--seed", str(seed), "--split-seed", "0"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "ens.json"
+    assert main(["ensemble", str(tmp_path / "m0.json"), str(tmp_path / "m1.json"), "--data", str(data),
+                 "--out", str(out), "--calibrate-false-safe", "0.0", "--no-progress"]) == 0
+    ens = load_model(out)
+    assert len(ens.members) == 2
+    metrics = json.loads((tmp_path / "ens.metrics.json").read_text())["metrics"]
+    m0 = json.loads((tmp_path / "m0.metrics.json").read_text())["metrics"]
+    assert metrics["split"]["held_out_testbeds"] == m0["split"]["held_out_testbeds"]
+    assert metrics["selection"]["false_safe_rate"] == 0.0  # calibrated there to the 0 % asked for
+    assert metrics["held_out_unbalanced"]["n"] == m0["held_out_unbalanced"]["n"]  # the members' held-out samples
+    assert [r["model"] for r in metrics["members_held_out_unbalanced"]] == [str(tmp_path / "m0.json"), str(tmp_path / "m1.json")]
+    assert main(["model-card", str(out), "--out", str(tmp_path / "ens.card.md")]) == 0
+    assert "ens" in (tmp_path / "ens.card.md").read_text()
+    # a member from another split is refused
+    assert main(["train", "--data", str(data), "--out", str(tmp_path), "--epochs", "1", "--batch-size", "32",
+                 "--val-fraction", "0.25", "--model-config", TINY, "--name", "other", "--no-progress", "--seed", "5"]) == 0
+    assert main(["ensemble", str(tmp_path / "m0.json"), str(tmp_path / "other.json"), "--data", str(data),
+                 "--out", str(tmp_path / "bad.json"), "--no-progress"]) == 2
+    assert "another split" in capsys.readouterr().err
