@@ -1,5 +1,5 @@
 #!/bin/bash
-# Session 13: the shipped recipe retrained with seed 2 on its own split (models/train_wd5_seed2.sh) through gate.sh: records
+# Session 13: the shipped recipe retrained with seed 2 on the shipped split (models/train_wd5_seed2.sh) through gate.sh: records
 # s13_wd5seed2_{more,rocks,natural} and s13_natural_more_wd5seed2 (the shipped model's, seed 0: s9_wd5_* and
 # s12_natural_more_noguard, both without a guard, as here). Resumable.
 set -euo pipefail
