@@ -9,7 +9,7 @@ them (the ``onnx`` extra; ``docs/deploy.md``).
 """
 
 from safefilter.barriers.tcbf.barrier import TCBFBarrier
-from safefilter.barriers.tcbf.ensemble import TCBFEnsemble, save_ensemble
+from safefilter.barriers.tcbf.ensemble import TCBFEnsemble
 from safefilter.barriers.tcbf.guard import PatchGuard
 from safefilter.barriers.tcbf.io import (
     DEFAULT_MODEL_NAME,
@@ -20,6 +20,7 @@ from safefilter.barriers.tcbf.io import (
     load_default,
     load_model,
     read_model_info,
+    save_ensemble,
     save_model,
     shipped_model_path,
 )

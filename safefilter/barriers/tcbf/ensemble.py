@@ -25,10 +25,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import replace
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -36,9 +34,9 @@ import torch
 from torch import nn
 
 from safefilter.barriers.tcbf.network import TCBF
-from safefilter.errors import ConfigError, FileFormatError, InputError
+from safefilter.errors import ConfigError, FileFormatError
 
-__all__ = ["TCBFEnsemble", "ENSEMBLE_FORMAT", "ENSEMBLE_SCHEMA_VERSION", "save_ensemble"]
+__all__ = ["TCBFEnsemble", "ENSEMBLE_FORMAT", "ENSEMBLE_SCHEMA_VERSION"]
 
 ENSEMBLE_FORMAT = "safefilter.tcbf_ensemble"
 """The ``format`` tag of an ensemble's JSON."""
@@ -108,72 +106,6 @@ class TCBFEnsemble(TCBF):
         return TCBFEnsemble(self._networks, output_offset=self.config.output_offset + float(delta)).eval()
 
 
-def save_ensemble(
-    members: Sequence[str | os.PathLike],
-    path: str | os.PathLike,
-    *,
-    output_offset: float = 0.0,
-    metrics: dict[str, Any] | None = None,
-    provenance: dict[str, Any] | None = None,
-) -> Path:
-    """Write an ensemble's ``<name>.json`` (and ``<name>.metrics.json`` with ``metrics``) over saved models.
-
-    Parameters
-    ----------
-    members : sequence of paths
-        Model files of :func:`~safefilter.barriers.tcbf.save_model` (JSON paths); they are loaded and checked.
-    path : path
-        The ensemble's JSON (``.json`` is added when missing).
-    output_offset, metrics, provenance
-        As for :class:`TCBFEnsemble` and :func:`~safefilter.barriers.tcbf.save_model`.
-
-    Returns
-    -------
-    Path
-        The JSON written.
-    """
-    from safefilter.barriers.tcbf.io import _json_ready, _write_atomic, load_model, read_model_info
-
-    out = Path(path)
-    if out.suffix != ".json":
-        out = out.with_name(out.name + ".json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    entries = []
-    loaded = []
-    train_configs = []
-    for p in members:
-        info = read_model_info(p)
-        if not info.tensors:
-            raise InputError(f"ensemble member {p} must be a single model file, not an ensemble")
-        loaded.append(load_model(p))
-        rel = os.path.relpath(info.files.config, out.parent)
-        entries.append({"file": Path(rel).as_posix(), "weights_sha256": info.weights_sha256})
-        train_configs.append((info.provenance or {}).get("train_config"))
-    TCBFEnsemble(loaded, output_offset=output_offset)  # the members fit together
-    gammas = {json.dumps(((c or {}).get("loss") or {}).get("gamma")) for c in train_configs}
-    if len(gammas) > 1:
-        raise ConfigError(f"ensemble members were trained with different γ ({sorted(gammas)})")
-    # the first member's training config: what TCBFBarrier.from_file reads γ from
-    provenance = {"members": [e["file"] for e in entries], "train_config": train_configs[0], **(provenance or {})}
-    metrics_dict = _json_ready(metrics, "metrics")
-    metrics_path = out.with_name(out.name[: -len(".json")] + ".metrics.json") if metrics_dict is not None else None
-    doc = {
-        "format": ENSEMBLE_FORMAT,
-        "schema_version": ENSEMBLE_SCHEMA_VERSION,
-        "members": entries,
-        "output_offset": float(output_offset),
-        "metrics_file": metrics_path.name if metrics_path is not None else None,
-        "provenance": _json_ready(provenance, "provenance"),
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-    }
-    sha = _ensemble_sha(doc)
-    if metrics_path is not None:
-        mdoc = {"format": ENSEMBLE_FORMAT + ".metrics", "weights_sha256": sha, "metrics": metrics_dict}
-        _write_atomic(metrics_path, (json.dumps(mdoc, indent=2, sort_keys=True) + "\n").encode())
-    _write_atomic(out, (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
-    return out
-
-
 def _ensemble_sha(doc: dict[str, Any]) -> str:
     """The identity of an ensemble: sha256 of its members' weights digests and its offset."""
     import hashlib
@@ -200,18 +132,3 @@ def _members(doc: dict[str, Any], json_path: Path) -> list[tuple[Path, str]]:
     if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not math.isfinite(offset):
         raise FileFormatError(f"ensemble file {json_path}: 'output_offset' must be a finite number")
     return out
-
-
-def load_ensemble(doc: dict[str, Any], json_path: Path) -> TCBFEnsemble:
-    """An ensemble from its checked document (:func:`~safefilter.barriers.tcbf.load_model` calls this)."""
-    from safefilter.barriers.tcbf.io import load_model, read_model_info
-
-    models = []
-    for path, sha in _members(doc, json_path):
-        if read_model_info(path).weights_sha256 != sha:
-            raise FileFormatError(f"ensemble file {json_path}: member {path} has other weights than recorded")
-        models.append(load_model(path))
-    try:
-        return TCBFEnsemble(models, output_offset=float(doc["output_offset"])).eval()
-    except ConfigError as exc:
-        raise FileFormatError(f"ensemble file {json_path}: {exc}") from exc

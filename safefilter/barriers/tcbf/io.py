@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from importlib import resources
@@ -33,6 +34,13 @@ import safetensors
 import safetensors.torch
 import torch
 
+from safefilter.barriers.tcbf.ensemble import (
+    ENSEMBLE_FORMAT,
+    ENSEMBLE_SCHEMA_VERSION,
+    TCBFEnsemble,
+    _ensemble_sha,
+    _members,
+)
 from safefilter.barriers.tcbf.network import TCBF, TCBFConfig
 from safefilter.errors import ConfigError, FileFormatError, InputError
 from safefilter.fileio import check_format, read_json
@@ -45,6 +53,7 @@ __all__ = [
     "ModelFiles",
     "ModelInfo",
     "save_model",
+    "save_ensemble",
     "load_model",
     "read_model_info",
     "default_model_path",
@@ -281,8 +290,6 @@ def read_model_info(path: str | os.PathLike) -> ModelInfo:
 
 
 def _is_ensemble(doc: dict[str, Any]) -> bool:
-    from safefilter.barriers.tcbf.ensemble import ENSEMBLE_FORMAT
-
     return doc.get("format") == ENSEMBLE_FORMAT
 
 
@@ -290,8 +297,6 @@ def _ensemble_info(doc: dict[str, Any], json_path: Path) -> ModelInfo:
     """The :class:`ModelInfo` of an ensemble file (:mod:`safefilter.barriers.tcbf.ensemble`): the first member's
     config with the ensemble's offset, no tensors of its own, the identity digest of its members."""
     from dataclasses import replace
-
-    from safefilter.barriers.tcbf.ensemble import ENSEMBLE_FORMAT, ENSEMBLE_SCHEMA_VERSION, _ensemble_sha, _members
 
     check_format(
         doc, ENSEMBLE_FORMAT, ENSEMBLE_SCHEMA_VERSION, where=f"ensemble file {json_path}", kind="T-CBF ensemble file"
@@ -359,10 +364,8 @@ def load_model(path: str | os.PathLike) -> TCBF:
     json_path = _json_path(path)
     doc = read_json(json_path, "model file")
     if isinstance(doc, dict) and _is_ensemble(doc):
-        from safefilter.barriers.tcbf.ensemble import load_ensemble
-
         _ensemble_info(doc, json_path)  # its checks
-        return load_ensemble(doc, json_path)
+        return _load_ensemble(doc, json_path)
     info = read_model_info(path)
     wpath = info.files.weights
     try:
@@ -451,3 +454,80 @@ def load_default() -> TCBF:
             "train one with `safefilter train` and save it there, or load your own with load_model(path)"
         )
     return load_model(path)
+
+
+def save_ensemble(
+    members: Sequence[str | os.PathLike],
+    path: str | os.PathLike,
+    *,
+    output_offset: float = 0.0,
+    metrics: dict[str, Any] | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> Path:
+    """Write an ensemble's ``<name>.json`` (and ``<name>.metrics.json`` with ``metrics``) over saved models.
+
+    Parameters
+    ----------
+    members : sequence of paths
+        Model files of :func:`~safefilter.barriers.tcbf.save_model` (JSON paths); they are loaded and checked.
+    path : path
+        The ensemble's JSON (``.json`` is added when missing).
+    output_offset, metrics, provenance
+        As for :class:`TCBFEnsemble` and :func:`~safefilter.barriers.tcbf.save_model`.
+
+    Returns
+    -------
+    Path
+        The JSON written.
+    """
+    out = Path(path)
+    if out.suffix != ".json":
+        out = out.with_name(out.name + ".json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    entries = []
+    loaded = []
+    train_configs = []
+    for p in members:
+        info = read_model_info(p)
+        if not info.tensors:
+            raise InputError(f"ensemble member {p} must be a single model file, not an ensemble")
+        loaded.append(load_model(p))
+        rel = os.path.relpath(info.files.config, out.parent)
+        entries.append({"file": Path(rel).as_posix(), "weights_sha256": info.weights_sha256})
+        train_configs.append((info.provenance or {}).get("train_config"))
+    TCBFEnsemble(loaded, output_offset=output_offset)  # the members fit together
+    gammas = {json.dumps(((c or {}).get("loss") or {}).get("gamma")) for c in train_configs}
+    if len(gammas) > 1:
+        raise ConfigError(f"ensemble members were trained with different γ ({sorted(gammas)})")
+    # the first member's training config: what TCBFBarrier.from_file reads γ from
+    provenance = {"members": [e["file"] for e in entries], "train_config": train_configs[0], **(provenance or {})}
+    metrics_dict = _json_ready(metrics, "metrics")
+    metrics_path = out.with_name(out.name[: -len(".json")] + ".metrics.json") if metrics_dict is not None else None
+    doc = {
+        "format": ENSEMBLE_FORMAT,
+        "schema_version": ENSEMBLE_SCHEMA_VERSION,
+        "members": entries,
+        "output_offset": float(output_offset),
+        "metrics_file": metrics_path.name if metrics_path is not None else None,
+        "provenance": _json_ready(provenance, "provenance"),
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    sha = _ensemble_sha(doc)
+    if metrics_path is not None:
+        mdoc = {"format": ENSEMBLE_FORMAT + ".metrics", "weights_sha256": sha, "metrics": metrics_dict}
+        _write_atomic(metrics_path, (json.dumps(mdoc, indent=2, sort_keys=True) + "\n").encode())
+    _write_atomic(out, (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
+    return out
+
+
+def _load_ensemble(doc: dict[str, Any], json_path: Path) -> TCBFEnsemble:
+    """An ensemble from its checked document."""
+    models = []
+    for path, sha in _members(doc, json_path):
+        if read_model_info(path).weights_sha256 != sha:
+            raise FileFormatError(f"ensemble file {json_path}: member {path} has other weights than recorded")
+        models.append(load_model(path))
+    try:
+        return TCBFEnsemble(models, output_offset=float(doc["output_offset"])).eval()
+    except ConfigError as exc:
+        raise FileFormatError(f"ensemble file {json_path}: {exc}") from exc
