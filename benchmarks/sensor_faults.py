@@ -96,6 +96,31 @@ def _stale(ds, rows: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, 
     return np.array(keep, dtype=np.int64), np.array(src, dtype=np.int64)
 
 
+def held_out_samples(
+    model_path: Path, data: list[str], *, calibration: int, n_eval: int, rng: np.random.Generator, workers: int = 1
+):
+    """The samples both benchmarks score: the dataset rebuilt from ``data``, the model's held-out testbeds,
+    ``calibration`` rows drawn from its training testbeds, and the evaluation rows (every held-out unsafe
+    sample, then safe ones up to ``n_eval``, sorted), drawn from ``rng`` in that order.
+
+    Returns (dataset, held-out testbed ids, calibration rows, evaluation rows).
+    """
+    metrics = json.loads(model_path.with_name(model_path.name.replace(".json", ".metrics.json")).read_text())
+    held = set(int(t) for t in metrics["metrics"]["split"]["held_out_testbeds"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # legacy terrain digests (see safefilter.data.counterfactual)
+        ds = build_dataset(load_logs([ROOT / d for d in data]), workers=workers, progress=True)
+    is_held = np.isin(ds.testbed_id, list(held))
+    train_rows = np.flatnonzero(~is_held)
+    cal = rng.choice(train_rows, min(calibration, train_rows.size), replace=False)
+    held_rows = np.flatnonzero(is_held)
+    unsafe = held_rows[ds.label_unsafe[held_rows]]
+    safe = held_rows[~ds.label_unsafe[held_rows]]
+    n_safe = max(0, min(safe.size, n_eval - unsafe.size))
+    rows = np.sort(np.concatenate([unsafe, rng.choice(safe, n_safe, replace=False)]))
+    return ds, held, cal, rows
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", type=Path, default=default_model_path())
@@ -116,14 +141,9 @@ def main(argv: list[str] | None = None) -> None:
     rng = np.random.default_rng(a.seed)
 
     model = load_model(a.model)
-    metrics = json.loads(a.model.with_name(a.model.name.replace(".json", ".metrics.json")).read_text())
-    held = set(int(t) for t in metrics["metrics"]["split"]["held_out_testbeds"])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # legacy terrain digests (see safefilter.data.counterfactual)
-        ds = build_dataset(load_logs([ROOT / d for d in a.data]), workers=a.workers, progress=True)
-    is_held = np.isin(ds.testbed_id, list(held))
-    train_rows = np.flatnonzero(~is_held)
-    cal = rng.choice(train_rows, min(a.calibration, train_rows.size), replace=False)
+    ds, held, cal, rows = held_out_samples(
+        a.model, a.data, calibration=a.calibration, n_eval=a.eval, rng=rng, workers=a.workers
+    )
     guard = PatchGuard.fit(
         ds.patch_t[cal].astype(np.float64),
         ds.state_t[cal, 3:5],
@@ -137,11 +157,6 @@ def main(argv: list[str] | None = None) -> None:
             "seed": a.seed,
         },
     )
-    held_rows = np.flatnonzero(is_held)
-    unsafe = held_rows[ds.label_unsafe[held_rows]]
-    safe = held_rows[~ds.label_unsafe[held_rows]]
-    n_safe = max(0, min(safe.size, a.eval - unsafe.size))
-    rows = np.sort(np.concatenate([unsafe, rng.choice(safe, n_safe, replace=False)]))
     label = ds.label_unsafe[rows]
     u, att = ds.u_t[rows], ds.state_t[rows, 3:5]
     clean = ds.patch_t[rows].astype(np.float64)

@@ -28,17 +28,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from sensor_faults import DEFAULT_DATA, OUT, ROOT, _h
+from sensor_faults import DEFAULT_DATA, OUT, ROOT, _h, held_out_samples
 
 from safefilter.barriers.tcbf import load_model
 from safefilter.barriers.tcbf.io import default_model_path
-from safefilter.data.counterfactual import build_dataset, load_logs
 from safefilter.terrain.faults import apply_fault
 
 DILATIONS = (3, 6, 12, 30)
@@ -99,19 +97,10 @@ def main(argv: list[str] | None = None) -> None:
     rng = np.random.default_rng(a.seed)
     model = load_model(a.model)
     fill = float(model.config.ground_fill)
-    metrics = json.loads(a.model.with_name(a.model.name.replace(".json", ".metrics.json")).read_text())
-    held = set(int(t) for t in metrics["metrics"]["split"]["held_out_testbeds"])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # legacy terrain digests (see safefilter.data.counterfactual)
-        ds = build_dataset(load_logs([ROOT / d for d in a.data]), workers=a.workers, progress=True)
-    is_held = np.isin(ds.testbed_id, list(held))
-    cal = rng.choice(np.flatnonzero(~is_held), min(a.calibration, int((~is_held).sum())), replace=False)
+    ds, held, cal, rows = held_out_samples(
+        a.model, a.data, calibration=a.calibration, n_eval=a.eval, rng=rng, workers=a.workers
+    )
     train_patches = ds.patch_t[cal].astype(np.float64)
-    held_rows = np.flatnonzero(is_held)
-    unsafe = held_rows[ds.label_unsafe[held_rows]]
-    safe = held_rows[~ds.label_unsafe[held_rows]]
-    n_safe = max(0, min(safe.size, a.eval - unsafe.size))
-    rows = np.sort(np.concatenate([unsafe, rng.choice(safe, n_safe, replace=False)]))
     lab = ds.label_unsafe[rows]
     u, att = ds.u_t[rows], ds.state_t[rows, 3:5]
     clean = ds.patch_t[rows].astype(np.float64)

@@ -36,7 +36,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     # fmt: on
 
 
-def _member_split(path: Path) -> dict[str, Any]:
+def _member_split(path: Path) -> tuple[dict[str, Any], Any]:
+    """A member's split (from its metrics or provenance) and the γ it was trained with."""
     from safefilter.barriers.tcbf import read_model_info
     from safefilter.errors import InputError
 
@@ -44,7 +45,8 @@ def _member_split(path: Path) -> dict[str, Any]:
     split = ((info.metrics or {}).get("split")) or ((info.provenance or {}).get("split")) or {}
     if "held_out_testbeds" not in split or "selection_testbeds" not in split:
         raise InputError(f"{path} records no held-out and selection testbeds (a model of `safefilter train`?)")
-    return split
+    gamma = (((info.provenance or {}).get("train_config") or {}).get("loss") or {}).get("gamma")
+    return split, gamma
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -52,14 +54,15 @@ def _run(args: argparse.Namespace) -> int:
     import torch
 
     from safefilter._version import __version__
-    from safefilter.barriers.tcbf import TCBFEnsemble, evaluate_tcbf, load_model, read_model_info, save_ensemble
+    from safefilter.barriers.tcbf import TCBFEnsemble, evaluate_tcbf, load_model, save_ensemble
     from safefilter.barriers.tcbf.train import calibrate_offset, with_offset
     from safefilter.commands.train import _balance, _by_difficulty, _fmt, _sha256, load_data
     from safefilter.data.sources import join_sources
 
     t0 = time.perf_counter()
     torch.set_num_threads(args.threads)
-    splits = [_member_split(p) for p in args.members]
+    read = [_member_split(p) for p in args.members]
+    splits = [s for s, _ in read]
     keys = ("held_out_testbeds", "selection_testbeds", "balance")
     for p, s in zip(args.members[1:], splits[1:]):
         if any(s.get(k) != splits[0].get(k) for k in keys):
@@ -74,10 +77,7 @@ def _run(args: argparse.Namespace) -> int:
         print("safefilter ensemble: --calibrate-false-safe must be in [0, 1)", file=sys.stderr)
         return 2
     split = splits[0]
-    gammas = {
-        ((read_model_info(p).provenance or {}).get("train_config") or {}).get("loss", {}).get("gamma")
-        for p in args.members
-    }
+    gammas = {g for _, g in read}
     gamma = float(next(iter(gammas)) or 0.1) if len(gammas) == 1 else None
     if gamma is None:
         print(

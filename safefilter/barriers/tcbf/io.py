@@ -266,19 +266,7 @@ def read_model_info(path: str | os.PathLike) -> ModelInfo:
     provenance = doc["provenance"]
     if provenance is not None and not isinstance(provenance, dict):
         raise FileFormatError(f"model file {json_path}: 'provenance' must be an object or null")
-    metrics = metrics_path = None
-    if doc["metrics_file"] is not None:
-        metrics_path = json_path.parent / _plain_name(doc["metrics_file"], json_path, "metrics_file")
-        mdoc = read_json(metrics_path, "metrics file")
-        if (
-            not isinstance(mdoc, dict)
-            or mdoc.get("format") != MODEL_FORMAT + ".metrics"
-            or not isinstance(mdoc.get("metrics"), dict)
-        ):
-            raise FileFormatError(f"metrics file {metrics_path} is not a T-CBF metrics file")
-        if mdoc.get("weights_sha256") != sha:
-            raise FileFormatError(f"metrics file {metrics_path} belongs to other weights (sha256 mismatch)")
-        metrics = mdoc["metrics"]
+    metrics, metrics_path = _read_metrics(doc["metrics_file"], json_path, MODEL_FORMAT, sha, "other weights")
     return ModelInfo(
         config=config,
         weights_sha256=sha,
@@ -287,6 +275,26 @@ def read_model_info(path: str | os.PathLike) -> ModelInfo:
         metrics=metrics,
         files=ModelFiles(weights=weights, config=json_path, metrics=metrics_path),
     )
+
+
+def _read_metrics(
+    name: Any, json_path: Path, fmt: str, sha: str, owner: str
+) -> tuple[dict[str, Any] | None, Path | None]:
+    """The metrics (and their path) a model or ensemble file names, checked against its ``fmt`` and digest."""
+    if name is None:
+        return None, None
+    metrics_path = json_path.parent / _plain_name(name, json_path, "metrics_file")
+    mdoc = read_json(metrics_path, "metrics file")
+    if (
+        not isinstance(mdoc, dict)
+        or mdoc.get("format") != fmt + ".metrics"
+        or not isinstance(mdoc.get("metrics"), dict)
+    ):
+        kind = "T-CBF ensemble metrics file" if fmt == ENSEMBLE_FORMAT else "T-CBF metrics file"
+        raise FileFormatError(f"metrics file {metrics_path} is not a {kind}")
+    if mdoc.get("weights_sha256") != sha:
+        raise FileFormatError(f"metrics file {metrics_path} belongs to {owner} (sha256 mismatch)")
+    return mdoc["metrics"], metrics_path
 
 
 def _is_ensemble(doc: dict[str, Any]) -> bool:
@@ -309,19 +317,7 @@ def _ensemble_info(doc: dict[str, Any], json_path: Path) -> ModelInfo:
     if provenance is not None and not isinstance(provenance, dict):
         raise FileFormatError(f"ensemble file {json_path}: 'provenance' must be an object or null")
     sha = _ensemble_sha(doc)
-    metrics = metrics_path = None
-    if doc.get("metrics_file") is not None:
-        metrics_path = json_path.parent / _plain_name(doc["metrics_file"], json_path, "metrics_file")
-        mdoc = read_json(metrics_path, "metrics file")
-        if (
-            not isinstance(mdoc, dict)
-            or mdoc.get("format") != ENSEMBLE_FORMAT + ".metrics"
-            or not isinstance(mdoc.get("metrics"), dict)
-        ):
-            raise FileFormatError(f"metrics file {metrics_path} is not a T-CBF ensemble metrics file")
-        if mdoc.get("weights_sha256") != sha:
-            raise FileFormatError(f"metrics file {metrics_path} belongs to another ensemble (sha256 mismatch)")
-        metrics = mdoc["metrics"]
+    metrics, metrics_path = _read_metrics(doc.get("metrics_file"), json_path, ENSEMBLE_FORMAT, sha, "another ensemble")
     return ModelInfo(
         config=replace(first.config, output_offset=float(doc["output_offset"])),
         weights_sha256=sha,
